@@ -1,0 +1,142 @@
+"""Block-mean decimation from the sensor rate (up to 7812 Hz) to the estimation rate (500 Hz).
+
+Why a mean: the tool is quasi-static far below its first mode (73 Hz for the paper's nozzle), so
+averaging the ~15.6 sensor samples of one 2 ms estimation period cuts white sensor noise by ~4 at no
+cost in bandwidth that matters (model-notes §5: 2.4 % → 0.9 % RMS tip-deflection error).
+
+Non-integer ratios keep the long-run output rate exact with a fractional accumulator: output window k
+spans input samples [floor(k·r), floor((k+1)·r)) with r = f_in / f_out held as an exact fraction, so
+at 7812 → 500 Hz the windows hold 15 or 16 samples and exactly 500 windows close per 7812 samples.
+A window may straddle two calls: its first samples are carried over to the next :meth:`Decimator.process`.
+
+Side channels stay aligned with the values: status flags are OR-ed over the window (a fault in any
+sample marks the window) and sample times are averaged (the time the window mean belongs to). Any
+further float channel (e.g. the axial force p) goes in as an extra column of ``values``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+_RATE_DENOMINATOR_LIMIT = 1_000_000
+
+
+@dataclass(frozen=True)
+class DecimatedBlock:
+    """Windows completed by one :meth:`Decimator.process` call (k may be 0).
+
+    values  (k, m)  window means of the value columns
+    counts  (k,)    input samples per window (floor(r) or ceil(r))
+    flags   (k,)    bitwise OR of the status flags over each window, or None if none were given
+    times   (k,)    mean sample time of each window (same dtype as given), or None
+    """
+
+    values: np.ndarray
+    counts: np.ndarray
+    flags: np.ndarray | None
+    times: np.ndarray | None
+
+    @property
+    def n_windows(self) -> int:
+        return int(self.counts.shape[0])
+
+
+def _as_fraction(name: str, rate_hz: float) -> Fraction:
+    if not (isinstance(rate_hz, (int, float)) and np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"Decimator.{name} = {rate_hz!r}: must be a finite rate > 0 [Hz]")
+    return Fraction(rate_hz).limit_denominator(_RATE_DENOMINATOR_LIMIT)
+
+
+def _window_means_of_times(times: np.ndarray, starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Window means of sample times, relative to the first time so int64 ns never overflow."""
+    reference = times[0]
+    offsets = times - reference
+    sums = np.add.reduceat(offsets, starts)
+    if np.issubdtype(times.dtype, np.integer):
+        return reference + (sums + counts // 2) // counts  # rounded integer mean
+    return reference + sums / counts
+
+
+class Decimator:
+    """Streaming block mean with an exact long-run rate; holds only the current partial window."""
+
+    def __init__(self, input_rate_hz: float, output_rate_hz: float = 500.0) -> None:
+        ratio = _as_fraction("input_rate_hz", input_rate_hz) / _as_fraction("output_rate_hz", output_rate_hz)
+        if ratio < 1:
+            raise ValueError(
+                f"Decimator: output_rate_hz = {output_rate_hz!r} exceeds input_rate_hz = {input_rate_hz!r}; "
+                "decimation cannot raise the rate"
+            )
+        self.input_rate_hz = float(input_rate_hz)
+        self.output_rate_hz = float(output_rate_hz)
+        self._num, self._den = ratio.numerator, ratio.denominator
+        self.reset()
+
+    @property
+    def samples_per_output(self) -> float:
+        """r = f_in / f_out, the mean window length [input samples]."""
+        return self._num / self._den
+
+    def reset(self) -> None:
+        """Drop the partial window (e.g. after a gap in the sensor stream); the next sample opens a window."""
+        self._phase = 0  # index of the open window modulo the period den
+        self._pending_values: np.ndarray | None = None
+        self._pending_flags: np.ndarray | None = None
+        self._pending_times: np.ndarray | None = None
+
+    def _join(self, name: str, pending: np.ndarray | None, new: np.ndarray | None) -> np.ndarray | None:
+        window_open = self._pending_values is not None and self._pending_values.shape[0] > 0
+        if window_open and (new is None) != (pending is None):
+            raise ValueError(f"Decimator.process: '{name}' given in one call but not the next within a window")
+        if new is None:
+            return None
+        return new if pending is None else np.concatenate([pending, new])
+
+    def process(
+        self, values: np.ndarray, flags: np.ndarray | None = None, times: np.ndarray | None = None
+    ) -> DecimatedBlock:
+        """Feed n input samples (values (n, m), optional flags (n,) integer, times (n,)); return closed windows."""
+        values = np.asarray(values, dtype=float)
+        if values.ndim != 2:
+            raise ValueError(f"Decimator.process: values has shape {values.shape}, expected (n, m)")
+        n = values.shape[0]
+        for name, side in (("flags", flags), ("times", times)):
+            if side is not None and np.shape(side) != (n,):
+                raise ValueError(f"Decimator.process: {name} has shape {np.shape(side)}, expected ({n},)")
+        if flags is not None and not np.issubdtype(np.asarray(flags).dtype, np.integer):
+            raise ValueError("Decimator.process: flags must be an integer array (bit flags)")
+        pending = self._pending_values
+        if pending is not None and pending.shape[1] != values.shape[1]:
+            raise ValueError(f"Decimator.process: values has {values.shape[1]} columns, earlier calls {pending.shape[1]}")
+        buffer = values if pending is None else np.concatenate([pending, values])
+        flag_buffer = self._join("flags", self._pending_flags, None if flags is None else np.asarray(flags))
+        time_buffer = self._join("times", self._pending_times, None if times is None else np.asarray(times))
+
+        # Window j (counted from the open one) ends at floor((phase + j + 1) r) - floor(phase r).
+        total = buffer.shape[0]
+        base = (self._phase * self._num) // self._den
+        j = self._phase + np.arange(1, total * self._den // self._num + 2, dtype=np.int64)
+        ends = (j * self._num) // self._den - base
+        ends = ends[ends <= total]
+        k = ends.shape[0]
+        starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
+        counts = ends - starts
+        closed = int(ends[-1]) if k else 0
+
+        if k:
+            means = np.add.reduceat(buffer[:closed], starts, axis=0) / counts[:, None]
+            out_flags = None if flag_buffer is None else np.bitwise_or.reduceat(flag_buffer[:closed], starts)
+            out_times = None if time_buffer is None else _window_means_of_times(time_buffer[:closed], starts, counts)
+        else:
+            means = np.empty((0, buffer.shape[1]))
+            out_flags = None if flag_buffer is None else flag_buffer[:0]
+            out_times = None if time_buffer is None else time_buffer[:0]
+
+        self._phase = (self._phase + k) % self._den
+        self._pending_values = buffer[closed:].copy()
+        self._pending_flags = None if flag_buffer is None else flag_buffer[closed:].copy()
+        self._pending_times = None if time_buffer is None else time_buffer[closed:].copy()
+        return DecimatedBlock(values=means, counts=counts, flags=out_flags, times=out_times)
