@@ -1,0 +1,402 @@
+"""The ATI NetFT RDT wire protocol (Ethernet Axia / Axia80): packets, status word, calibration.
+
+Pure codec, no I/O. Byte layouts follow ``shared/reference/protocols.md`` §1 (ATI Ethernet Axia manual
+§12, Table 4.7/4.9):
+
+* request, client -> sensor, 8 bytes ``>HHI``: header 0x1234, command, sample count (0 = infinite);
+* record, sensor -> client, 36 bytes ``>IIIiiiiii``: rdt_sequence, ft_sequence, status, Fx Fy Fz Tx Ty Tz
+  in counts. A datagram carries one record (commands 0x0001 / 0x0002) or several back to back (0x0003);
+* counts -> SI through counts-per-force / counts-per-torque and the unit strings the sensor reports in
+  ``netftapi2.xml`` (``cfgcpf``, ``cfgcpt``, ``scfgfu``, ``scfgtu``) or ``netftcalapi.xml``
+  (``calcpf``, ``calcpt``, ``scalfu``, ``scaltu``).
+"""
+
+from __future__ import annotations
+
+import enum
+import struct
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+
+RDT_PORT = 49152
+REQUEST_HEADER = 0x1234
+REQUEST_SIZE = 8
+RECORD_SIZE = 36
+MAX_RECORDS_PER_DATAGRAM = 40  # "RDT Buffer Size (1 to 40)" (Net F/T web UI); larger datagrams are malformed
+SEQUENCE_MODULUS = 1 << 32  # rdt_sequence and ft_sequence are uint32 and wrap
+
+_REQUEST = struct.Struct(">HHI")
+_RECORD_HEAD = struct.Struct(">III")
+
+RECORD_DTYPE = np.dtype(
+    [("rdt_sequence", ">u4"), ("ft_sequence", ">u4"), ("status", ">u4"), ("counts", ">i4", (6,))]
+)
+assert RECORD_DTYPE.itemsize == RECORD_SIZE
+
+
+class RdtFormatError(ValueError):
+    """A packet or XML document that does not follow the RDT layout; the message names the field."""
+
+
+class RdtCommand(enum.IntEnum):
+    """Request command codes of the Ethernet Axia (Table 12.1) plus the Net F/T bias code."""
+
+    STOP = 0x0000
+    START_SINGLE_BLOCK = 0x0001  # one record per datagram regardless of the buffer-size setting
+    START_REALTIME = 0x0002  # the Net F/T "high-speed real-time" code every public client sends
+    START_BUFFERED = 0x0003  # "RDT buffer size" records per datagram
+    SET_SOFTWARE_BIAS = 0x0042  # tare inside the sensor; sample count ignored
+
+
+START_COMMANDS = frozenset({RdtCommand.START_SINGLE_BLOCK, RdtCommand.START_REALTIME, RdtCommand.START_BUFFERED})
+
+
+class RdtStatus(enum.IntFlag):
+    """Bits of the 32-bit status word of an Ethernet Axia record (protocols.md §1.6)."""
+
+    GAGE_TEMPERATURE = 1 << 0
+    SUPPLY_VOLTAGE = 1 << 1
+    BROKEN_GAGE = 1 << 2
+    BUSY = 1 << 3
+    COMMON_ERROR = 1 << 5
+    CALIBRATION_NOT_ACCESSIBLE = 1 << 7
+    MONITOR_CONDITION_LATCHED = 1 << 16
+    GAGE_OUT_OF_RANGE = 1 << 27  # raw gage saturation
+    SIMULATED_ERROR = 1 << 28
+    CALIBRATION_CHECKSUM = 1 << 29
+    FT_OUT_OF_RANGE = 1 << 30  # > 105 % of the calibrated range (combined rule): the saturation flag
+    ANY_ERROR = 1 << 31  # summary bit
+
+
+SATURATION_BITS = int(RdtStatus.FT_OUT_OF_RANGE | RdtStatus.GAGE_OUT_OF_RANGE)
+
+
+def decode_status(word: int) -> RdtStatus:
+    """Status word -> named flags. Reserved bits are kept (IntFlag keeps unknown bits as a value)."""
+    if not 0 <= word < SEQUENCE_MODULUS:
+        raise RdtFormatError(f"status: {word} is not a uint32")
+    return RdtStatus(word)
+
+
+def status_names(word: int) -> tuple[str, ...]:
+    """Names of the documented bits set in ``word``, low bit first (empty for a healthy sensor)."""
+    flags = decode_status(word)
+    return tuple(bit.name for bit in RdtStatus if bit in flags)
+
+
+def is_saturated(status: np.ndarray) -> np.ndarray:
+    """Per record: F/T out of range (bit 30) or gage out of range (bit 27). Vectorised over records."""
+    return (np.asarray(status, dtype=np.uint32) & np.uint32(SATURATION_BITS)) != 0
+
+
+# ----------------------------------------------------------------------------------------- requests
+
+
+@dataclass(frozen=True)
+class RdtRequest:
+    """One 8-byte request: ``command`` (any uint16; see :class:`RdtCommand`) and ``sample_count``."""
+
+    command: int
+    sample_count: int = 0  # records to send; 0 = until stopped or replaced
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.command <= 0xFFFF:
+            raise RdtFormatError(f"command: {self.command} is not a uint16")
+        if not 0 <= self.sample_count < SEQUENCE_MODULUS:
+            raise RdtFormatError(f"sample_count: {self.sample_count} is not a uint32")
+
+
+def pack_request(command: int, sample_count: int = 0) -> bytes:
+    """``>HHI`` = 0x1234, command, sample_count (the count as a true uint32, unlike some old drivers)."""
+    request = RdtRequest(command, sample_count)
+    return _REQUEST.pack(REQUEST_HEADER, request.command, request.sample_count)
+
+
+def parse_request(datagram: bytes) -> RdtRequest:
+    """Validate and decode a request datagram (length 8, header 0x1234); unknown commands pass through."""
+    if len(datagram) != REQUEST_SIZE:
+        raise RdtFormatError(f"request length: {len(datagram)} bytes, expected {REQUEST_SIZE}")
+    header, command, sample_count = _REQUEST.unpack(datagram)
+    if header != REQUEST_HEADER:
+        raise RdtFormatError(f"command_header: 0x{header:04x}, expected 0x{REQUEST_HEADER:04x}")
+    return RdtRequest(command, sample_count)
+
+
+# ------------------------------------------------------------------------------------------ records
+
+
+@dataclass(frozen=True)
+class RdtRecords:
+    """Records decoded into native arrays: sequences and status (n,) uint32, counts (n, 6) int32."""
+
+    rdt_sequence: np.ndarray
+    ft_sequence: np.ndarray
+    status: np.ndarray
+    counts: np.ndarray  # Fx Fy Fz Tx Ty Tz
+
+    def __len__(self) -> int:
+        return len(self.rdt_sequence)
+
+
+def record_count(datagram_length: int) -> int:
+    """Records in a datagram of this length; RdtFormatError unless 1..40 whole 36-byte records."""
+    k, rest = divmod(datagram_length, RECORD_SIZE)
+    if rest or not 1 <= k <= MAX_RECORDS_PER_DATAGRAM:
+        raise RdtFormatError(
+            f"record datagram length: {datagram_length} bytes, expected 36 * k with 1 <= k <= "
+            f"{MAX_RECORDS_PER_DATAGRAM}"
+        )
+    return k
+
+
+def unpack_record_head(buffer: bytes | bytearray | memoryview, offset: int = 0) -> tuple[int, int, int]:
+    """(rdt_sequence, ft_sequence, status) of the record at ``offset`` without decoding the counts."""
+    return _RECORD_HEAD.unpack_from(buffer, offset)
+
+
+def decode_records(data: bytes | bytearray | memoryview) -> RdtRecords:
+    """Any number of back-to-back 36-byte records -> arrays (vectorised). Length must be a multiple of 36."""
+    if len(data) % RECORD_SIZE:
+        raise RdtFormatError(f"records length: {len(data)} bytes is not a multiple of {RECORD_SIZE}")
+    raw = np.frombuffer(data, dtype=RECORD_DTYPE)
+    return RdtRecords(
+        rdt_sequence=raw["rdt_sequence"].astype(np.uint32),
+        ft_sequence=raw["ft_sequence"].astype(np.uint32),
+        status=raw["status"].astype(np.uint32),
+        counts=raw["counts"].astype(np.int32),
+    )
+
+
+def encode_records(
+    rdt_sequence: np.ndarray, ft_sequence: np.ndarray, status: np.ndarray, counts: np.ndarray
+) -> bytes:
+    """Arrays of n records -> n * 36 bytes, big-endian. Sequences and status are taken modulo 2**32."""
+    counts = np.asarray(counts)
+    n = len(counts)
+    if counts.shape != (n, 6):
+        raise RdtFormatError(f"counts: shape {counts.shape}, expected (n, 6)")
+    if np.any(counts < np.iinfo(np.int32).min) or np.any(counts > np.iinfo(np.int32).max):
+        raise RdtFormatError("counts: value outside int32")
+    out = np.empty(n, dtype=RECORD_DTYPE)
+    for name, values in (("rdt_sequence", rdt_sequence), ("ft_sequence", ft_sequence), ("status", status)):
+        out[name] = np.asarray(values, dtype=np.int64) % SEQUENCE_MODULUS
+    out["counts"] = counts
+    return out.tobytes()
+
+
+# -------------------------------------------------------------------------------- sequence tracking
+
+
+class SequenceVerdict(enum.Enum):
+    """What one record's rdt_sequence says about the stream (see :class:`RdtSequenceTracker`)."""
+
+    IN_ORDER = "in_order"
+    GAP = "gap"  # records were skipped before this one (counted as lost until they turn up)
+    LATE = "late"  # a record counted lost arrived after its successors: out of order
+    DUPLICATE = "duplicate"  # behind the stream and not known to be missing
+    NEW_STREAM = "new_stream"  # first record of a stream (after a start command)
+
+
+class RdtSequenceTracker:
+    """Loss / reorder / duplicate accounting from rdt_sequence (uint32, starts at 1 per request, wraps).
+
+    Differences are taken modulo 2**32: a forward step below 2**31 is a gap of that many lost records,
+    anything else is a step backwards. A backwards record that is in the window of recently missing
+    sequence numbers is *late* (``lost`` decreases, ``out_of_order`` increases); otherwise it is a
+    duplicate. After :meth:`expect_new_stream` (the client sent a start command) the first backwards
+    jump starts a new stream instead, because the sensor restarts rdt_sequence at 1 on every request.
+    ``IN_ORDER``, ``GAP`` and ``NEW_STREAM`` records advance the stream; ``LATE`` and ``DUPLICATE`` don't.
+    """
+
+    def __init__(self, reorder_window: int = 1024) -> None:
+        if reorder_window < 1:
+            raise ValueError("reorder_window must be >= 1")
+        self._window = reorder_window
+        self._expected: int | None = None  # next rdt_sequence in order; None before the first record
+        self._missing: dict[int, None] = {}  # insertion-ordered set of recently skipped sequences
+        self.new_stream_expected = True
+        self.lost = 0
+        self.out_of_order = 0
+        self.duplicate = 0
+        self.streams = 0
+
+    def expect_new_stream(self) -> None:
+        """A start command went out: the next backwards jump of rdt_sequence begins a new stream."""
+        self.new_stream_expected = True
+
+    def observe(self, rdt_sequence: int) -> SequenceVerdict:
+        expected = self._expected
+        ahead = None if expected is None else (rdt_sequence - expected) % SEQUENCE_MODULUS
+        backwards = ahead is not None and ahead >= SEQUENCE_MODULUS // 2
+        if expected is None or (self.new_stream_expected and backwards):
+            return self._start_stream(rdt_sequence)
+        if ahead == 0:
+            self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
+            return SequenceVerdict.IN_ORDER
+        if not backwards:
+            self._note_missing(expected, ahead)
+            self.lost += ahead
+            self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
+            return SequenceVerdict.GAP
+        if rdt_sequence in self._missing:
+            del self._missing[rdt_sequence]
+            self.lost -= 1
+            self.out_of_order += 1
+            return SequenceVerdict.LATE
+        self.duplicate += 1
+        return SequenceVerdict.DUPLICATE
+
+    def _start_stream(self, rdt_sequence: int) -> SequenceVerdict:
+        # Records 1 .. rdt_sequence-1 of the new request never arrived (0 after a wrap counts none).
+        skipped = (rdt_sequence - 1) % SEQUENCE_MODULUS
+        self._missing.clear()
+        if skipped < SEQUENCE_MODULUS // 2:
+            self._note_missing(1, skipped)
+            self.lost += skipped
+        self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
+        self.new_stream_expected = False
+        self.streams += 1
+        return SequenceVerdict.NEW_STREAM
+
+    def _note_missing(self, first: int, count: int) -> None:
+        start = max(0, count - self._window)
+        for i in range(start, count):
+            self._missing[(first + i) % SEQUENCE_MODULUS] = None
+        while len(self._missing) > self._window:
+            del self._missing[next(iter(self._missing))]
+
+
+# -------------------------------------------------------------------------------------- calibration
+
+# Unit strings as sensors spell them, normalised (lower case, no '-', '·', ' ', '.'), -> SI factor.
+_FORCE_UNIT_TO_N = {
+    "n": 1.0,
+    "kn": 1e3,
+    "lbf": 4.4482216152605,
+    "lb": 4.4482216152605,
+    "klbf": 4448.2216152605,
+    "kgf": 9.80665,
+    "kg": 9.80665,
+    "g": 9.80665e-3,
+    "gf": 9.80665e-3,
+}
+_TORQUE_UNIT_TO_NM = {
+    "nm": 1.0,
+    "nmm": 1e-3,
+    "knm": 1e3,
+    "lbfin": 0.1129848290276167,
+    "lbin": 0.1129848290276167,
+    "inlb": 0.1129848290276167,
+    "inlbf": 0.1129848290276167,
+    "lbfft": 1.3558179483314004,
+    "lbft": 1.3558179483314004,
+    "ftlb": 1.3558179483314004,
+    "ftlbf": 1.3558179483314004,
+    "kgcm": 0.0980665,
+    "kgfcm": 0.0980665,
+}
+
+
+def _normalise_unit(unit: str) -> str:
+    return "".join(ch for ch in unit.lower() if ch not in "-·*. _")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Active calibration: counts per force / torque unit and the unit strings, as the sensor reports.
+
+    Axia80 today: 1 000 000 counts per N and per N m (:meth:`axia80`), but read it off the sensor.
+    """
+
+    counts_per_force: float
+    counts_per_torque: float
+    force_unit: str = "N"
+    torque_unit: str = "Nm"
+
+    def __post_init__(self) -> None:
+        for name in ("counts_per_force", "counts_per_torque"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise RdtFormatError(f"{name}: {value!r} must be a positive number")
+        if _normalise_unit(self.force_unit) not in _FORCE_UNIT_TO_N:
+            raise RdtFormatError(f"force_unit: unknown unit {self.force_unit!r}")
+        if _normalise_unit(self.torque_unit) not in _TORQUE_UNIT_TO_NM:
+            raise RdtFormatError(f"torque_unit: unknown unit {self.torque_unit!r}")
+
+    @classmethod
+    def axia80(cls) -> "Calibration":
+        """The Ethernet Axia manual's calibration parameters: cpf = cpt = 1e6, N and N m."""
+        return cls(1_000_000.0, 1_000_000.0, "N", "Nm")
+
+    def si_per_count(self) -> np.ndarray:
+        """(6,) factors: counts -> N (Fx Fy Fz) and N m (Tx Ty Tz), unit conversion included."""
+        force = _FORCE_UNIT_TO_N[_normalise_unit(self.force_unit)] / self.counts_per_force
+        torque = _TORQUE_UNIT_TO_NM[_normalise_unit(self.torque_unit)] / self.counts_per_torque
+        return np.array([force] * 3 + [torque] * 3)
+
+    def counts_to_si(self, counts: np.ndarray) -> np.ndarray:
+        """(n, 6) counts -> (n, 6) float64 wrench in N and N m."""
+        return np.asarray(counts, dtype=np.float64) * self.si_per_count()
+
+    def si_to_counts(self, wrench: np.ndarray) -> np.ndarray:
+        """(n, 6) wrench in N and N m -> int64 counts, rounded to nearest (what the sensor quantises to)."""
+        return np.rint(np.asarray(wrench, dtype=np.float64) / self.si_per_count()).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class NetFTSettings:
+    """What ``netftapi2.xml`` says about the active configuration and the RDT output."""
+
+    calibration: Calibration
+    product_name: str | None = None
+    rdt_rate_hz: float | None = None  # comrdtrate
+    rdt_buffer_size: int | None = None  # comrdtbsiz
+
+
+def _xml_fields(text: str | bytes, document: str) -> dict[str, str]:
+    """Flat tag -> text map of an XML document, whatever its root element is called."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise RdtFormatError(f"{document}: not well-formed XML ({exc})") from None
+    return {element.tag: (element.text or "").strip() for element in root.iter()}
+
+
+def _number(fields: dict[str, str], tag: str, document: str) -> float:
+    if tag not in fields:
+        raise RdtFormatError(f"{document}: missing <{tag}>")
+    try:
+        return float(fields[tag])
+    except ValueError:
+        raise RdtFormatError(f"{document}: <{tag}> is {fields[tag]!r}, not a number") from None
+
+
+def _calibration(fields: dict[str, str], document: str, cpf: str, cpt: str, fu: str, tu: str) -> Calibration:
+    for tag in (fu, tu):
+        if not fields.get(tag):
+            raise RdtFormatError(f"{document}: missing <{tag}>")
+    try:
+        return Calibration(_number(fields, cpf, document), _number(fields, cpt, document), fields[fu], fields[tu])
+    except RdtFormatError as exc:
+        raise RdtFormatError(f"{document}: {exc}") from None
+
+
+def parse_netftapi2(text: str | bytes) -> NetFTSettings:
+    """``GET /netftapi2.xml``: cfgcpf, cfgcpt, scfgfu, scfgtu (required), prodname, comrdtrate, comrdtbsiz."""
+    document = "netftapi2.xml"
+    fields = _xml_fields(text, document)
+    rate = _number(fields, "comrdtrate", document) if "comrdtrate" in fields else None
+    buffer_size = int(_number(fields, "comrdtbsiz", document)) if "comrdtbsiz" in fields else None
+    return NetFTSettings(
+        calibration=_calibration(fields, document, "cfgcpf", "cfgcpt", "scfgfu", "scfgtu"),
+        product_name=fields.get("prodname"),
+        rdt_rate_hz=rate,
+        rdt_buffer_size=buffer_size,
+    )
+
+
+def parse_netftcalapi(text: str | bytes) -> Calibration:
+    """``GET /netftcalapi.xml``: calcpf, calcpt and the unit strings scalfu, scaltu."""
+    return _calibration(_xml_fields(text, "netftcalapi.xml"), "netftcalapi.xml", "calcpf", "calcpt", "scalfu", "scaltu")

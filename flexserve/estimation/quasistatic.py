@@ -1,0 +1,171 @@
+"""Quasi-static weighted least-squares inversion of the root reaction: the default estimator.
+
+Below about a tenth of the first natural frequency the nozzle is in static equilibrium with its tip
+force, K(p) q = e F (eq. 14 with q̈ = q̇ = 0), and the clamp reaction (eq. 17) is
+
+    Q_m = K_m(p) q = G(p) F,    G(p) = K_m(p) K(p)⁻¹ e = -(1, L + p c(p)),    c(p) = eᵀ K(p)⁻¹ e,
+
+i.e. the shear -F and the root moment -(F L + p w(L)) including the P-delta term. Each plane gives
+two measurements of one unknown; with the sensor noise propagated through the mount (the root
+torque picks up the force noise times the sensor-to-root lever arm, correlated with the force), the
+minimum-variance estimate of (f_y, f_z) is the weighted least squares
+
+    F̂ = (Hᵀ W H)⁻¹ Hᵀ W y,   H = diag(G(p), G(p)),   W = Σ_Q⁻¹,   cov F̂ = (Hᵀ W H)⁻¹,
+
+then q̂ = K(p)⁻¹ e F̂ and ŵ(L) = c(p) F̂. p is the measured axial force (compression positive): at
+p = 5 N the tip compliance is ~30 % above its p = 0 value, so ignoring p biases the deflection.
+
+K(p)⁻¹ is evaluated for a whole block of different p at once from the generalised eigenvectors of
+(K_geo, K_ben): with K_geo V = K_ben V diag(mu) and Vᵀ K_ben V = I,
+K(p)⁻¹ = V diag(1 / (1 - p mu)) Vᵀ (the largest mu is 1/P_cr).
+
+q̇ is returned as zeros: the estimator assumes equilibrium, and a finite difference of 500 Hz
+estimates would carry a rate noise (about sqrt(2)·500 Hz·c·std F̂ ≈ 3 mm/s at Axia80 noise) as large
+as the tip rate of a 1 N, 1 Hz load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from flexserve.estimation.result import DeflectionEstimate
+from flexserve.model import BeamModel, ToolMount
+
+
+@dataclass(frozen=True)
+class WrenchNoise:
+    """White noise of one raw F/T sample, 1 sigma per axis, sensor frame (before any averaging).
+
+    Defaults are the assumed Axia80 figures of model-notes §5; a third-party datasheet for the
+    Axia80-M20 gives a coarser resolution of 0.125 N and 0.0075 N·m. A tare window measures it
+    (:func:`flexserve.estimation.tare.tare`).
+    """
+
+    force_std_N: float = 0.02
+    torque_std_Nm: float = 0.0005
+
+    def __post_init__(self) -> None:
+        for name in ("force_std_N", "torque_std_Nm"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"WrenchNoise.{name} = {value!r}: must be a finite number > 0")
+
+
+def root_reaction_covariance(mount: ToolMount, noise: WrenchNoise, samples_averaged: float = 1.0) -> np.ndarray:
+    """Covariance (4, 4) of Q_m flattened as (R_w^y, R_theta^y, R_w^z, R_theta^z) from white sensor noise.
+
+    The mount map is linear, so Σ_Q = J Σ_s Jᵀ / n with J its Jacobian (the image of the six unit
+    wrenches) and n the number of raw samples averaged into one estimate (the decimation ratio).
+    """
+    if not samples_averaged >= 1:
+        raise ValueError(f"root_reaction_covariance: samples_averaged = {samples_averaged!r}: must be >= 1")
+    unit = np.eye(6)
+    q_m, _ = mount.wrench_to_root(unit[:, :3], unit[:, 3:])
+    jacobian = q_m.reshape(6, 4).T
+    sensor_variance = np.array([noise.force_std_N**2] * 3 + [noise.torque_std_Nm**2] * 3)
+    return (jacobian * sensor_variance) @ jacobian.T / samples_averaged
+
+
+@dataclass(frozen=True)
+class EstimateNoise:
+    """Predicted 1-sigma noise of the estimates from the WLS weights, per sample and plane [y, z]."""
+
+    tip_force_std_N: np.ndarray  # (n, 2)
+    tip_deflection_std_m: np.ndarray  # (n, 2)
+
+
+class QuasiStaticEstimator:
+    """Per-sample WLS tip force and static deflection in both planes, scheduled on the measured p.
+
+    ``samples_per_estimate`` is the number of raw sensor samples averaged into each input (the
+    decimation ratio, e.g. 7812/500); it scales only the predicted noise, not the estimate.
+    Compressions beyond ``max_compression_fraction`` of the buckling load are clipped to it (the
+    static model has no solution at P_cr); :attr:`clipped_samples` counts them.
+    """
+
+    def __init__(
+        self,
+        model: BeamModel,
+        mount: ToolMount,
+        noise: WrenchNoise | None = None,
+        samples_per_estimate: float = 1.0,
+        max_compression_fraction: float = 0.9,
+    ) -> None:
+        if not 0 < max_compression_fraction < 1:
+            raise ValueError(
+                f"QuasiStaticEstimator.max_compression_fraction = {max_compression_fraction!r}: must be in (0, 1)"
+            )
+        self.model = model
+        self.noise = noise if noise is not None else WrenchNoise()
+        self.max_compression_N = max_compression_fraction * model.buckling_load_N()
+        self.clipped_samples = 0
+        self._weight = np.linalg.inv(root_reaction_covariance(mount, self.noise, samples_per_estimate)).reshape(2, 2, 2, 2)
+        mu, v = scipy.linalg.eigh(model.K_geo, model.K_ben)  # K_geo V = K_ben V diag(mu), Vᵀ K_ben V = I
+        self._mu = mu
+        self._v = v
+        self._v_e = v.T @ model.tip_input
+        self._root_bending_v = model.root_bending @ v
+        self._root_geometric_v = model.root_geometric @ v
+
+    def _modal_influence(self, p_N: np.ndarray) -> np.ndarray:
+        """Vᵀ K(p)⁻¹ e for each p (n,) → (n, 2N)."""
+        return self._v_e / (1.0 - p_N[:, None] * self._mu)
+
+    def static_influence(self, p_N: np.ndarray) -> np.ndarray:
+        """K(p)⁻¹ e: static q per newton of tip force, (n, 2N) [m/N, rad/N]."""
+        return self._modal_influence(np.asarray(p_N, dtype=float)) @ self._v.T
+
+    def tip_compliance(self, p_N: np.ndarray) -> np.ndarray:
+        """c(p) = eᵀ K(p)⁻¹ e, (n,) [m/N]."""
+        return self._modal_influence(np.asarray(p_N, dtype=float)) @ self._v_e
+
+    def root_gain(self, p_N: np.ndarray) -> np.ndarray:
+        """G(p) = K_m(p) K(p)⁻¹ e = -(1, L + p c(p)) per sample, (n, 2) [N/N, N·m/N]."""
+        p = np.asarray(p_N, dtype=float)
+        modal = self._modal_influence(p)
+        return modal @ self._root_bending_v.T - p[:, None] * (modal @ self._root_geometric_v.T)
+
+    def _information(self, gain: np.ndarray) -> np.ndarray:
+        """Hᵀ W H per sample, (n, 2, 2), for H = diag(g, g)."""
+        return np.einsum("ni,aibj,nj->nab", gain, self._weight, gain)
+
+    def _valid_axial(self, axial_force_N: np.ndarray) -> np.ndarray:
+        p = np.asarray(axial_force_N, dtype=float)
+        if p.ndim != 1:
+            raise ValueError(f"QuasiStaticEstimator: axial_force_N has shape {p.shape}, expected (n,)")
+        over = p > self.max_compression_N
+        if np.any(over):
+            self.clipped_samples += int(np.count_nonzero(over))
+            p = np.where(over, self.max_compression_N, p)
+        return p
+
+    def estimate(self, root_reaction: np.ndarray, axial_force_N: np.ndarray) -> DeflectionEstimate:
+        """Q_m (n, 2, 2) [plane y, z] × (R_w [N], R_theta [N·m]) and p (n,) [N] → deflection estimates."""
+        y = np.asarray(root_reaction, dtype=float)
+        p = self._valid_axial(axial_force_N)
+        if y.shape != (p.shape[0], 2, 2):
+            raise ValueError(f"QuasiStaticEstimator: root_reaction has shape {y.shape}, expected ({p.shape[0]}, 2, 2)")
+        gain = self.root_gain(p)
+        rhs = np.einsum("ni,aibj,nbj->na", gain, self._weight, y)  # Hᵀ W y
+        force = np.linalg.solve(self._information(gain), rhs[..., None])[..., 0]
+        influence = self.static_influence(p)
+        q = force[:, :, None] * influence[:, None, :]
+        return DeflectionEstimate(
+            q=q,
+            qdot=np.zeros_like(q),
+            tip_deflection_m=q[:, :, -2].copy(),
+            tip_force_N=force,
+            axial_force_N=p,
+        )
+
+    def predicted_noise(self, axial_force_N: np.ndarray) -> EstimateNoise:
+        """1-sigma noise of F̂ and ŵ(L) implied by the weights at each p (n,): sqrt(diag (Hᵀ W H)⁻¹)."""
+        p = np.minimum(np.asarray(axial_force_N, dtype=float), self.max_compression_N)
+        force_std = np.sqrt(np.diagonal(np.linalg.inv(self._information(self.root_gain(p))), axis1=1, axis2=2))
+        return EstimateNoise(
+            tip_force_std_N=force_std,
+            tip_deflection_std_m=force_std * np.abs(self.tip_compliance(p))[:, None],
+        )
