@@ -545,7 +545,7 @@ class Recipe:
             raise RTDEMalformedPackage(f"recipe variable_types: unknown type(s) {unknown}")
         data_types = [DATA_TYPES[t] for t in self.types]
         offsets, position = {}, 1
-        for name, data_type in zip(self.names, data_types):
+        for name, data_type in zip(self.names, data_types, strict=True):
             offsets[name] = position
             position += data_type.size
         object.__setattr__(self, "_struct", struct.Struct(">B" + "".join(t.struct_format for t in data_types)))
@@ -553,14 +553,14 @@ class Recipe:
         object.__setattr__(
             self,
             "_dtype",
-            np.dtype([("recipe_id", "u1")] + [(n, t.numpy_field) for n, t in zip(self.names, data_types)]),
+            np.dtype([("recipe_id", "u1")] + [(n, t.numpy_field) for n, t in zip(self.names, data_types, strict=True)]),
         )
         assert self._struct.size == self._dtype.itemsize == position
 
     @classmethod
     def from_table(cls, recipe_id: int, names: Sequence[str], table: Mapping[str, str]) -> Recipe:
         types = lookup_types(names, table)
-        missing = [n for n, t in zip(names, types) if t == NOT_FOUND]
+        missing = [n for n, t in zip(names, types, strict=True) if t == NOT_FOUND]
         if missing:
             raise RTDEVariableNotFound(missing)
         return cls(recipe_id, tuple(names), types)
@@ -582,7 +582,7 @@ class Recipe:
     def pack(self, values: Mapping[str, Any]) -> bytes:
         """``U`` payload (recipe id + fields) from values by name; vectors as sequences."""
         flat: list[Any] = [self.recipe_id]
-        for name, type_name in zip(self.names, self.types):
+        for name, type_name in zip(self.names, self.types, strict=True):
             try:
                 value = values[name]
             except KeyError:
@@ -614,7 +614,7 @@ class Recipe:
         flat = self._struct.unpack(payload)
         values: dict[str, Any] = {}
         position = 1
-        for name, type_name in zip(self.names, self.types):
+        for name, type_name in zip(self.names, self.types, strict=True):
             count = DATA_TYPES[type_name].count
             values[name] = flat[position] if count == 1 else tuple(flat[position : position + count])
             position += count

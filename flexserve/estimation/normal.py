@@ -34,6 +34,8 @@ from typing import Literal
 
 import numpy as np
 
+from flexserve.estimation.contact import cross
+
 __all__ = ["NormalEstimator", "NormalEstimatorConfig", "NormalEstimatorState"]
 
 
@@ -101,6 +103,19 @@ def _initial_state(initial_normal: np.ndarray) -> NormalEstimatorState:
     return NormalEstimatorState(normal=normal / norm, L1=np.zeros((3, 3)), L2=np.zeros((3, 3)))
 
 
+def _rotate(vector: np.ndarray, unit_axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rodrigues' rotation of one 3-vector: the exponential map of the step, norm-preserving.
+
+    Written out rather than through ``scipy.spatial.transform.Rotation`` because it runs once per
+    sample (Rotation.from_rotvec(...).apply costs ~16 us). A rotation keeps |n| whatever its
+    current rounding error, whereas the equivalent geodesic formula cos(a) n + sin(a) d/|d|
+    assumes |n| = 1 and amplifies its rounding error near an equilibrium (it drifted to O(1) over
+    1e5 random steps).
+    """
+    cos_a, sin_a = np.cos(angle_rad), np.sin(angle_rad)
+    return cos_a * vector + sin_a * cross(unit_axis, vector) + ((1.0 - cos_a) * (unit_axis @ vector)) * unit_axis
+
+
 class NormalEstimator:
     """Surface-normal estimator of eq. 30-32 over blocks of samples (see module docstring)."""
 
@@ -155,7 +170,7 @@ class NormalEstimator:
         force = np.where(finite[:, None], force, 0.0)
         speed_sq = np.einsum("ij,ij->i", velocity, velocity)
         adapt = contact & finite & (speed_sq >= cfg.min_sliding_speed_mps**2)
-        eta = np.cross(force, velocity)  # eq. 29
+        eta = cross(force, velocity)  # eq. 29
         # Exact integral of eq. 31/32 over one step with the regressor held: decay and input gain.
         decay = np.exp(-cfg.beta_per_s * dt_s)
         gain = -np.expm1(-cfg.beta_per_s * dt_s) / cfg.beta_per_s if cfg.beta_per_s > 0.0 else dt_s
@@ -173,11 +188,10 @@ class NormalEstimator:
                 L1 = decay * L1 + d_L1[k]
                 L2 = decay * L2 + d_L2[k]
                 g = cfg.gamma1 * (L1 @ normal) + cfg.gamma2 * (L2 @ normal)
-                tangent = normal * (normal @ g) - g  # d = -P(n) g, tangent at n
-                rate = np.sqrt(tangent @ tangent)  # |omega| = |d| since omega = g x n is normal to n
+                omega = cross(g, normal)  # ndot = omega x n = -P(n) g (eq. 30)
+                rate = np.sqrt(omega @ omega)
                 if rate > 0.0:
-                    angle = rate * dt_s
-                    normal = np.cos(angle) * normal + (np.sin(angle) / rate) * tangent  # exp map (eq. 30)
+                    normal = _rotate(normal, omega / rate, rate * dt_s)
             normals[k] = normal
         state.L1, state.L2, state.normal = L1, L2, normal
         state.adapted_samples += int(np.count_nonzero(adapt))

@@ -69,6 +69,15 @@ def root_reaction_covariance(mount: ToolMount, noise: WrenchNoise, samples_avera
     return (jacobian * sensor_variance) @ jacobian.T / samples_averaged
 
 
+def clip_compression(axial_force_N: np.ndarray, limit_N: float) -> tuple[np.ndarray, int]:
+    """p (n,) with compressions above ``limit_N`` clipped to it (K(p) is singular at P_cr), and how many were."""
+    p = np.asarray(axial_force_N, dtype=float)
+    if p.ndim != 1:
+        raise ValueError(f"axial_force_N has shape {p.shape}, expected (n,)")
+    over = p > limit_N
+    return np.where(over, limit_N, p), int(np.count_nonzero(over))
+
+
 @dataclass(frozen=True)
 class EstimateNoise:
     """Predicted 1-sigma noise of the estimates from the WLS weights, per sample and plane [y, z]."""
@@ -132,20 +141,11 @@ class QuasiStaticEstimator:
         """Hᵀ W H per sample, (n, 2, 2), for H = diag(g, g)."""
         return np.einsum("ni,aibj,nj->nab", gain, self._weight, gain)
 
-    def _valid_axial(self, axial_force_N: np.ndarray) -> np.ndarray:
-        p = np.asarray(axial_force_N, dtype=float)
-        if p.ndim != 1:
-            raise ValueError(f"QuasiStaticEstimator: axial_force_N has shape {p.shape}, expected (n,)")
-        over = p > self.max_compression_N
-        if np.any(over):
-            self.clipped_samples += int(np.count_nonzero(over))
-            p = np.where(over, self.max_compression_N, p)
-        return p
-
     def estimate(self, root_reaction: np.ndarray, axial_force_N: np.ndarray) -> DeflectionEstimate:
         """Q_m (n, 2, 2) [plane y, z] × (R_w [N], R_theta [N·m]) and p (n,) [N] → deflection estimates."""
         y = np.asarray(root_reaction, dtype=float)
-        p = self._valid_axial(axial_force_N)
+        p, clipped = clip_compression(axial_force_N, self.max_compression_N)
+        self.clipped_samples += clipped
         if y.shape != (p.shape[0], 2, 2):
             raise ValueError(f"QuasiStaticEstimator: root_reaction has shape {y.shape}, expected ({p.shape[0]}, 2, 2)")
         gain = self.root_gain(p)

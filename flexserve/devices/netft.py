@@ -1,0 +1,474 @@
+"""NetFT RDT client for the daemon: streams an ATI Axia80 and hands out timestamped blocks of wrenches.
+
+One dedicated reader thread per sensor (see ``benchmarks/devices_netft.py`` for the measurement
+against an asyncio datagram protocol): it waits in ``poll``, drains every datagram that has arrived
+without blocking, stamps each with ``time.monotonic_ns()``, validates it and stages its records in a
+bounded buffer. The daemon takes everything staged as one :class:`WrenchBlock` with :meth:`NetFTClient.read_block`
+(2-10 ms of samples per call is the intended use). Nothing is dropped silently: malformed datagrams,
+lost / late / duplicate records and records that did not fit the buffer are counted in
+:class:`NetFTHealth`. A bad datagram never raises out of the reader.
+
+Protocol details (``protocols.md`` §1): cpf/cpt come from ``GET /netftapi2.xml`` (fallback
+``/netftcalapi.xml``); the stream is started with 0x0002 count 0, re-started after silence with
+exponential backoff (the sensor may have rebooted or another client took the stream), and stopped
+with 0x0000 on close. The UDP socket is ``connect()``-ed to the sensor, so the kernel discards
+datagrams from any other source.
+"""
+
+from __future__ import annotations
+
+import collections
+import select
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexserve.devices.rdt import (
+    MAX_RECORDS_PER_DATAGRAM,
+    RDT_PORT,
+    RECORD_SIZE,
+    SATURATION_BITS,
+    SEQUENCE_MODULUS,
+    START_COMMANDS,
+    Calibration,
+    NetFTSettings,
+    RdtCommand,
+    RdtFormatError,
+    RdtSequenceTracker,
+    SequenceVerdict,
+    decode_records,
+    pack_request,
+    parse_netftapi2,
+    parse_netftcalapi,
+    unpack_record_head,
+)
+
+_NS_PER_S = 1_000_000_000
+_MAX_DATAGRAM = 65536  # larger than any UDP payload: a datagram is never truncated by the read
+_DRAIN_LIMIT = 512  # datagrams per lock hold, so read_block never waits long
+
+
+class NetFTCalibrationError(RuntimeError):
+    """cpf/cpt could not be read from the sensor's web server (message names the URLs tried)."""
+
+
+@dataclass(frozen=True)
+class NetFTClientConfig:
+    """Where the sensor is and how the client reads it. Times in s, sizes in records or bytes."""
+
+    host: str = "127.0.0.1"  # sensor address
+    port: int = RDT_PORT  # sensor RDT port
+    http_port: int = 80  # sensor web server (netftapi2.xml)
+    bind_host: str = "127.0.0.1"  # local address of the client socket
+    bind_port: int = 0
+    calibration: Calibration | None = None  # None: read from the sensor over HTTP (ATI's advice)
+    start_command: RdtCommand = RdtCommand.START_REALTIME
+    http_timeout_s: float = 2.0
+    silence_timeout_s: float = 0.2  # no record for this long: not connected, re-send start
+    max_backoff_s: float = 2.0  # re-send interval doubles from silence_timeout_s up to this
+    max_pending_records: int = 65536  # staged records waiting for read_block (8 s at 7812 Hz)
+    receive_buffer_bytes: int = 4 << 20  # SO_RCVBUF request (the kernel may cap it at rmem_max)
+    reorder_window: int = 1024  # recently missing rdt_sequence numbers remembered to spot late records
+
+    def __post_init__(self) -> None:
+        for name in ("port", "http_port"):
+            if not 1 <= getattr(self, name) <= 65535:
+                raise ValueError(f"NetFTClientConfig.{name}: {getattr(self, name)} is not a port number 1..65535")
+        if not 0 <= self.bind_port <= 65535:
+            raise ValueError(f"NetFTClientConfig.bind_port: {self.bind_port} is not a port number 0..65535")
+        if self.start_command not in START_COMMANDS:
+            raise ValueError(f"NetFTClientConfig.start_command: {self.start_command!r} is not a start command")
+        for name in ("http_timeout_s", "silence_timeout_s", "max_backoff_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"NetFTClientConfig.{name}: must be > 0 s")
+        if self.max_backoff_s < self.silence_timeout_s:
+            raise ValueError("NetFTClientConfig.max_backoff_s: must be >= silence_timeout_s")
+        for name in ("max_pending_records", "receive_buffer_bytes", "reorder_window"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"NetFTClientConfig.{name}: must be >= 1")
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True)
+class WrenchBlock:
+    """Consecutive samples of one sensor, oldest first, strictly increasing rdt_sequence within a stream.
+
+    All arrays have the same length n and are read-only. Records of one buffered datagram share a
+    receive time. Late and duplicate records are counted in :class:`NetFTHealth`, never delivered.
+    """
+
+    receive_time_ns: np.ndarray  # (n,) int64, host time.monotonic_ns() when the datagram was read
+    rdt_sequence: np.ndarray  # (n,) uint32, position in the current request, starts at 1
+    ft_sequence: np.ndarray  # (n,) uint32, the sensor's internal sample counter (wraps at 2**32)
+    status: np.ndarray  # (n,) uint32 status word (flexserve.devices.rdt.RdtStatus bits)
+    wrench_sensor: np.ndarray  # (n, 6) float64: Fx Fy Fz [N], Tx Ty Tz [N m], sensor frame, applied to the sensor
+
+    def __len__(self) -> int:
+        return len(self.rdt_sequence)
+
+    @property
+    def force_sensor_N(self) -> np.ndarray:
+        """(n, 3) view: Fx Fy Fz [N]."""
+        return self.wrench_sensor[:, :3]
+
+    @property
+    def torque_sensor_Nm(self) -> np.ndarray:
+        """(n, 3) view: Tx Ty Tz [N m]."""
+        return self.wrench_sensor[:, 3:]
+
+    @classmethod
+    def empty(cls) -> "WrenchBlock":
+        return cls(
+            receive_time_ns=_readonly(np.empty(0, np.int64)),
+            rdt_sequence=_readonly(np.empty(0, np.uint32)),
+            ft_sequence=_readonly(np.empty(0, np.uint32)),
+            status=_readonly(np.empty(0, np.uint32)),
+            wrench_sensor=_readonly(np.empty((0, 6), np.float64)),
+        )
+
+
+@dataclass(frozen=True)
+class NetFTHealth:
+    """Counters and liveness of one client (monotonic counts since start)."""
+
+    connected: bool  # a valid record arrived within silence_timeout_s
+    last_receive_age_s: float | None  # since the last valid record; None before the first
+    receive_rate_hz: float  # valid records per second over about the last second
+    datagrams: int  # every datagram read, malformed ones included
+    records: int  # well-formed records, including late and duplicate ones
+    delivered: int  # records staged for read_block
+    lost: int  # rdt_sequence gaps not (yet) filled by late records
+    out_of_order: int  # late records (arrived after a successor; not delivered)
+    duplicate: int  # records behind the stream not known to be missing (not delivered)
+    malformed: int  # datagrams whose length is not 36 * k, 1 <= k <= 40
+    overflow: int  # records discarded because max_pending_records were waiting
+    ft_stalls: int  # delivered records whose ft_sequence did not advance
+    saturated: int  # delivered records with F/T or gage out of range (bits 30 / 27)
+    status_nonzero: int  # delivered records with any status bit set
+    last_status: int  # status word of the newest delivered record
+    streams: int  # streams begun (rdt_sequence restarted) since start
+    start_commands_sent: int
+    send_errors: int
+    receive_errors: int  # socket errors on read (e.g. ICMP port unreachable while the sensor is down)
+    pending: int  # records staged now
+    receive_buffer_bytes: int  # SO_RCVBUF the kernel granted
+    settings: NetFTSettings
+
+
+class RecordIntake:
+    """Validates datagrams, does the sequence accounting and stages records (not thread-safe).
+
+    The reader thread owns the only instance of a client, under the client's lock; it is separate from
+    the socket so its rules can be tested and fuzzed without one.
+    """
+
+    def __init__(self, calibration: Calibration, capacity: int, reorder_window: int = 1024) -> None:
+        self._si_per_count = calibration.si_per_count()
+        self._capacity = capacity
+        self._raw = bytearray(capacity * RECORD_SIZE)
+        self._receive_ns = np.empty(capacity, dtype=np.int64)
+        self._pending = 0
+        self._new_stream_until_ns = 0
+        self._last_ft: int | None = None
+        self.tracker = RdtSequenceTracker(reorder_window)
+        self.last_record_ns: int | None = None
+        self.datagrams = 0
+        self.records = 0
+        self.delivered = 0
+        self.malformed = 0
+        self.overflow = 0
+        self.ft_stalls = 0
+        self.saturated = 0
+        self.status_nonzero = 0
+        self.last_status = 0
+
+    @property
+    def pending(self) -> int:
+        return self._pending
+
+    def expect_new_stream(self, until_ns: int) -> None:
+        """A start command was sent: until ``until_ns`` a backwards rdt_sequence begins a new stream."""
+        self.tracker.expect_new_stream()
+        self._new_stream_until_ns = until_ns
+
+    def accept(self, datagram: bytes | bytearray | memoryview, receive_time_ns: int) -> int:
+        """Account for one datagram; returns the number of records staged. Never raises on content."""
+        self.datagrams += 1
+        length = len(datagram)
+        count, rest = divmod(length, RECORD_SIZE)
+        if rest or not 1 <= count <= MAX_RECORDS_PER_DATAGRAM:
+            self.malformed += 1
+            return 0
+        tracker = self.tracker
+        if tracker.new_stream_expected and receive_time_ns > self._new_stream_until_ns:
+            tracker.new_stream_expected = False
+        self.last_record_ns = receive_time_ns
+        staged = 0
+        for offset in range(0, length, RECORD_SIZE):
+            rdt_sequence, ft_sequence, status = unpack_record_head(datagram, offset)
+            self.records += 1
+            if tracker.observe(rdt_sequence) in (SequenceVerdict.LATE, SequenceVerdict.DUPLICATE):
+                continue
+            if self._last_ft is not None:
+                step = (ft_sequence - self._last_ft) % SEQUENCE_MODULUS
+                if step == 0 or step >= SEQUENCE_MODULUS // 2:
+                    self.ft_stalls += 1
+            self._last_ft = ft_sequence
+            if status:
+                self.status_nonzero += 1
+                if status & SATURATION_BITS:
+                    self.saturated += 1
+            self.last_status = status
+            if self._pending == self._capacity:
+                self.overflow += 1
+                continue
+            start = self._pending * RECORD_SIZE
+            self._raw[start : start + RECORD_SIZE] = datagram[offset : offset + RECORD_SIZE]
+            self._receive_ns[self._pending] = receive_time_ns
+            self._pending += 1
+            staged += 1
+        self.delivered += staged
+        return staged
+
+    def take(self) -> WrenchBlock:
+        """Everything staged, as one block (copies), and an empty stage."""
+        n = self._pending
+        if n == 0:
+            return WrenchBlock.empty()
+        records = decode_records(memoryview(self._raw)[: n * RECORD_SIZE])
+        self._pending = 0
+        return WrenchBlock(
+            receive_time_ns=_readonly(self._receive_ns[:n].copy()),
+            rdt_sequence=_readonly(records.rdt_sequence),
+            ft_sequence=_readonly(records.ft_sequence),
+            status=_readonly(records.status),
+            wrench_sensor=_readonly(records.counts * self._si_per_count),
+        )
+
+
+def fetch_settings(host: str, http_port: int, timeout_s: float) -> NetFTSettings:
+    """Read the active calibration from ``/netftapi2.xml``, else from ``/netftcalapi.xml``."""
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # never via a proxy
+    failures = []
+    for document, parse in (("netftapi2.xml", parse_netftapi2), ("netftcalapi.xml", parse_netftcalapi)):
+        url = f"http://{host}:{http_port}/{document}"
+        try:
+            with opener.open(url, timeout=timeout_s) as response:
+                parsed = parse(response.read())
+        except (OSError, urllib.error.URLError, RdtFormatError) as exc:
+            failures.append(f"{url}: {exc}")
+            continue
+        return parsed if isinstance(parsed, NetFTSettings) else NetFTSettings(calibration=parsed)
+    raise NetFTCalibrationError("could not read cpf/cpt from the sensor: " + "; ".join(failures))
+
+
+@dataclass
+class _LinkCounters:
+    """Reader-thread bookkeeping that is not about record content."""
+
+    start_commands_sent: int = 0
+    send_errors: int = 0
+    receive_errors: int = 0
+    rate_marks: collections.deque = field(default_factory=lambda: collections.deque(maxlen=11))
+
+
+class NetFTClient:
+    """Streams one Axia80 in a reader thread; ``read_block`` hands out what has arrived.
+
+    >>> with NetFTClient(NetFTClientConfig(host="127.0.0.1", http_port=8080)) as ft:  # doctest: +SKIP
+    ...     block = ft.read_block(timeout_s=0.01)
+    """
+
+    def __init__(self, config: NetFTClientConfig | None = None) -> None:
+        self.config = config if config is not None else NetFTClientConfig()
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sock: socket.socket | None = None
+        self._intake: RecordIntake | None = None
+        self._settings: NetFTSettings | None = None
+        self._link = _LinkCounters()
+        self._started_ns = 0
+
+    # ------------------------------------------------------------------------------- lifecycle
+    def start(self) -> "NetFTClient":
+        """Read the calibration, open the socket, send the start command, start the reader thread."""
+        if self._thread is not None:
+            raise RuntimeError("NetFTClient already started")
+        cfg = self.config
+        self._settings = (
+            NetFTSettings(calibration=cfg.calibration)
+            if cfg.calibration is not None
+            else fetch_settings(cfg.host, cfg.http_port, cfg.http_timeout_s)
+        )
+        self._intake = RecordIntake(self._settings.calibration, cfg.max_pending_records, cfg.reorder_window)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.receive_buffer_bytes)
+            sock.bind((cfg.bind_host, cfg.bind_port))
+            sock.connect((cfg.host, cfg.port))
+            sock.setblocking(False)
+        except OSError:
+            sock.close()
+            raise
+        self._sock = sock
+        self._started_ns = time.monotonic_ns()
+        self._send_start(self._started_ns)
+        self._thread = threading.Thread(target=self._read_loop, name=f"netft-reader-{cfg.host}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Send stop (0x0000), end the reader thread, close the socket. Idempotent."""
+        if self._sock is None:
+            return
+        self._send(RdtCommand.STOP)
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        with self._cond:
+            self._cond.notify_all()
+        self._sock.close()
+        self._sock = None
+
+    def __enter__(self) -> "NetFTClient":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------------------------- the API
+    @property
+    def settings(self) -> NetFTSettings:
+        """The calibration (and, if read over HTTP, the RDT rate and product name) in use."""
+        if self._settings is None:
+            raise RuntimeError("NetFTClient not started")
+        return self._settings
+
+    def read_block(self, timeout_s: float | None = 0.0) -> WrenchBlock:
+        """All records staged so far as one block; waits up to ``timeout_s`` for the first one.
+
+        Returns an empty block on timeout or after close. ``timeout_s=None`` waits indefinitely.
+        """
+        intake = self._require_intake()
+        with self._cond:
+            if intake.pending == 0 and timeout_s != 0.0:
+                self._cond.wait_for(lambda: intake.pending > 0 or self._stop.is_set(), timeout=timeout_s)
+            return intake.take()
+
+    def set_bias(self) -> None:
+        """Send 0x0042: the sensor subtracts its current reading from all later records."""
+        self._send(RdtCommand.SET_SOFTWARE_BIAS)
+
+    def health(self) -> NetFTHealth:
+        intake = self._require_intake()
+        now = time.monotonic_ns()
+        with self._cond:
+            last = intake.last_record_ns
+            age_s = None if last is None else (now - last) / _NS_PER_S
+            marks = self._link.rate_marks
+            rate = 0.0
+            if marks:
+                t0, delivered0 = marks[0]
+                if now > t0:
+                    rate = (intake.records - delivered0) * _NS_PER_S / (now - t0)
+            return NetFTHealth(
+                connected=age_s is not None and age_s < self.config.silence_timeout_s,
+                last_receive_age_s=age_s,
+                receive_rate_hz=rate,
+                datagrams=intake.datagrams,
+                records=intake.records,
+                delivered=intake.delivered,
+                lost=intake.tracker.lost,
+                out_of_order=intake.tracker.out_of_order,
+                duplicate=intake.tracker.duplicate,
+                malformed=intake.malformed,
+                overflow=intake.overflow,
+                ft_stalls=intake.ft_stalls,
+                saturated=intake.saturated,
+                status_nonzero=intake.status_nonzero,
+                last_status=intake.last_status,
+                streams=intake.tracker.streams,
+                start_commands_sent=self._link.start_commands_sent,
+                send_errors=self._link.send_errors,
+                receive_errors=self._link.receive_errors,
+                pending=intake.pending,
+                receive_buffer_bytes=self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) if self._sock else 0,
+                settings=self.settings,
+            )
+
+    # ------------------------------------------------------------------------------ internals
+    def _require_intake(self) -> RecordIntake:
+        if self._intake is None:
+            raise RuntimeError("NetFTClient not started")
+        return self._intake
+
+    def _send(self, command: RdtCommand) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        try:
+            sock.send(pack_request(command, 0))
+        except OSError:
+            self._link.send_errors += 1
+
+    def _send_start(self, now_ns: int) -> None:
+        assert self._intake is not None
+        with self._cond:
+            self._intake.expect_new_stream(now_ns + int(self.config.silence_timeout_s * _NS_PER_S))
+        self._send(self.config.start_command)
+        self._link.start_commands_sent += 1
+
+    def _read_loop(self) -> None:
+        sock, intake, cfg = self._sock, self._intake, self.config
+        assert sock is not None and intake is not None
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLIN)
+        scratch = bytearray(_MAX_DATAGRAM)
+        view = memoryview(scratch)
+        silence_ns = int(cfg.silence_timeout_s * _NS_PER_S)
+        poll_ms = max(1, min(50, cfg.silence_timeout_s * 500))
+        backoff_ns = silence_ns
+        next_start_ns = self._started_ns + silence_ns
+        next_mark_ns = 0
+        while not self._stop.is_set():
+            if poller.poll(poll_ms):
+                self._drain(sock, intake, scratch, view)
+            now = time.monotonic_ns()
+            last = intake.last_record_ns
+            if last is not None and now - last < silence_ns:
+                backoff_ns = silence_ns
+                next_start_ns = last + silence_ns
+            elif now >= next_start_ns:
+                self._send_start(now)
+                next_start_ns = now + backoff_ns
+                backoff_ns = min(2 * backoff_ns, int(cfg.max_backoff_s * _NS_PER_S))
+            if now >= next_mark_ns:
+                with self._cond:
+                    self._link.rate_marks.append((now, intake.records))
+                next_mark_ns = now + _NS_PER_S // 10
+
+    def _drain(self, sock: socket.socket, intake: RecordIntake, scratch: bytearray, view: memoryview) -> None:
+        """Read every datagram waiting (non-blocking) into the intake under one lock hold."""
+        staged = 0
+        with self._cond:
+            for _ in range(_DRAIN_LIMIT):
+                try:
+                    n = sock.recv_into(scratch)
+                except BlockingIOError:
+                    break
+                except OSError:  # ICMP port unreachable while the sensor is down, etc.
+                    self._link.receive_errors += 1
+                    break
+                staged += intake.accept(view[:n], time.monotonic_ns())
+            if staged:
+                self._cond.notify_all()

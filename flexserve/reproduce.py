@@ -1,0 +1,150 @@
+"""`flexserve reproduce`: the paper's simulated experiments on a plant that is not the estimators' model.
+
+Fig. 6 (the unknown-input observer on a sinusoidal tip force) is rerun three ways — noise-free,
+with Axia80-class noise, and with the coarser noise of a third-party Axia80-M20 datasheet — for the
+paper's UIO and for the default quasi-static estimator; Fig. 9 (normal estimation along a path over
+the L-shaped membrane) is rerun on the full plant (contact, friction, noise, bias). The plant is a
+10-element beam with a first-order hold of the force; the estimators use the paper's 1-element model
+fed through the same pipeline as the daemon. Errors are in percent of the truth's RMS and degrees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flexserve.daemon.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
+from flexserve.estimation.result import DeflectionEstimate
+from flexserve.sim.sensor import SensorNoise
+from flexserve.sim.tip_force_test import TipForceRun, TipForceTest, relative_rms_error_pct, run_tip_force_test
+
+PAPER_MEMBRANE = {"mean_deg": 8.02, "std_deg": 3.22, "max_deg": 15.0}
+SETTLE_S = 0.2  # errors are judged from this long after the force starts
+BLOCK_SAMPLES = 64  # ~8 ms of sensor samples per pipeline call, as the daemon does
+
+
+@dataclass(frozen=True)
+class TipForceFigures:
+    """Errors of one estimator on one tip-force run, in percent of the truth's RMS."""
+
+    deflection_rms_pct: float
+    force_rms_pct: float
+    deflection_max_pct: float
+    force_max_pct: float
+
+
+@dataclass(frozen=True)
+class TipForceResult:
+    run: TipForceRun
+    time_s: np.ndarray
+    estimates: dict[str, DeflectionEstimate]
+    figures: dict[str, TipForceFigures]
+
+
+def run_pipeline_on_tip_force(run: TipForceRun, config: PipelineConfig) -> tuple[np.ndarray, dict[str, DeflectionEstimate]]:
+    """Tare on the force-free start, then feed the readings block by block; robot at rest."""
+    n = run.time_s.shape[0]
+    pose = np.tile([0.4, 0.1, 0.3, np.pi, 0.0, 0.0], (n, 1))  # tool pointing down, as on the robot
+    robot = RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, dtype=bool))
+    sensor = SensorBlock(run.time_s, run.wrench_sensor, np.zeros(n, dtype=np.uint32))
+    pipeline = EstimationPipeline(config)
+    pipeline.tare(_rows(sensor, run.rest), _rows(robot, run.rest))
+    outputs = [pipeline.process(_rows(sensor, slice(s, s + BLOCK_SAMPLES)), _rows(robot, slice(s, s + BLOCK_SAMPLES)))
+               for s in range(0, n, BLOCK_SAMPLES)]
+    time_s = np.concatenate([o.time_s for o in outputs])
+    return time_s, {name: DeflectionEstimate.concatenate([o.estimates[name] for o in outputs]) for name in config.estimators}
+
+
+def _rows(block, index):
+    """The same dataclass with every array indexed by ``index``."""
+    return type(block)(**{k: v[index] for k, v in vars(block).items()})
+
+
+def tip_force_experiment(noise: SensorNoise, estimators=("quasistatic", "uio")) -> TipForceResult:
+    run = run_tip_force_test(TipForceTest(noise=noise))
+    time_s, estimates = run_pipeline_on_tip_force(run, PipelineConfig(estimators=estimators))
+    judged = time_s >= run.force_start_s + SETTLE_S
+    truth_w = np.interp(time_s, run.time_s, run.tip_deflection_m[:, 0])[judged]
+    truth_f = np.interp(time_s, run.time_s, run.tip_force_N[:, 0])[judged]
+    figures = {}
+    for name, e in estimates.items():
+        w, f = e.tip_deflection_m[judged, 0], e.tip_force_N[judged, 0]
+        figures[name] = TipForceFigures(
+            deflection_rms_pct=relative_rms_error_pct(w, truth_w),
+            force_rms_pct=relative_rms_error_pct(f, truth_f),
+            deflection_max_pct=float(100 * np.max(np.abs(w - truth_w)) / np.max(np.abs(truth_w))),
+            force_max_pct=float(100 * np.max(np.abs(f - truth_f)) / np.max(np.abs(truth_f))),
+        )
+    return TipForceResult(run, time_s, estimates, figures)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures like the paper's Fig. 6 and 9 here")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+
+
+def run(args: argparse.Namespace) -> int:
+    axia80 = SensorNoise(seed=args.seed)
+    datasheet = SensorNoise.datasheet_m20(seed=args.seed)
+    clean = tip_force_experiment(SensorNoise.noise_free())
+    noisy = tip_force_experiment(axia80)
+    coarse = tip_force_experiment(datasheet)
+    results = {
+        "uio_noise_free": clean.figures["uio"],
+        "uio_noisy": noisy.figures["uio"],
+        "robust_noise_free": clean.figures["quasistatic"],
+        "robust_noisy": noisy.figures["quasistatic"],
+        "uio_datasheet_noise": coarse.figures["uio"],
+        "robust_datasheet_noise": coarse.figures["quasistatic"],
+    }
+    report: dict[str, object] = {name: vars(f) for name, f in results.items()}
+    membrane = None
+    try:
+        from flexserve.sim.membrane_experiment import membrane_normal_experiment
+    except ImportError:  # pragma: no cover - the full plant lands separately
+        membrane_normal_experiment = None
+    if membrane_normal_experiment is not None:
+        membrane = membrane_normal_experiment(seed=args.seed)
+        report["normal_membrane"] = membrane.figures
+    report["paper"] = {"normal_membrane": PAPER_MEMBRANE, "fig6": "UIO tip deflection and force 'almost identical' (no figure)"}
+    report["noise"] = {"axia80": _noise_dict(axia80), "datasheet": _noise_dict(datasheet)}
+    if args.json:
+        json.dump(report, sys.stdout, indent=2)
+        print()
+    else:
+        print(_table(results, report.get("normal_membrane")))
+    if args.plots:
+        from flexserve.plots import write_figures
+
+        for path in write_figures(args.plots, clean=clean, noisy=noisy, membrane=membrane):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _noise_dict(noise: SensorNoise) -> dict[str, float]:
+    return {"force_sigma_N": noise.force_sigma_N, "torque_sigma_Nm": noise.torque_sigma_Nm}
+
+
+def _table(results: dict[str, TipForceFigures], membrane: dict | None) -> str:
+    lines = [
+        "Fig. 6 - 1 N, 1 Hz tip force, 10-element plant, 7812 Hz sensor, 500 Hz estimates",
+        f"{'case':<26}{'deflection RMS %':>18}{'force RMS %':>14}{'deflection max %':>18}{'force max %':>14}",
+    ]
+    for name, f in results.items():
+        lines.append(f"{name:<26}{f.deflection_rms_pct:>18.3g}{f.force_rms_pct:>14.3g}{f.deflection_max_pct:>18.3g}{f.force_max_pct:>14.3g}")
+    lines.append("noise: axia80 = 0.02 N, 0.0005 N m per sample; datasheet = 0.125 N, 0.0075 N m (Axia80-M20)")
+    if membrane is not None:
+        lines += [
+            "",
+            "Fig. 9 - normal angular error along the path over the L-shaped membrane",
+            f"{'':<26}{'mean deg':>12}{'std deg':>12}{'max deg':>12}",
+            f"{'flexserve':<26}{membrane['mean_deg']:>12.2f}{membrane['std_deg']:>12.2f}{membrane['max_deg']:>12.2f}",
+            f"{'paper (experiment)':<26}{PAPER_MEMBRANE['mean_deg']:>12.2f}{PAPER_MEMBRANE['std_deg']:>12.2f}{'< 15':>12}",
+        ]
+    return "\n".join(lines)

@@ -1,0 +1,425 @@
+"""Scripted TCP motions for the plant, in the robot base frame, with analytic derivatives.
+
+Every scenario gives the TCP pose (position [m], UR rotation vector [rad]) and twist (linear velocity
+[m/s], angular velocity [rad/s], both in the base frame, as ``actual_TCP_speed``) for arrays of
+times, the surface the tip can touch (or None), and an optionally prescribed external tip force.
+
+* ``plane``: slide over a 20° tilted plane, tool vertical, pressed ~2 N.
+* ``membrane``: straight line across the L-shaped membrane (100 × 100 mm, 20 mm peak) at y = 25 mm
+  from the square's edge, 12 mm/s, the TCP height following the surface, tool vertical (paper Fig. 8).
+* ``sinusoid``: the paper's Fig. 6 test: TCP held, 1 N 1 Hz transverse force on the tip, no surface.
+* ``free``: a slow circle with a wobbling orientation, out of contact.
+* ``twist``: the TCP integrates a commanded twist (for the controller), above the membrane.
+
+The slides are periodic: approach (descend onto the surface), dwell, slide, lift, return.
+The pressing depth along the path comes from the quasi-static balance of penalty contact, friction
+and the nozzle's transverse compliance (:func:`pressing_depth_m`), so the normal force stays near its
+target on slopes. The beam's response to TCP *acceleration* is not modelled (the paper's model has
+a clamped root too); scenarios keep accelerations small.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+from scipy.spatial.transform import Rotation
+
+from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface
+from flexserve.model import BeamModel, BeamParameters, ToolMount
+from flexserve.sim.contact import ContactParameters, HeightField, TabulatedSurface
+
+#: Tool axis straight down (TCP z = -world z), as in the paper's experiments.
+TOOL_DOWN_ROTVEC = (np.pi, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class TcpMotion:
+    """TCP states at n times: position (n, 3) [m], rotvec (n, 3) [rad], velocity (n, 3) [m/s],
+    angular_velocity (n, 3) [rad/s]; all in the robot base frame."""
+
+    position_m: np.ndarray
+    rotvec: np.ndarray
+    velocity_m_s: np.ndarray
+    angular_velocity_rad_s: np.ndarray
+
+
+class Scenario(Protocol):
+    """What the plant needs of a scenario."""
+
+    name: str
+
+    @property
+    def surface(self) -> HeightField | None: ...
+
+    def motion(self, time_s: np.ndarray) -> TcpMotion: ...
+
+    def tip_force_nozzle_N(self, time_s: np.ndarray) -> np.ndarray | None:
+        """Prescribed external force on the tip (n, 3) in the nozzle frame, (-p, f_y, f_z), or None."""
+        ...
+
+
+def _smoothstep(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """sigma(tau) = (1 - cos(pi tau)) / 2 on [0, 1] and d sigma / d tau (zero slope at both ends)."""
+    tau = np.clip(tau, 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(np.pi * tau)), 0.5 * np.pi * np.sin(np.pi * tau)
+
+
+class _Scripted:
+    """Shared vectorised ``motion`` for scenarios that define ``pose(t)`` and ``twist(t)``."""
+
+    def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def motion(self, time_s: np.ndarray) -> TcpMotion:
+        t = np.atleast_1d(np.asarray(time_s, dtype=float))
+        position, rotvec = self.pose(t)
+        velocity, omega = self.twist(t)
+        return TcpMotion(position, rotvec, velocity, omega)
+
+    def tip_force_nozzle_N(self, time_s: np.ndarray) -> np.ndarray | None:
+        return None
+
+
+def rigid_tip_offset_tcp_m(mount: ToolMount, beam: BeamParameters) -> np.ndarray:
+    """Undeflected tip in the TCP frame: r_tcp_nozzle + R_tcp_nozzle (L, 0, 0) [m]."""
+    return mount.r_tcp_nozzle_m + mount.R_tcp_nozzle[:, 0] * beam.length_m
+
+
+def pressing_depth_m(
+    force_N: float,
+    normal: np.ndarray,
+    motion_direction: np.ndarray,
+    tool_axis: np.ndarray,
+    contact: ContactParameters,
+    tip_compliance_m_N: float,
+) -> np.ndarray:
+    """Depth d of the rigid tip along the tool axis below the surface giving normal force ``force_N``.
+
+    Quasi-static: the contact force F (n - mu t) (t = motion direction in the tangent plane) deflects
+    the tip by c_b times its part transverse to the tool axis a, which relieves the penetration by
+    n . (that deflection); so F = d (-n . a) / (1/k + c_b n_perp . (n - mu t)_perp). Vectorised over
+    rows of ``normal`` and ``motion_direction`` (n, 3).
+    """
+    a = np.asarray(tool_axis, dtype=float)
+    n = np.atleast_2d(normal)
+    m = np.atleast_2d(motion_direction)
+    tangent = m - np.sum(m * n, axis=-1, keepdims=True) * n
+    norm = np.linalg.norm(tangent, axis=-1, keepdims=True)
+    tangent = np.divide(tangent, norm, out=np.zeros_like(tangent), where=norm > 1e-12)
+    force_direction = n - contact.friction_coefficient * tangent
+
+    def perpendicular(vector: np.ndarray) -> np.ndarray:
+        return vector - (vector @ a)[:, None] * a
+
+    relief = np.sum(perpendicular(n) * perpendicular(force_direction), axis=-1)
+    return force_N * (1.0 / contact.stiffness_N_m + tip_compliance_m_N * relief) / -(n @ a)
+
+
+@dataclass(frozen=True)
+class SurfaceSlide(_Scripted):
+    """Periodic slide of the tip along a straight horizontal line over ``surface``, tool orientation fixed.
+
+    Phases: approach (the tip descends ``lift_m`` onto the surface), dwell, slide at ``speed_m_s``
+    from ``start_xy_m`` to ``end_xy_m`` with the pressing depth of :func:`pressing_depth_m`, lift,
+    return (lifted) to the start. The rigid-tip target curve is tabulated every ``profile_step_m``
+    and interpolated by a monotone cubic (C1, exact derivative), so surface kinks do not ring.
+    """
+
+    name: str
+    surface: HeightField = field(repr=False)
+    start_xy_m: tuple[float, float]
+    end_xy_m: tuple[float, float]
+    speed_m_s: float = 0.012
+    contact_force_N: float = 2.0
+    rotvec: tuple[float, float, float] = TOOL_DOWN_ROTVEC
+    approach_s: float = 0.5
+    dwell_s: float = 0.3
+    lift_s: float = 0.5
+    return_s: float = 1.5
+    lift_m: float = 0.003
+    profile_step_m: float = 2.5e-4
+    mount: ToolMount = field(default_factory=ToolMount, repr=False)
+    beam: BeamParameters = field(default_factory=lambda: BeamParameters(n_elements=10), repr=False)
+    contact: ContactParameters = field(default_factory=ContactParameters, repr=False)
+    _curve: PchipInterpolator = field(init=False, repr=False, compare=False)
+    _offset_world: np.ndarray = field(init=False, repr=False, compare=False)
+    _axis_world: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for key in ("speed_m_s", "approach_s", "lift_s", "return_s", "lift_m", "profile_step_m"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"SurfaceSlide.{key} = {getattr(self, key)!r}: must be > 0")
+        if not (self.dwell_s >= 0 and self.contact_force_N > 0):
+            raise ValueError("SurfaceSlide: dwell_s must be >= 0 and contact_force_N > 0")
+        start, end = np.asarray(self.start_xy_m, float), np.asarray(self.end_xy_m, float)
+        length = float(np.linalg.norm(end - start))
+        if not length > 0:
+            raise ValueError("SurfaceSlide: start_xy_m and end_xy_m must differ")
+        rotation = Rotation.from_rotvec(self.rotvec).as_matrix()
+        axis = rotation @ self.mount.R_tcp_nozzle[:, 0]
+        s = np.linspace(0.0, length, max(2, int(np.ceil(length / self.profile_step_m)) + 1))
+        xy = start + np.outer(s / length, end - start)
+        height = np.asarray(self.surface.height(xy[:, 0], xy[:, 1]), float)
+        normal = np.asarray(self.surface.normal(xy[:, 0], xy[:, 1]), float)
+        direction = np.append((end - start) / length, 0.0)
+        compliance = BeamModel(self.beam).tip_compliance(0.0)
+        depth = pressing_depth_m(self.contact_force_N, normal, np.tile(direction, (len(s), 1)), axis, self.contact, compliance)
+        curve = np.column_stack([xy, height]) + depth[:, None] * axis
+        object.__setattr__(self, "_curve", PchipInterpolator(s, curve, axis=0))
+        object.__setattr__(self, "_offset_world", rotation @ rigid_tip_offset_tcp_m(self.mount, self.beam))
+        object.__setattr__(self, "_axis_world", axis)
+
+    @property
+    def slide_length_m(self) -> float:
+        return float(self._curve.x[-1])
+
+    @property
+    def phase_ends_s(self) -> tuple[float, float, float, float, float]:
+        """End times of approach, dwell, slide, lift and return (the last is the period) [s]."""
+        ends = np.cumsum([self.approach_s, self.dwell_s, self.slide_length_m / self.speed_m_s, self.lift_s, self.return_s])
+        return tuple(float(e) for e in ends)  # type: ignore[return-value]
+
+    def _tip_target(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rigid-tip target position (n, 3) and its velocity (n, 3) [m, m/s]."""
+        t_approach, t_dwell, t_slide, t_lift, period = self.phase_ends_s
+        t = np.mod(np.atleast_1d(np.asarray(time_s, dtype=float)), period)
+        up = -self._axis_world * self.lift_m
+        first, last = self._curve(0.0), self._curve(self.slide_length_m)
+        velocity_along = self._curve.derivative()
+
+        sigma, dsigma = _smoothstep(t / self.approach_s)
+        position = first + (1.0 - sigma)[:, None] * up
+        velocity = -(dsigma / self.approach_s)[:, None] * up
+
+        s = np.clip((t - t_dwell) * self.speed_m_s, 0.0, self.slide_length_m)
+        sliding = (t >= t_dwell) & (t < t_slide)
+        position = np.where(((t >= t_approach) | sliding)[:, None], self._curve(s), position)
+        velocity = np.where((t >= t_approach)[:, None] & ~sliding[:, None], 0.0, velocity)
+        velocity = np.where(sliding[:, None], velocity_along(s) * self.speed_m_s, velocity)
+
+        sigma, dsigma = _smoothstep((t - t_slide) / self.lift_s)
+        lifting = (t >= t_slide) & (t < t_lift)
+        position = np.where(lifting[:, None], last + sigma[:, None] * up, position)
+        velocity = np.where(lifting[:, None], (dsigma / self.lift_s)[:, None] * up, velocity)
+
+        sigma, dsigma = _smoothstep((t - t_lift) / self.return_s)
+        returning = t >= t_lift
+        position = np.where(returning[:, None], last + up + sigma[:, None] * (first - last), position)
+        velocity = np.where(returning[:, None], (dsigma / self.return_s)[:, None] * (first - last), velocity)
+        return position, velocity
+
+    def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tip, _ = self._tip_target(time_s)
+        return tip - self._offset_world, np.broadcast_to(np.asarray(self.rotvec, float), tip.shape).copy()
+
+    def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, velocity = self._tip_target(time_s)
+        return velocity, np.zeros_like(velocity)
+
+
+@dataclass(frozen=True)
+class HeldTipForce(_Scripted):
+    """The paper's Fig. 6 test: TCP still, a prescribed transverse tip force A sin(2 pi f (t - rest)).
+
+    The force acts along the nozzle's y axis (``plane`` 0) or z axis (1); zero for the first
+    ``rest_s`` (a force-free window to tare in). No surface.
+    """
+
+    name: str = "sinusoid"
+    position_m: tuple[float, float, float] = (0.45, 0.0, 0.15)
+    rotvec: tuple[float, float, float] = TOOL_DOWN_ROTVEC
+    amplitude_N: float = 1.0
+    frequency_hz: float = 1.0
+    plane: int = 0
+    rest_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.plane not in (0, 1):
+            raise ValueError(f"HeldTipForce.plane = {self.plane!r}: must be 0 (plane y) or 1 (plane z)")
+
+    @property
+    def surface(self) -> None:
+        return None
+
+    def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shape = np.shape(time_s) + (3,)
+        return np.broadcast_to(np.asarray(self.position_m, float), shape).copy(), np.broadcast_to(np.asarray(self.rotvec, float), shape).copy()
+
+    def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        zero = np.zeros(np.shape(time_s) + (3,))
+        return zero, zero.copy()
+
+    def tip_force_nozzle_N(self, time_s: np.ndarray) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(time_s, dtype=float))
+        force = np.zeros(t.shape + (3,))
+        force[:, 1 + self.plane] = np.where(t >= self.rest_s, self.amplitude_N * np.sin(2 * np.pi * self.frequency_hz * (t - self.rest_s)), 0.0)
+        return force
+
+
+@dataclass(frozen=True)
+class FreeMotion(_Scripted):
+    """Out of contact: a horizontal circle of ``radius_m`` while the tool tilts by ``tilt_rad`` sin(w t)
+    about the TCP x axis (so the holder's weight turns in the sensor frame)."""
+
+    name: str = "free"
+    centre_m: tuple[float, float, float] = (0.45, 0.0, 0.2)
+    rotvec: tuple[float, float, float] = TOOL_DOWN_ROTVEC
+    radius_m: float = 0.03
+    period_s: float = 8.0
+    tilt_rad: float = 0.3
+    tilt_axis_tcp: tuple[float, float, float] = (1.0, 0.0, 0.0)
+
+    @property
+    def surface(self) -> None:
+        return None
+
+    def _angles(self, time_s: np.ndarray) -> tuple[np.ndarray, float]:
+        return 2 * np.pi * np.asarray(time_s, dtype=float) / self.period_s, 2 * np.pi / self.period_s
+
+    def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        angle, _ = self._angles(time_s)
+        position = np.asarray(self.centre_m) + self.radius_m * np.stack([np.cos(angle) - 1.0, np.sin(angle), np.zeros_like(angle)], axis=-1)
+        axis = np.asarray(self.tilt_axis_tcp, float) / np.linalg.norm(self.tilt_axis_tcp)
+        tilt = Rotation.from_rotvec(np.multiply.outer(self.tilt_rad * np.sin(angle), axis))
+        return position, (Rotation.from_rotvec(self.rotvec) * tilt).as_rotvec()
+
+    def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        angle, rate = self._angles(time_s)
+        velocity = self.radius_m * rate * np.stack([-np.sin(angle), np.cos(angle), np.zeros_like(angle)], axis=-1)
+        axis = np.asarray(self.tilt_axis_tcp, float) / np.linalg.norm(self.tilt_axis_tcp)
+        # R = R0 Exp(theta a): spatial angular velocity = R0 a theta'
+        omega = np.multiply.outer(self.tilt_rad * rate * np.cos(angle), Rotation.from_rotvec(self.rotvec).apply(axis))
+        return velocity, omega
+
+
+class CommandedTwist:
+    """The TCP integrates a commanded base-frame twist, held constant between commands (exact for that).
+
+    Mutable and single-threaded: the owner (the rig's plant thread) calls :meth:`command` between
+    blocks and :meth:`motion` with increasing times. Commands are limited to ``max_speed_m_s`` and
+    ``max_angular_speed_rad_s`` (norm), non-finite commands are refused with a ValueError.
+    """
+
+    def __init__(
+        self,
+        surface: HeightField | None,
+        position_m: tuple[float, float, float] = (0.45, 0.0, 0.15),
+        rotvec: tuple[float, float, float] = TOOL_DOWN_ROTVEC,
+        max_speed_m_s: float = 0.25,
+        max_angular_speed_rad_s: float = 1.0,
+        name: str = "twist",
+    ) -> None:
+        self.name = name
+        self._surface = surface
+        self.max_speed_m_s = float(max_speed_m_s)
+        self.max_angular_speed_rad_s = float(max_angular_speed_rad_s)
+        self._time_s = 0.0
+        self._position = np.asarray(position_m, dtype=float).copy()
+        self._rotation = Rotation.from_rotvec(rotvec)
+        self._velocity = np.zeros(3)
+        self._omega = np.zeros(3)
+
+    @property
+    def surface(self) -> HeightField | None:
+        return self._surface
+
+    def command(self, velocity_m_s: np.ndarray, angular_velocity_rad_s: np.ndarray) -> None:
+        v = np.asarray(velocity_m_s, dtype=float).reshape(3)
+        w = np.asarray(angular_velocity_rad_s, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+            raise ValueError(f"CommandedTwist.command: non-finite twist {v!r}, {w!r}")
+
+        def limited(vector: np.ndarray, limit: float) -> np.ndarray:
+            norm = float(np.linalg.norm(vector))
+            return vector * (limit / norm) if norm > limit else vector
+
+        self._velocity = limited(v, self.max_speed_m_s)
+        self._omega = limited(w, self.max_angular_speed_rad_s)
+
+    def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shape = np.shape(time_s) + (3,)
+        return np.broadcast_to(self._velocity, shape).copy(), np.broadcast_to(self._omega, shape).copy()
+
+    def motion(self, time_s: np.ndarray) -> TcpMotion:
+        """Advance to each of ``time_s`` (increasing, not before the last call) and return the states."""
+        t = np.atleast_1d(np.asarray(time_s, dtype=float))
+        if t[0] < self._time_s - 1e-12 or np.any(np.diff(t) < 0):
+            raise ValueError("CommandedTwist.motion: times must increase from the last call")
+        elapsed = t - self._time_s
+        position = self._position + np.outer(elapsed, self._velocity)
+        rotation = Rotation.from_rotvec(np.outer(elapsed, self._omega)) * self._rotation  # world-frame twist
+        self._time_s, self._position, self._rotation = float(t[-1]), position[-1].copy(), rotation[-1]
+        velocity, omega = self.twist(t)
+        return TcpMotion(position, rotation.as_rotvec(), velocity, omega)
+
+    def tip_force_nozzle_N(self, time_s: np.ndarray) -> None:
+        return None
+
+
+# --- registry --------------------------------------------------------------------------------------
+
+#: The membrane as placed for the scenarios: square corner at (0.40, -0.05), centre (0.45, 0.00).
+MEMBRANE_CENTRE_M = (0.45, 0.0, 0.0)
+PLANE_POINT_M = (0.45, 0.0, 0.0)
+
+
+def tabulated_membrane(config: MembraneConfig | None = None) -> TabulatedSurface:
+    """The paper's membrane at :data:`MEMBRANE_CENTRE_M`, tabulated for per-sample contact."""
+    config = config if config is not None else MembraneConfig(origin_m=MEMBRANE_CENTRE_M)
+    half = 1.2 * config.scale_xy_m
+    x0, y0, _ = config.origin_m
+    return TabulatedSurface(MembraneSurface(config), (x0 - half, x0 + half), (y0 - half, y0 + half))
+
+
+def tilted_plane(tilt_deg: float = 20.0) -> PlaneSurface:
+    """Plane through :data:`PLANE_POINT_M` rising towards -x (normal (sin t, 0, cos t))."""
+    return PlaneSurface.tilted(tilt_deg, level_direction=(0.0, 1.0, 0.0), point_m=PLANE_POINT_M)
+
+
+def _plane(**tool: object) -> SurfaceSlide:
+    x0, y0, _ = PLANE_POINT_M
+    return SurfaceSlide("plane", tilted_plane(), (x0 - 0.03, y0), (x0 + 0.03, y0), **tool)  # type: ignore[arg-type]
+
+
+def _membrane(**tool: object) -> SurfaceSlide:
+    x0, y0, _ = MEMBRANE_CENTRE_M
+    line_y = y0 - 0.025  # 25 mm from the square's edge at y0 - 50 mm: crosses the high arm of the L
+    return SurfaceSlide("membrane", tabulated_membrane(), (x0 - 0.055, line_y), (x0 + 0.055, line_y), **tool)  # type: ignore[arg-type]
+
+
+def _twist(**tool: object) -> CommandedTwist:
+    mount = tool.get("mount", ToolMount())
+    beam = tool.get("beam", BeamParameters(n_elements=10))
+    x0, y0, _ = MEMBRANE_CENTRE_M
+    start_tip = np.array([x0 - 0.055, y0 - 0.025, 0.002])  # 2 mm above the flat base at the path start
+    offset = Rotation.from_rotvec(TOOL_DOWN_ROTVEC).apply(rigid_tip_offset_tcp_m(mount, beam))  # type: ignore[arg-type]
+    return CommandedTwist(tabulated_membrane(), position_m=tuple(start_tip - offset))
+
+
+SCENARIOS: dict[str, Callable[..., Scenario]] = {
+    "plane": _plane,
+    "membrane": _membrane,
+    "sinusoid": lambda **tool: HeldTipForce(),
+    "free": lambda **tool: FreeMotion(),
+    "twist": _twist,
+}
+
+
+def make_scenario(
+    name: str,
+    mount: ToolMount | None = None,
+    beam: BeamParameters | None = None,
+    contact: ContactParameters | None = None,
+) -> Scenario:
+    """Scenario by registry name; the slides size their pressing depth for this tool and contact."""
+    if name not in SCENARIOS:
+        raise ValueError(f"scenario {name!r}: unknown, choose one of {sorted(SCENARIOS)}")
+    tool = {key: value for key, value in (("mount", mount), ("beam", beam), ("contact", contact)) if value is not None}
+    return SCENARIOS[name](**tool)

@@ -1,0 +1,94 @@
+"""Thread-safe hand-over from Zenoh callback threads to the viewer's update loop.
+
+A callback only copies into one of these and returns (stack.md §2.5: callbacks hold the GIL and run
+on Zenoh's thread). :class:`Newest` keeps the newest message only, so the loop never works through
+a backlog (users.md pain point 6); :class:`History` is a fixed-size ring of time-stamped rows for the
+plots, oldest rows overwritten. Both count what they received, so nothing is lost silently.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Generic, TypeVar
+
+import numpy as np
+
+T = TypeVar("T")
+
+
+class Newest(Generic[T]):
+    """Newest-wins slot: ``put`` replaces, ``get`` returns the newest value and its arrival time."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._value: T | None = None
+        self._arrival_ns = 0
+        self.received = 0
+
+    def put(self, value: T, arrival_ns: int) -> None:
+        with self._lock:
+            self._value = value
+            self._arrival_ns = arrival_ns
+            self.received += 1
+
+    def get(self) -> tuple[T | None, int]:
+        """(newest value or None, its arrival time [ns since the epoch], 0 if none yet)."""
+        with self._lock:
+            return self._value, self._arrival_ns
+
+    def clear(self) -> None:
+        with self._lock:
+            self._value = None
+            self._arrival_ns = 0
+
+
+class History:
+    """Ring buffer of ``capacity`` rows: a time [s since the epoch] and ``width`` float values."""
+
+    def __init__(self, capacity: int, width: int) -> None:
+        if capacity < 1 or width < 1:
+            raise ValueError(f"History: capacity = {capacity}, width = {width}; both must be >= 1")
+        self._lock = threading.Lock()
+        self._time_s = np.zeros(capacity)
+        self._values = np.zeros((capacity, width))
+        self._count = 0  # rows ever appended
+        self.width = width
+
+    @property
+    def capacity(self) -> int:
+        return self._time_s.shape[0]
+
+    def extend(self, time_s: np.ndarray, values: np.ndarray) -> None:
+        """Append rows (n,) and (n, width); only the newest ``capacity`` are kept."""
+        time_s = np.asarray(time_s, dtype=float).reshape(-1)
+        values = np.asarray(values, dtype=float).reshape(len(time_s), self.width)
+        capacity = self.capacity
+        if len(time_s) > capacity:
+            skipped = len(time_s) - capacity
+            time_s, values = time_s[skipped:], values[skipped:]
+        else:
+            skipped = 0
+        with self._lock:
+            index = (self._count + skipped + np.arange(len(time_s))) % capacity
+            self._time_s[index] = time_s
+            self._values[index] = values
+            self._count += skipped + len(time_s)
+
+    def since(self, start_s: float, max_rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the rows with time >= ``start_s``, oldest first; at most ``max_rows`` of them,
+        evenly strided and always ending at the newest row (a plot of the whole window)."""
+        with self._lock:
+            kept = min(self._count, self.capacity)
+            order = (self._count - kept + np.arange(kept)) % self.capacity
+            time_s, values = self._time_s[order], self._values[order]
+        first = int(np.searchsorted(time_s, start_s, side="left"))
+        time_s, values = time_s[first:], values[first:]
+        if max_rows is not None and len(time_s) > max_rows:
+            stride = -(-len(time_s) // max_rows)
+            pick = np.arange(len(time_s) - 1, -1, -stride)[::-1]
+            time_s, values = time_s[pick], values[pick]
+        return time_s, values
+
+    def clear(self) -> None:
+        with self._lock:
+            self._count = 0

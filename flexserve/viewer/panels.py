@@ -1,0 +1,266 @@
+"""The viewer's GUI: connection and daemon status, readouts, live plots, daemon controls, view options.
+
+:class:`Panels` builds the widgets once and is updated by the app's loop with plain values; it knows
+nothing of Zenoh. User actions (commands to the daemon, robot choice, trail reset) go out through
+the callables of :class:`PanelActions`. Text readouts are re-sent only when their text changes, so an
+idle value costs no websocket traffic.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from flexserve.bus.schema import Estimate, Status
+from flexserve.estimation.surfaces import angle_between_deg
+from flexserve.viewer.buffers import History
+from flexserve.viewer.config import ViewerConfig
+
+#: Plot windows offered in the GUI [s] (the configured one is added if missing).
+PLOT_WINDOWS_S = (2.0, 5.0, 10.0, 30.0, 60.0)
+#: Points sent per plot series and update: enough for a panel a few hundred pixels wide.
+PLOT_POINTS = 300
+#: Starting values of the gain inputs when the daemon's config does not tell (estimation.normal defaults).
+FALLBACK_GAINS = {"gamma1": 25.0, "gamma2": 25.0, "beta": 5.0}
+
+# History columns, one ring per plot (see flexserve.viewer.app for what feeds them).
+WRENCH_COLUMNS = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+ESTIMATE_COLUMNS = ("w_y", "w_z", "f_y", "f_z", "p")
+
+
+@dataclass(frozen=True)
+class PanelActions:
+    """What the GUI can ask for. Each command returns (ok, message) for the GUI to show."""
+
+    command: Callable[[str, dict[str, float] | None], tuple[bool, str]]
+    select_robot: Callable[[str], None]
+    clear_trail: Callable[[], None]
+
+
+@dataclass(frozen=True)
+class Readouts:
+    """The numbers shown for the newest estimate (NaN = not available)."""
+
+    force_magnitude_N: float
+    tip_deflection_mm: float
+    tip_force_N: float
+    axial_force_N: float
+    angular_error_deg: float
+    in_contact: bool
+    valid: bool
+    reason: str
+
+    @classmethod
+    def from_estimate(cls, estimate: Estimate, reference_normal: np.ndarray | None) -> Readouts:
+        """Last sample of the block: |f_c|, |(w_y, w_z)(L)|, |(f_y, f_z)|, p and the angle between
+        the estimated and the reference normal (the paper's Fig. 9 metric)."""
+        tip = estimate.tip_position_nozzle[-1]
+        force = estimate.tip_force_nozzle[-1]
+        error = math.nan
+        if reference_normal is not None and estimate.in_contact[-1]:
+            error = float(angle_between_deg(estimate.normal_world[-1], reference_normal))
+        return cls(
+            force_magnitude_N=float(np.linalg.norm(force)),
+            tip_deflection_mm=1e3 * float(np.hypot(tip[1], tip[2])),
+            tip_force_N=float(np.hypot(force[1], force[2])),
+            axial_force_N=float(estimate.axial_force_N[-1]),
+            angular_error_deg=error,
+            in_contact=bool(estimate.in_contact[-1]),
+            valid=bool(estimate.valid[-1]),
+            reason=str(estimate.invalid_reason[-1]),
+        )
+
+
+def format_clock(stamp_ns: int) -> str:
+    """UTC wall-clock time of a stamp with milliseconds, e.g. ``08:31:02.123``."""
+    moment = datetime.datetime.fromtimestamp(stamp_ns / 1e9, tz=datetime.timezone.utc)
+    return moment.strftime("%H:%M:%S.") + f"{moment.microsecond // 1000:03d}"
+
+
+def _number(value: float, digits: int) -> str:
+    return "—" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def status_markdown(status: Status | None) -> str:
+    """The daemon's Status as a compact table (rates, loss counters, sensor status, latency)."""
+    if status is None:
+        return "*no status received*"
+    flags = [name for name, on in (("SATURATED", status.saturated), ("F/T stale", status.ft_stale),
+                                   ("robot stale", status.robot_stale)) if on]
+    rows = [
+        ("rates F/T · robot · estimate [Hz]",
+         f"{_number(status.ft_rate_hz, 0)} · {_number(status.rtde_rate_hz, 0)} · {_number(status.estimate_rate_hz, 0)}"),
+        ("RDT lost · out of order · malformed", f"{status.rdt_lost} · {status.rdt_out_of_order} · {status.rdt_malformed}"),
+        ("RTDE gaps · reconnects", f"{status.rtde_gaps} · {status.rtde_reconnects}"),
+        ("sensor status (last, or)", f"0x{status.sensor_status_last:08x}, 0x{status.sensor_status_or:08x}"),
+        ("latency p50 · p99 [ms]", f"{_number(1e3 * status.latency_p50_s, 2)} · {_number(1e3 * status.latency_p99_s, 2)}"),
+        ("estimator · valid", f"{status.estimator_name or '—'} · {_number(100 * status.estimator_valid_fraction, 0)} %"),
+        ("flags", ", ".join(flags) or "ok"),
+    ]
+    lines = ["| | |", "|:--|--:|"] + [f"| {name} | {value} |" for name, value in rows]
+    lines += [f"> {note}" for note in status.notes]
+    return "\n".join(lines)
+
+
+def find_gains(config: object) -> dict[str, float]:
+    """gamma1 / gamma2 / beta from a daemon ConfigSnapshot dict, wherever they sit; fallbacks otherwise."""
+    found: dict[str, float] = {}
+
+    def walk(node: object) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                name = {"beta_per_s": "beta"}.get(key, key)
+                if name in FALLBACK_GAINS and isinstance(value, (int, float)) and not isinstance(value, bool):
+                    found.setdefault(name, float(value))
+                else:
+                    walk(value)
+
+    walk(config)
+    return {name: found.get(name, default) for name, default in FALLBACK_GAINS.items()}
+
+
+class _Readout:
+    """A read-only text field that is re-sent only when its text changes."""
+
+    def __init__(self, gui: viser.GuiApi, label: str, hint: str | None = None):
+        self.handle = gui.add_text(label, "—", disabled=True, hint=hint)
+
+    def set(self, text: str) -> None:
+        if self.handle.value != text:
+            self.handle.value = text
+
+
+def _series(labels: tuple[str, ...], colors: tuple[str, ...]) -> tuple[dict, ...]:
+    return ({"label": "t [s]"},) + tuple({"label": l, "stroke": c, "width": 1.5} for l, c in zip(labels, colors))
+
+
+_COLORS = ("#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b")
+
+
+class _Plot:
+    """One uPlot panel over a history ring: x = time relative to now [s], selected columns."""
+
+    def __init__(self, gui: viser.GuiApi, title: str, labels: tuple[str, ...], columns: tuple[int, ...], scale: float = 1.0):
+        self.columns = columns
+        self.scale = scale
+        empty = tuple(np.zeros(1) for _ in range(len(columns) + 1))
+        self.handle = gui.add_uplot(
+            empty, _series(labels, _COLORS[: len(labels)]), title=title, aspect=2.0,
+            scales={"x": {"time": False}}, legend={"show": True},
+        )
+
+    def update(self, history: History, now_s: float, window_s: float) -> None:
+        time_s, values = history.since(now_s - window_s, PLOT_POINTS)
+        if len(time_s) == 0:
+            time_s, values = np.array([0.0]), np.full((1, history.width), np.nan)
+        data = [time_s - now_s] + [self.scale * values[:, c] for c in self.columns]
+        self.handle.data = tuple(np.asarray(d, dtype=np.float64) for d in data)
+
+
+class Panels:
+    """All GUI widgets of the viewer. Build once; call the ``show_*`` methods from the loop."""
+
+    def __init__(self, server: viser.ViserServer, config: ViewerConfig, actions: PanelActions):
+        self._actions = actions
+        gui = server.gui
+        gui.configure_theme(show_share_button=False, control_width="large")
+        with gui.add_folder("Connection"):
+            self.robot = gui.add_dropdown("Robot", (config.robot_id,), initial_value=config.robot_id,
+                                          hint="daemons found by liveliness")
+            self.robot.on_update(lambda _: actions.select_robot(self.robot.value))
+            self.state = _Readout(gui, "State")
+            self.sample_time = _Readout(gui, "Sample time", "UTC time of the newest estimate's F/T sample")
+            self.age = _Readout(gui, "Data age [ms]", "now minus the newest estimate's publish stamp")
+        with gui.add_folder("Readouts"):
+            self.force = _Readout(gui, "|F| [N]", "magnitude of the estimated contact force on the tip")
+            self.deflection = _Readout(gui, "Tip deflection [mm]", "|(w_y, w_z)| at the tip")
+            self.tip_force = _Readout(gui, "Tip force [N]", "transverse tip force |(f_y, f_z)|")
+            self.axial = _Readout(gui, "Axial force p [N]", "compression positive")
+            self.error = _Readout(gui, "Normal error [deg]", "angle between estimated and reference normal")
+            self.contact = _Readout(gui, "Contact")
+        with gui.add_folder("Daemon status", expand_by_default=False):
+            self.status = gui.add_markdown(status_markdown(None))
+        with gui.add_folder("Controls"):
+            self.tare = gui.add_button("Tare", hint="zero the F/T sensor bias (cmd/tare)")
+            self.reset = gui.add_button("Reset normal", hint="restart the normal estimator (cmd/reset)")
+            self.gamma1 = gui.add_number("γ1", FALLBACK_GAINS["gamma1"], min=0.0, step=0.1)
+            self.gamma2 = gui.add_number("γ2", FALLBACK_GAINS["gamma2"], min=0.0, step=0.1)
+            self.beta = gui.add_number("β [1/s]", FALLBACK_GAINS["beta"], min=0.0, step=0.1)
+            self.apply_gains = gui.add_button("Apply gains", hint="send γ1, γ2, β (cmd/gains)")
+            self.reply = _Readout(gui, "Last command")
+        self.tare.on_click(lambda _: self._command("tare", None))
+        self.reset.on_click(lambda _: self._command("reset", None))
+        self.apply_gains.on_click(lambda _: self._command(
+            "gains", {"gamma1": float(self.gamma1.value), "gamma2": float(self.gamma2.value), "beta": float(self.beta.value)}))
+        with gui.add_folder("View"):
+            self.pause = gui.add_checkbox("Pause", False, hint="freeze the scene and plots (data keeps arriving)")
+            scene = config.scene
+            self.exaggeration = gui.add_slider("Exaggeration", 0.0, scene.max_exaggeration, 0.5, scene.exaggeration,
+                                               hint="factor on the drawn deflection")
+            self.follow = gui.add_checkbox("Follow tool", scene.follow_camera, hint="camera follows the contact point")
+            self.clear_trail = gui.add_button("Clear trail")
+            self.clear_trail.on_click(lambda _: actions.clear_trail())
+        with gui.add_folder("Plots"):
+            windows = sorted({w for w in PLOT_WINDOWS_S if w <= config.plot_history_s} | {config.plot_window_s})
+            self.window = gui.add_dropdown("Window [s]", tuple(f"{w:g}" for w in windows), initial_value=f"{config.plot_window_s:g}")
+            self.force_plot = _Plot(gui, "Sensor force [N]", WRENCH_COLUMNS[:3], (0, 1, 2))
+            self.torque_plot = _Plot(gui, "Sensor torque [N m]", WRENCH_COLUMNS[3:], (3, 4, 5))
+            self.deflection_plot = _Plot(gui, "Tip deflection [mm]", ("w_y", "w_z"), (0, 1), scale=1e3)
+            self.tip_force_plot = _Plot(gui, "Tip force [N]", ("f_y", "f_z", "p"), (2, 3, 4))
+            self.error_plot = _Plot(gui, "Normal error [deg]", ("error",), (0,))
+
+    # -- actions -------------------------------------------------------------------------------
+    def _command(self, name: str, payload: dict[str, float] | None) -> None:
+        self.reply.set(f"{name}: sending…")
+        ok, message = self._actions.command(name, payload)
+        self.reply.set(f"{name}: {'ok' if ok else 'FAILED'}{' — ' + message if message else ''}")
+
+    def set_gains(self, gains: dict[str, float]) -> None:
+        self.gamma1.value, self.gamma2.value, self.beta.value = gains["gamma1"], gains["gamma2"], gains["beta"]
+
+    # -- per-tick updates ----------------------------------------------------------------------
+    @property
+    def window_s(self) -> float:
+        return float(self.window.value)
+
+    def show_robots(self, robots: tuple[str, ...]) -> None:
+        """Offer the live daemons (the watched one stays listed even when it is gone)."""
+        options = tuple(sorted(set(robots) | {self.robot.value}))
+        if options != tuple(self.robot.options):
+            self.robot.options = options
+
+    def show_connection(self, state: str, sample_stamp_ns: int | None, age_s: float | None) -> None:
+        self.state.set(state)
+        self.sample_time.set("—" if sample_stamp_ns is None else format_clock(sample_stamp_ns))
+        self.age.set("—" if age_s is None else f"{1e3 * age_s:.0f}")
+
+    def show_readouts(self, readouts: Readouts | None) -> None:
+        if readouts is None:
+            for readout in (self.force, self.deflection, self.tip_force, self.axial, self.error, self.contact):
+                readout.set("—")
+            return
+        self.force.set(_number(readouts.force_magnitude_N, 3))
+        self.deflection.set(_number(readouts.tip_deflection_mm, 4))
+        self.tip_force.set(_number(readouts.tip_force_N, 3))
+        self.axial.set(_number(readouts.axial_force_N, 3))
+        self.error.set(_number(readouts.angular_error_deg, 2))
+        state = ("in contact" if readouts.in_contact else "free") + ("" if readouts.valid else f", INVALID: {readouts.reason}")
+        self.contact.set(state)
+
+    def show_status(self, status: Status | None) -> None:
+        text = status_markdown(status)
+        if self.status.content != text:
+            self.status.content = text
+
+    def show_plots(self, wrench: History, estimate: History, error: History, now_s: float) -> None:
+        window = self.window_s
+        self.force_plot.update(wrench, now_s, window)
+        self.torque_plot.update(wrench, now_s, window)
+        self.deflection_plot.update(estimate, now_s, window)
+        self.tip_force_plot.update(estimate, now_s, window)
+        self.error_plot.update(error, now_s, window)

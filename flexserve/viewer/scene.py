@@ -1,0 +1,261 @@
+"""What the 3D view draws, and the pure geometry behind it.
+
+The pure functions (:func:`nozzle_centerline`, :func:`tube_vertices`, :func:`height_field_mesh`,
+:func:`trail_segments`, ...) turn beam coordinates and poses into points; :class:`ToolScene` owns the
+Viser scene nodes, creates them once and then only assigns their properties in place (20-170 us per
+assignment against ~0.6 ms to re-add a node, stack.md §1.10), one :meth:`ToolScene.draw` per tick.
+
+Scene tree: ``/world`` (axes) -> ``/world/tcp`` (the TCP/flange frame, moved live) ->
+``/world/tcp/nozzle`` (the nozzle frame, fixed by the tool mount: x along the undeformed tool axis)
+holding the ghost (undeformed) and the deflected nozzle, both tubes in nozzle coordinates. The
+contact trail and the arrows live in world coordinates. Colours follow the paper's Fig. 8:
+estimated normal red, reference normal blue.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+from scipy.spatial.transform import Rotation
+
+from flexserve.estimation.surfaces import Surface
+from flexserve.model import BeamModel, BeamParameters, ToolMount
+from flexserve.viewer.config import SceneConfig, SurfaceConfig
+
+ESTIMATED_NORMAL_RGB = (220, 30, 30)
+REFERENCE_NORMAL_RGB = (30, 80, 230)
+FORCE_RGB = (20, 160, 60)
+NOZZLE_RGB = (235, 150, 30)
+GHOST_RGB = (150, 150, 150)
+TRAIL_RGB = (200, 30, 160)
+BACKGROUND_RGB = (255, 255, 255)
+SURFACE_RGB = (170, 200, 225)
+TUBE_SIDES = 12
+
+# 3-point Gauss-Legendre rule on [-1, 1]: exact for polynomials up to degree 5, here w'(x)^2 (degree 4
+# on each cubic Hermite element), so u(x) below is exact, not a numerical approximation.
+_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(3)
+
+
+def beam_model_for(length_m: float, n_dof: int) -> BeamModel:
+    """A beam with the estimate's discretisation (2N DOFs); only L and N enter the shape functions."""
+    if n_dof < 2 or n_dof % 2:
+        raise ValueError(f"beam coordinates: {n_dof} DOFs per plane, expected an even number >= 2")
+    return BeamModel(BeamParameters(length_m=length_m, n_elements=n_dof // 2))
+
+
+def axial_shortening(model: BeamModel, q_y: np.ndarray, q_z: np.ndarray, x_m: np.ndarray) -> np.ndarray:
+    """u(x) = 1/2 int_0^x (w_y'^2 + w_z'^2) ds at stations ``x_m`` (1-D) [m] (eq. 26 up to x).
+
+    At x = L it equals :meth:`BeamModel.foreshortening` (q^T U_L q / 2), so the drawn tip is the
+    model's tip e_r (eq. 22/25). Integrated per element with 3-point Gauss, exact for Hermite cubics.
+    """
+    x_m = np.asarray(x_m, dtype=float)
+    edges = np.arange(model.params.n_elements + 1) * model.element_length_m
+    lower = np.minimum(x_m[:, None], edges[None, :-1])  # (n_stations, n_elements)
+    upper = np.minimum(x_m[:, None], edges[None, 1:])
+    half = 0.5 * (upper - lower)
+    nodes = 0.5 * (upper + lower)[..., None] + half[..., None] * _GAUSS_NODES  # (n, e, 3)
+    slope_sq = model.slope(q_y, nodes) ** 2 + model.slope(q_z, nodes) ** 2
+    return 0.5 * np.sum(half[..., None] * _GAUSS_WEIGHTS * slope_sq, axis=(-2, -1))
+
+
+def nozzle_centerline(
+    model: BeamModel, q_y: np.ndarray, q_z: np.ndarray, n_stations: int, exaggeration: float = 1.0
+) -> np.ndarray:
+    """Deflected centre line in the nozzle frame, (n_stations, 3) [m], root first, tip last.
+
+    Point at station x: (x - u(x), k w_y(x), k w_z(x)) with the exaggeration k on the transverse
+    deflection only; the axial shortening u(x) stays true. k = 1 puts the last point on e_r.
+    """
+    x = np.linspace(0.0, model.length_m, n_stations)
+    return np.stack(
+        [x - axial_shortening(model, q_y, q_z, x), exaggeration * model.deflection(q_y, x),
+         exaggeration * model.deflection(q_z, x)],
+        axis=-1,
+    )
+
+
+def tube_vertices(centerline: np.ndarray, radius_m: float, n_sides: int = TUBE_SIDES) -> np.ndarray:
+    """Rings of ``n_sides`` vertices around each centre-line point, perpendicular to the tangent.
+
+    Returns (n_stations * n_sides, 3). The ring axes are the nozzle z axis made orthogonal to the
+    local tangent and their cross product, so the tube keeps its radius when it bends.
+    """
+    tangent = np.gradient(centerline, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    ez = np.array([0.0, 0.0, 1.0])
+    first = ez - (tangent @ ez)[:, None] * tangent
+    first /= np.linalg.norm(first, axis=1, keepdims=True)
+    second = np.cross(tangent, first)
+    angle = 2.0 * np.pi * np.arange(n_sides) / n_sides
+    ring = np.cos(angle)[None, :, None] * first[:, None, :] + np.sin(angle)[None, :, None] * second[:, None, :]
+    return (centerline[:, None, :] + radius_m * ring).reshape(-1, 3)
+
+
+def tube_faces(n_stations: int, n_sides: int = TUBE_SIDES) -> np.ndarray:
+    """Triangles (2 (n_stations - 1) n_sides, 3) joining consecutive rings of :func:`tube_vertices`."""
+    station = np.arange(n_stations - 1)[:, None]
+    side = np.arange(n_sides)[None, :]
+    a = station * n_sides + side
+    b = station * n_sides + (side + 1) % n_sides
+    c, d = a + n_sides, b + n_sides
+    return np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)])
+
+
+def height_field_mesh(
+    surface: Surface, x_range_m: tuple[float, float], y_range_m: tuple[float, float], resolution: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (resolution^2, 3) on z = surface.height(x, y) and triangles over the grid."""
+    x, y = np.meshgrid(np.linspace(*x_range_m, resolution), np.linspace(*y_range_m, resolution), indexing="ij")
+    vertices = np.stack([x, y, surface.height(x, y)], axis=-1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(resolution - 1), np.arange(resolution - 1), indexing="ij")
+    a = (i * resolution + j).ravel()
+    b, c, d = a + resolution, a + 1, a + resolution + 1
+    faces = np.concatenate([np.stack([a, b, c], -1), np.stack([c, b, d], -1)])
+    return vertices, faces
+
+
+def trail_segments(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Line segments (n - 1, 2, 3) through the trail (oldest first) and per-point colours fading
+    from the background (oldest) to :data:`TRAIL_RGB` (newest), shape (n - 1, 2, 3) uint8."""
+    points_m = np.asarray(points_m, dtype=float)
+    segments = np.stack([points_m[:-1], points_m[1:]], axis=1)
+    age = np.linspace(0.0, 1.0, len(points_m))
+    weight = np.stack([age[:-1], age[1:]], axis=1)[..., None]
+    colors = (1.0 - weight) * np.array(BACKGROUND_RGB) + weight * np.array(TRAIL_RGB)
+    return segments, np.round(colors).astype(np.uint8)
+
+
+def arrow(origin_m: np.ndarray, vector_m: np.ndarray) -> np.ndarray:
+    """One arrow for ``add_arrows``: start/end points, shape (1, 2, 3)."""
+    origin_m = np.asarray(origin_m, dtype=float)
+    return np.stack([origin_m, origin_m + np.asarray(vector_m, dtype=float)])[None]
+
+
+def wxyz_from_matrix(rotation: np.ndarray) -> np.ndarray:
+    """Viser's scalar-first quaternion of a rotation matrix."""
+    return Rotation.from_matrix(rotation).as_quat(scalar_first=True)
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """Everything one tick draws, in SI units (world frame unless the name says otherwise).
+
+    tcp_position_m / R_world_tcp: TCP pose; q: (2, 2N) beam coordinates of planes [y, z];
+    contact_point_m: estimated contact point (tip); normals are unit vectors; contact_force_N is the
+    force on the tool at the tip. Optional fields are None when the daemon has not published them.
+    """
+
+    tcp_position_m: np.ndarray
+    R_world_tcp: np.ndarray
+    q: np.ndarray | None = None
+    contact_point_m: np.ndarray | None = None
+    estimated_normal: np.ndarray | None = None
+    reference_normal: np.ndarray | None = None
+    contact_force_N: np.ndarray | None = None
+
+
+class ToolScene:
+    """The scene nodes of one viewer, created once and updated in place by :meth:`draw`."""
+
+    def __init__(self, server: viser.ViserServer, config: SceneConfig, mount: ToolMount, surface: SurfaceConfig):
+        self._server = server
+        self._config = config
+        self._trail = np.zeros((0, 3))
+        self._models: dict[int, BeamModel] = {}
+        scene = server.scene
+        scene.set_up_direction("+z")
+        length = config.nozzle_length_m
+        self.world = scene.add_frame("/world", axes_length=4 * length, axes_radius=length / 40)
+        self.tcp = scene.add_frame("/world/tcp", axes_length=2 * length, axes_radius=length / 60)
+        self.nozzle = scene.add_frame(
+            "/world/tcp/nozzle", show_axes=False, position=mount.r_tcp_nozzle_m, wxyz=wxyz_from_matrix(mount.R_tcp_nozzle)
+        )
+        ghost_model = beam_model_for(length, 2)
+        rest = np.zeros(ghost_model.n_dof)
+        self._faces = tube_faces(config.n_stations)
+        ghost_vertices = tube_vertices(nozzle_centerline(ghost_model, rest, rest, config.n_stations), config.nozzle_radius_m)
+        self.ghost = scene.add_mesh_simple(
+            "/world/tcp/nozzle/ghost", ghost_vertices, self._faces, color=GHOST_RGB, opacity=0.25, cast_shadow=False
+        )
+        self.deflected = scene.add_mesh_simple(
+            "/world/tcp/nozzle/deflected", ghost_vertices * 1.0, self._faces, color=NOZZLE_RGB, cast_shadow=False
+        )
+        self.contact = scene.add_icosphere("/world/contact", radius=config.nozzle_radius_m * 1.5, color=TRAIL_RGB, visible=False)
+        start = np.zeros((1, 2, 3))
+        self.trail = scene.add_line_segments(
+            "/world/trail", np.zeros((1, 2, 3)), np.zeros((1, 2, 3), np.uint8), thickness=length / 60, visible=False
+        )
+        arrow_size = {"shaft_radius": length / 50, "head_radius": length / 20, "head_length": length / 6}
+        self.estimated_normal = scene.add_arrows("/world/estimated_normal", start, ESTIMATED_NORMAL_RGB, **arrow_size, visible=False)
+        self.reference_normal = scene.add_arrows("/world/reference_normal", start, REFERENCE_NORMAL_RGB, **arrow_size, visible=False)
+        self.contact_force = scene.add_arrows("/world/contact_force", start, FORCE_RGB, **arrow_size, visible=False)
+        built = surface.build()
+        self.surface = None
+        if built is not None:
+            vertices, faces = height_field_mesh(built, *surface.extent_m(), surface.resolution)
+            self.surface = scene.add_mesh_simple(
+                "/world/surface", vertices, faces, color=SURFACE_RGB, opacity=0.8, side="double", cast_shadow=False
+            )
+        server.initial_camera.position = (0.08, -0.10, 0.08)
+        server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        server.initial_camera.near = 1e-3
+
+    def model(self, n_dof: int) -> BeamModel:
+        """The beam for the estimate's 2N DOFs (cached: built once per discretisation)."""
+        if n_dof not in self._models:
+            self._models[n_dof] = beam_model_for(self._config.nozzle_length_m, n_dof)
+        return self._models[n_dof]
+
+    def clear_trail(self) -> None:
+        self._trail = np.zeros((0, 3))
+        self.trail.visible = False
+
+    def draw(self, frame: SceneFrame, exaggeration: float) -> None:
+        """Move the frames and reshape the nozzle, trail and arrows for one tick (call in atomic())."""
+        config = self._config
+        self.tcp.position = frame.tcp_position_m
+        self.tcp.wxyz = wxyz_from_matrix(frame.R_world_tcp)
+        if frame.q is not None:
+            q = np.asarray(frame.q, dtype=float)
+            centerline = nozzle_centerline(self.model(q.shape[-1]), q[0], q[1], config.n_stations, exaggeration)
+            self.deflected.vertices = tube_vertices(centerline, config.nozzle_radius_m).astype(np.float32)
+        point = frame.contact_point_m
+        self.contact.visible = point is not None
+        if point is None:
+            for handle in (self.estimated_normal, self.reference_normal, self.contact_force):
+                handle.visible = False
+            return
+        self.contact.position = point
+        self._trail = np.concatenate([self._trail, np.asarray(point, float)[None]])[-config.trail_length:]
+        if len(self._trail) >= 2:
+            self.trail.points, self.trail.colors = trail_segments(self._trail)
+            self.trail.visible = True
+        self._set_arrow(self.estimated_normal, point, frame.estimated_normal, config.normal_arrow_m)
+        self._set_arrow(self.reference_normal, point, frame.reference_normal, config.normal_arrow_m)
+        self._set_arrow(self.contact_force, point, frame.contact_force_N, config.force_arrow_m_per_N)
+
+    @staticmethod
+    def _set_arrow(handle: viser.ArrowsHandle, origin: np.ndarray, vector: np.ndarray | None, scale: float) -> None:
+        if vector is None or not np.all(np.isfinite(vector)) or not np.any(vector):
+            handle.visible = False
+            return
+        handle.points = arrow(origin, scale * np.asarray(vector, dtype=float)).astype(np.float32)
+        handle.visible = True
+
+    def follow(self, clients: dict[int, viser.ClientHandle], frame: SceneFrame) -> None:
+        """Follow-the-tool camera: look at the contact point (or the nozzle tip region) from a fixed
+        offset in the world, keeping each client's viewing direction but resetting the distance."""
+        target = frame.contact_point_m if frame.contact_point_m is not None else frame.tcp_position_m
+        target = np.asarray(target, dtype=float)
+        for client in clients.values():
+            camera = client.camera
+            offset = np.asarray(camera.position) - np.asarray(camera.look_at)
+            norm = np.linalg.norm(offset)
+            direction = offset / norm if norm > 0 else np.array([0.5, -0.6, 0.6]) / np.linalg.norm([0.5, -0.6, 0.6])
+            with client.atomic():
+                camera.look_at = target
+                camera.position = target + self._config.camera_distance_m * direction

@@ -1,0 +1,108 @@
+"""The block pipeline end to end on the fine plant: tare, mapping, decimation, estimators, validity."""
+
+import numpy as np
+import pytest
+
+from flexserve.daemon.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
+from flexserve.reproduce import run_pipeline_on_tip_force
+from flexserve.sim.sensor import STATUS_FT_OUT_OF_RANGE, SensorNoise
+from flexserve.sim.tip_force_test import TipForceTest, relative_rms_error_pct, run_tip_force_test
+
+
+@pytest.fixture(scope="module")
+def noisy_run():
+    return run_tip_force_test(TipForceTest(noise=SensorNoise(seed=3), duration_s=2.0))
+
+
+def _errors(run, time_s, estimate):
+    judged = time_s >= run.force_start_s + 0.2
+    w = np.interp(time_s, run.time_s, run.tip_deflection_m[:, 0])[judged]
+    f = np.interp(time_s, run.time_s, run.tip_force_N[:, 0])[judged]
+    return (relative_rms_error_pct(estimate.tip_deflection_m[judged, 0], w),
+            relative_rms_error_pct(estimate.tip_force_N[judged, 0], f))
+
+
+def test_default_estimator_through_pipeline_meets_targets(noisy_run):
+    """7812 Hz readings with bias and Axia80 noise → 500 Hz estimates within 1.5 % / 2 %."""
+    time_s, estimates = run_pipeline_on_tip_force(noisy_run, PipelineConfig())
+    assert np.median(np.diff(time_s)) == pytest.approx(1 / 500, rel=0.02)
+    deflection, force = _errors(noisy_run, time_s, estimates["quasistatic"])
+    assert deflection <= 1.5 and force <= 2.0
+    assert np.all(np.abs(estimates["quasistatic"].tip_force_N[:, 1]) < 0.05)  # nothing in the other plane
+
+
+def test_tare_removes_a_constant_offset():
+    """A reading that looks like a 0.5 N tip load reads as 0.5 N until tared, then as zero."""
+    from flexserve.model import ToolMount
+
+    mount = ToolMount()
+    f_s = mount.R_sensor_nozzle @ np.array([0.0, 0.5, 0.0])
+    tip = mount.r_sensor_root_m + mount.R_sensor_nozzle @ np.array([0.015, 0.0, 0.0])
+    offset = np.r_[f_s, np.cross(tip, f_s)]
+    pipeline = EstimationPipeline(PipelineConfig())
+    before = pipeline.process(*_static_blocks(160, offset))
+    np.testing.assert_allclose(before.estimates["quasistatic"].tip_force_N[:, 0], 0.5, rtol=1e-9)
+    pipeline.tare(*_static_blocks(160, offset))
+    after = pipeline.process(*_static_blocks(160, offset))
+    # the window open during the tare mixes samples from before it; from the next one on, zero
+    np.testing.assert_allclose(after.estimates["quasistatic"].tip_force_N[1:], 0.0, atol=1e-12)
+
+
+def test_uio_beside_the_default_noise_free():
+    run = run_tip_force_test(TipForceTest(noise=SensorNoise.noise_free(), duration_s=2.0))
+    time_s, estimates = run_pipeline_on_tip_force(run, PipelineConfig(estimators=("quasistatic", "uio")))
+    deflection, force = _errors(run, time_s, estimates["uio"])
+    assert deflection <= 0.1 and force <= 2.0
+
+
+def _static_blocks(n, wrench, status=0, stale=False):
+    sensor = SensorBlock(np.arange(n) / 7812.0, np.tile(wrench, (n, 1)), np.full(n, status, np.uint32))
+    robot = RobotBlock(np.tile([0.4, 0.0, 0.2, np.pi, 0, 0], (n, 1)), np.zeros((n, 6)), np.full(n, stale))
+    return sensor, robot
+
+
+def test_saturation_and_stale_robot_mark_estimates_invalid():
+    out = EstimationPipeline(PipelineConfig()).process(*_static_blocks(160, np.zeros(6), status=STATUS_FT_OUT_OF_RANGE))
+    assert out.n_samples == 10 and not out.valid.any()
+    assert set(out.invalid_reason) == {"sensor saturated"}
+    out = EstimationPipeline(PipelineConfig()).process(*_static_blocks(160, np.zeros(6), stale=True))
+    assert set(out.invalid_reason) == {"robot stream stale"}
+    out = EstimationPipeline(PipelineConfig()).process(*_static_blocks(160, np.zeros(6)))
+    assert out.valid.all() and not out.in_contact.any()
+
+
+def test_non_finite_reading_is_flagged_not_propagated():
+    pipeline = EstimationPipeline(PipelineConfig())
+    sensor, robot = _static_blocks(160, np.zeros(6))
+    sensor.wrench_sensor[3, 2] = np.nan
+    out = pipeline.process(sensor, robot)
+    assert out.invalid_reason[0] == "non-finite input" and out.valid[1:].all()
+    assert np.all(np.isfinite(out.estimates["quasistatic"].q))
+
+
+def test_holder_gravity_is_compensated_across_orientations():
+    """A 50 g holder, tared pointing down, reads zero force when the tool is tilted by 30°."""
+    from scipy.spatial.transform import Rotation
+
+    config = PipelineConfig(holder_mass_kg=0.05, holder_com_sensor_m=(0.0, 0.0, 0.03))
+    pipeline = EstimationPipeline(config)
+    down, tilted = np.array([np.pi, 0, 0]), (Rotation.from_rotvec([0, 0.52, 0]) * Rotation.from_rotvec([np.pi, 0, 0])).as_rotvec()
+    bias = np.array([0.3, -0.1, 0.2, 0.001, 0.002, -0.001])
+    readings = []
+    for rotvec in (down, tilted):
+        pose = np.tile(np.r_[0.4, 0.0, 0.2, rotvec], (160, 1))
+        readings.append(bias + pipeline._holder_wrench(pose))
+    n = 160
+    robot_down = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, down], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
+    robot_tilted = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, tilted], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
+    pipeline.tare(SensorBlock(np.zeros(n), readings[0], np.zeros(n, np.uint32)), robot_down)
+    out = pipeline.process(SensorBlock(np.arange(n) / 7812, readings[1], np.zeros(n, np.uint32)), robot_tilted)
+    assert np.abs(out.estimates["quasistatic"].tip_force_N).max() < 1e-9
+    assert abs(np.linalg.norm(readings[1][0, :3] - bias[:3]) - 0.05 * 9.80665) < 1e-9
+
+
+@pytest.mark.parametrize("key, value", [("estimators", ()), ("estimators", ("kalman",)), ("sensor_rate_hz", -1.0),
+                                        ("estimation_rate_hz", 1e5), ("holder_mass_kg", -0.1)])
+def test_config_errors_name_the_key(key, value):
+    with pytest.raises(ValueError, match=key):
+        PipelineConfig(**{key: value})

@@ -1,0 +1,369 @@
+"""flexserve's NetFT client against the simulated Axia80 (each fault), a raw fake device, and fuzzing."""
+
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from flexserve.devices.netft import (
+    NetFTCalibrationError,
+    NetFTClient,
+    NetFTClientConfig,
+    RecordIntake,
+)
+from flexserve.devices.rdt import Calibration, RdtCommand
+from flexserve.sim.netft_server import (
+    Axia80Faults,
+    ConstantWrenchSource,
+    SimulatedAxia80,
+    SimulatedAxia80Config,
+    SinusoidWrenchSource,
+)
+
+WRENCH = (1.5, -2.5, 3.25, 0.125, -0.0625, 0.001)
+RECORD = struct.Struct(">IIIiiiiii")
+
+
+def device(source=None, **config):
+    config.setdefault("port", 0)
+    return SimulatedAxia80(source or ConstantWrenchSource(WRENCH), SimulatedAxia80Config(**config))
+
+
+def client_for(dev, **config):
+    host, port = dev.address
+    config.setdefault("silence_timeout_s", 0.1)
+    return NetFTClient(NetFTClientConfig(host=host, port=port, http_port=dev.http_port, **config))
+
+
+def collect(client, duration_s):
+    """Concatenate every block read during duration_s into one dict of arrays."""
+    parts = []
+    deadline = time.monotonic() + duration_s
+    while time.monotonic() < deadline:
+        block = client.read_block(timeout_s=0.01)
+        if len(block):
+            parts.append(block)
+    fields = ("receive_time_ns", "rdt_sequence", "ft_sequence", "status", "wrench_sensor")
+    return {f: np.concatenate([getattr(b, f) for b in parts]) if parts else np.empty(0) for f in fields}
+
+
+def wait_for(predicate, timeout_s=2.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_streaming_delivers_the_source_samples_in_SI():
+    source = SinusoidWrenchSource((1, 2, 3, 0.1, 0.2, 0.3), (0.5, 0.5, 0.5, 0.05, 0.05, 0.05), 7.0, 7812.0)
+    reference = SinusoidWrenchSource((1, 2, 3, 0.1, 0.2, 0.3), (0.5, 0.5, 0.5, 0.05, 0.05, 0.05), 7.0, 7812.0)
+    with device(source) as dev, client_for(dev) as ft:
+        got = collect(ft, 0.4)
+        health = ft.health()
+    n = len(got["rdt_sequence"])
+    assert n > 2000
+    np.testing.assert_array_equal(got["rdt_sequence"], np.arange(1, n + 1))
+    assert np.all(np.diff(got["receive_time_ns"]) >= 0)
+    # ft_sequence is the source's sample index: the wrench equals the closed form to the count (1 uN, 1 uN m)
+    k = got["ft_sequence"].astype(np.int64)
+    np.testing.assert_allclose(got["wrench_sensor"], reference.wrench_at(k), rtol=0, atol=0.5e-6 + 1e-12)
+    assert health.connected and health.streams == 1 and health.delivered == n + health.pending
+    assert (health.lost, health.out_of_order, health.duplicate, health.malformed, health.overflow) == (0,) * 5
+    assert health.settings.rdt_rate_hz == 7812.0 and health.settings.calibration == Calibration.axia80()
+
+
+def test_calibration_read_over_http_is_applied():
+    cal = Calibration(1000.0, 2000.0, "lbf", "lbf-in")
+    with device(calibration=cal) as dev, client_for(dev) as ft:
+        assert ft.settings.calibration == cal
+        block = ft.read_block(timeout_s=1.0)
+    assert len(block) > 0
+    # quantised to 1/1000 lbf and 1/2000 lbf in
+    np.testing.assert_allclose(block.wrench_sensor, np.tile(WRENCH, (len(block), 1)),
+                               rtol=0, atol=[2.3e-3] * 3 + [2.9e-5] * 3)
+    np.testing.assert_allclose(block.force_sensor_N[0], WRENCH[:3], atol=2.3e-3)
+
+
+def test_missing_web_server_is_a_clear_error():
+    with device(http_port=None) as dev:
+        host, port = dev.address
+        config = NetFTClientConfig(host=host, port=port, http_port=port, http_timeout_s=0.5)  # nothing on TCP
+        with pytest.raises(NetFTCalibrationError, match="netftapi2.xml.*netftcalapi.xml"):
+            NetFTClient(config).start()
+
+
+@pytest.mark.parametrize(
+    ("faults", "client_counter", "server_counter"),
+    [
+        (Axia80Faults(seed=11, drop_probability=0.05), "lost", "dropped"),
+        (Axia80Faults(seed=12, duplicate_probability=0.05), "duplicate", "duplicated"),
+        (Axia80Faults(seed=13, reorder_probability=0.05), "out_of_order", "reordered"),
+        (Axia80Faults(seed=14, wrong_length_probability=0.05), "malformed", "wrong_length"),
+    ],
+)
+def test_each_datagram_fault_is_counted_exactly(faults, client_counter, server_counter):
+    with device(rate_hz=2000.0, faults=faults) as dev, client_for(dev) as ft:
+        got = collect(ft, 0.3)
+        dev.set_faults(Axia80Faults())  # a clean tail makes every earlier gap visible
+        tail = collect(ft, 0.1)
+        stats, health = dev.stats(), ft.health()
+    injected = getattr(stats, server_counter)
+    assert injected > 10
+    assert getattr(health, client_counter) == injected
+    others = {"lost", "duplicate", "out_of_order", "malformed"} - {client_counter}
+    assert all(getattr(health, name) == 0 for name in others), health
+    rdt = np.concatenate([got["rdt_sequence"], tail["rdt_sequence"]]).astype(np.int64)
+    assert np.all(np.diff(rdt) >= 1)  # delivered strictly in order: late and duplicate records are not handed out
+    assert int(rdt[-1]) - len(rdt) == health.lost
+
+
+def test_status_bits_are_decoded_and_counted():
+    with device(faults=Axia80Faults(status_bits=0xC0000000)) as dev, client_for(dev) as ft:
+        got = collect(ft, 0.1)
+        health = ft.health()
+    assert set(got["status"].tolist()) == {0xC0000000}
+    assert health.saturated == health.status_nonzero == health.delivered
+    assert health.last_status == 0xC0000000
+
+
+def test_stalled_ft_sequence_is_counted():
+    with device(rate_hz=1000.0) as dev, client_for(dev) as ft:
+        collect(ft, 0.05)
+        dev.set_faults(Axia80Faults(stall_ft_sequence=True))
+        collect(ft, 0.1)
+        dev.set_faults(Axia80Faults())
+        collect(ft, 0.05)
+        stalled, health = dev.stats().ft_stalled_records, ft.health()
+    assert stalled > 50 and health.ft_stalls == stalled
+
+
+def test_reconnects_after_silence():
+    with device(rate_hz=2000.0) as dev, client_for(dev) as ft:
+        before = collect(ft, 0.1)
+        dev.set_faults(Axia80Faults(silent=True))
+        assert wait_for(lambda: not ft.health().connected, 1.0)
+        time.sleep(0.4)
+        during = ft.health()
+        dev.set_faults(Axia80Faults())
+        after = collect(ft, 0.15)
+        health = ft.health()
+    assert during.start_commands_sent >= 3  # re-sent with backoff (0.1 s, then 0.2 s ...), ignored while silent
+    assert health.connected and len(after["rdt_sequence"]) > 100
+    # the sensor kept streaming into the void (or restarted on a late start): every gap is counted, nothing else
+    rdt = np.concatenate([before["rdt_sequence"], after["rdt_sequence"]]).astype(np.int64)
+    assert health.lost >= 0.3 * 2000 or health.streams == 2
+    assert health.duplicate == health.out_of_order == health.malformed == 0
+    assert len(rdt) == health.delivered - health.pending
+
+
+def test_reconnects_after_a_device_restart():
+    first = device(rate_hz=2000.0).start()
+    try:
+        ft = client_for(first).start()
+        try:
+            assert len(collect(ft, 0.1)["rdt_sequence"]) > 100
+            port = first.address[1]
+            first.close()
+            assert wait_for(lambda: not ft.health().connected, 1.0)
+            time.sleep(0.25)  # the client re-sends start into nothing: ICMP port unreachable
+            with device(rate_hz=2000.0, port=port) as second:
+                assert wait_for(lambda: ft.health().connected, 3.0)
+                got = collect(ft, 0.1)
+                health = ft.health()
+                assert second.stats().requests >= 1
+        finally:
+            ft.close()
+    finally:
+        first.close()
+    assert health.streams == 2 and health.receive_errors >= 1
+    assert got["rdt_sequence"][0] < 400  # the new stream began at rdt_sequence 1 a moment ago
+    assert health.lost == health.duplicate == 0
+
+
+def test_close_stops_the_stream():
+    with device(rate_hz=1000.0) as dev:
+        with client_for(dev) as ft:
+            assert len(ft.read_block(timeout_s=1.0)) > 0
+            assert dev.stats().streaming
+        assert wait_for(lambda: not dev.stats().streaming, 0.5)
+        sent = dev.stats().records_sent
+        time.sleep(0.05)
+        assert dev.stats().records_sent == sent
+        assert [r.command for r in dev.requests_log()] == [RdtCommand.START_REALTIME, RdtCommand.STOP]
+    assert not any(t.name.startswith("netft-reader") for t in threading.enumerate())
+
+
+def test_set_bias_zeroes_later_readings():
+    with device() as dev, client_for(dev) as ft:
+        assert len(ft.read_block(timeout_s=1.0)) > 0
+        ft.set_bias()
+        assert wait_for(lambda: any(r.command == 0x42 for r in dev.requests_log()), 1.0)
+        time.sleep(0.01)
+        ft.read_block()
+        block = ft.read_block(timeout_s=1.0)
+    assert len(block) > 0 and np.all(block.wrench_sensor == 0.0)
+
+
+def test_buffered_mode_ten_records_per_datagram():
+    with device(buffer_size=10) as dev, client_for(dev, start_command=RdtCommand.START_BUFFERED) as ft:
+        got = collect(ft, 0.2)
+        health = ft.health()
+    n = len(got["rdt_sequence"])
+    np.testing.assert_array_equal(got["rdt_sequence"], np.arange(1, n + 1))
+    assert health.records == 10 * health.datagrams and health.malformed == 0
+    assert len(np.unique(got["receive_time_ns"][:100])) <= 10  # one receive time per datagram
+
+
+def test_full_buffer_counts_overflow_and_keeps_the_oldest():
+    with device() as dev, client_for(dev, max_pending_records=50) as ft:
+        time.sleep(0.1)
+        block = ft.read_block()
+        health = ft.health()
+    assert len(block) == 50
+    np.testing.assert_array_equal(block.rdt_sequence, np.arange(1, 51))
+    assert health.overflow > 100 and health.delivered + health.overflow == health.records
+
+
+def test_read_block_times_out_empty_and_blocks_are_read_only():
+    with device(http_port=0) as dev:
+        ft = client_for(dev).start()
+        try:
+            first = ft.read_block(timeout_s=1.0)
+            with pytest.raises(ValueError):
+                first.wrench_sensor[0, 0] = 1.0
+        finally:
+            ft.close()
+    with device() as idle:  # a device nobody else commands; this client never sends start to it
+        host, port = idle.address
+        silent_peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        silent_peer.bind(("127.0.0.1", 0))
+        config = NetFTClientConfig(host="127.0.0.1", port=silent_peer.getsockname()[1], calibration=Calibration.axia80())
+        try:
+            with NetFTClient(config) as ft:
+                t0 = time.monotonic()
+                empty = ft.read_block(timeout_s=0.05)
+                assert len(empty) == 0 and empty.wrench_sensor.shape == (0, 6)
+                assert 0.04 < time.monotonic() - t0 < 1.0
+        finally:
+            silent_peer.close()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "key"),
+    [
+        ({"port": 0}, "port"),
+        ({"http_port": 70000}, "http_port"),
+        ({"start_command": RdtCommand.STOP}, "start_command"),
+        ({"silence_timeout_s": 0.0}, "silence_timeout_s"),
+        ({"silence_timeout_s": 1.0, "max_backoff_s": 0.5}, "max_backoff_s"),
+        ({"max_pending_records": 0}, "max_pending_records"),
+    ],
+)
+def test_config_errors_name_the_key(kwargs, key):
+    with pytest.raises(ValueError, match=key):
+        NetFTClientConfig(**kwargs)
+
+
+# ---------------------------------------------------------------- a raw fake device and fuzzing
+
+
+def record(rdt, ft=0, status=0, counts=(0,) * 6):
+    return RECORD.pack(rdt, ft, status, *counts)
+
+
+GARBAGE = [b"", b"x", bytes.fromhex("12 34 00 02 00 00 00 00"), record(1)[:35], record(1) + b"\0",
+           record(1) * 41, bytes(65000)]
+
+
+class FakeDevice:
+    """A plain UDP socket playing the sensor: learns the client from its start command, sends raw bytes."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.client_address = None
+
+    def accept_start(self):
+        data, self.client_address = self.sock.recvfrom(64)
+        return data
+
+    def send(self, datagram):
+        self.sock.sendto(datagram, self.client_address)
+
+    def close(self):
+        self.sock.close()
+
+
+def fake_client(fake):
+    config = NetFTClientConfig(host="127.0.0.1", port=fake.sock.getsockname()[1], calibration=Calibration.axia80(),
+                               silence_timeout_s=1.0)
+    return NetFTClient(config)
+
+
+def test_garbage_datagrams_are_counted_and_the_reader_survives():
+    fake = FakeDevice()
+    try:
+        with fake_client(fake) as ft:
+            assert fake.accept_start() == bytes.fromhex("12 34 00 02 00 00 00 00")
+            for datagram in GARBAGE:
+                fake.send(datagram)
+            fake.send(record(1, ft=5, counts=(1_000_000, 0, 0, 0, 0, -1)))
+            block = ft.read_block(timeout_s=1.0)
+            assert wait_for(lambda: ft.health().datagrams == len(GARBAGE) + 1, 1.0)
+            health = ft.health()
+            assert ft._thread.is_alive()
+    finally:
+        fake.close()
+    assert health.malformed == len(GARBAGE) and health.delivered == 1
+    assert block.rdt_sequence.tolist() == [1] and block.wrench_sensor[0].tolist() == [1.0, 0, 0, 0, 0, -1e-6]
+
+
+datagrams = st.lists(
+    st.one_of(
+        st.binary(max_size=80),
+        st.builds(lambda k, seq: b"".join(record(seq + i, ft=seq + i) for i in range(k)),
+                  st.integers(1, 3), st.integers(0, 2**32 - 4)),
+        st.sampled_from(GARBAGE),
+    ),
+    max_size=30,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(datagrams)
+def test_fuzz_intake_counts_every_datagram_and_never_raises(batch):
+    intake = RecordIntake(Calibration.axia80(), capacity=20)
+    for i, datagram in enumerate(batch):
+        intake.accept(datagram, receive_time_ns=i)
+    bad = sum(1 for d in batch if len(d) % 36 or not 1 <= len(d) // 36 <= 40)
+    assert intake.datagrams == len(batch) and intake.malformed == bad
+    assert intake.records == sum(len(d) // 36 for d in batch if len(d) % 36 == 0 and 1 <= len(d) // 36 <= 40)
+    t = intake.tracker
+    assert intake.delivered + intake.overflow + t.duplicate + t.out_of_order == intake.records
+    block = intake.take()
+    assert len(block) == intake.delivered and intake.pending == 0
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.one_of(st.binary(max_size=100), st.sampled_from(GARBAGE)), min_size=1, max_size=12))
+def test_fuzz_over_the_socket(batch):
+    fake = FakeDevice()
+    try:
+        with fake_client(fake) as ft:
+            fake.accept_start()
+            for datagram in batch:
+                fake.send(datagram)
+            assert wait_for(lambda: ft.health().datagrams == len(batch), 1.0)
+            health = ft.health()
+            assert ft._thread.is_alive()
+    finally:
+        fake.close()
+    assert health.malformed == sum(1 for d in batch if len(d) % 36 or not 1 <= len(d) // 36 <= 40)

@@ -1,0 +1,126 @@
+"""Pure geometry of the viewer's scene, checked against the beam model and independent integrals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import cumulative_trapezoid
+from scipy.spatial.transform import Rotation
+
+from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface
+from flexserve.model import ToolMount
+from flexserve.viewer.scene import (
+    BACKGROUND_RGB,
+    TRAIL_RGB,
+    axial_shortening,
+    beam_model_for,
+    height_field_mesh,
+    nozzle_centerline,
+    trail_segments,
+    tube_faces,
+    tube_vertices,
+    wxyz_from_matrix,
+)
+
+LENGTH_M = 0.015
+
+
+def _static_shape(model, force_y_N: float, force_z_N: float) -> tuple[np.ndarray, np.ndarray]:
+    return model.static_deflection(force_y_N), model.static_deflection(force_z_N)
+
+
+@pytest.mark.parametrize("n_elements", [1, 3])
+def test_drawn_tip_is_the_estimated_tip(n_elements: int) -> None:
+    model = beam_model_for(LENGTH_M, 2 * n_elements)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q_y, q_z = _static_shape(model, *rng.uniform(-3.0, 3.0, 2))
+        q_y = q_y + rng.normal(0.0, 1e-5, q_y.shape)  # not only static shapes
+        line = nozzle_centerline(model, q_y, q_z, n_stations=17)
+        np.testing.assert_allclose(line[-1], model.tip_position(q_y, q_z), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(line[0], 0.0, atol=1e-18)
+
+
+def test_axial_shortening_matches_a_fine_numerical_integral() -> None:
+    model = beam_model_for(LENGTH_M, 6)
+    q_y, q_z = _static_shape(model, 2.0, -1.0)
+    fine = np.linspace(0.0, LENGTH_M, 20001)
+    slope_sq = model.slope(q_y, fine) ** 2 + model.slope(q_z, fine) ** 2
+    reference = 0.5 * cumulative_trapezoid(slope_sq, fine, initial=0.0)
+    stations = fine[::1000]
+    np.testing.assert_allclose(axial_shortening(model, q_y, q_z, stations), reference[::1000], rtol=1e-6, atol=1e-15)
+    # and its end point is the model's u(L) = q^T U_L q / 2 (eq. 26)
+    np.testing.assert_allclose(axial_shortening(model, q_y, q_z, np.array([LENGTH_M]))[0],
+                               model.foreshortening(q_y, q_z), rtol=1e-12)
+
+
+def test_exaggeration_scales_the_transverse_deflection_only() -> None:
+    model = beam_model_for(LENGTH_M, 4)
+    q_y, q_z = _static_shape(model, 1.5, 0.7)
+    true = nozzle_centerline(model, q_y, q_z, 11, exaggeration=1.0)
+    for k in (0.0, 3.0, 20.0):
+        drawn = nozzle_centerline(model, q_y, q_z, 11, exaggeration=k)
+        np.testing.assert_allclose(drawn[:, 1:], k * true[:, 1:], rtol=1e-13, atol=1e-20)
+        np.testing.assert_array_equal(drawn[:, 0], true[:, 0])
+    # the ghost (q = 0) is the straight undeformed nozzle along x
+    rest = np.zeros(model.n_dof)
+    ghost = nozzle_centerline(model, rest, rest, 11, exaggeration=20.0)
+    np.testing.assert_allclose(ghost, np.stack([np.linspace(0, LENGTH_M, 11), np.zeros(11), np.zeros(11)], -1))
+    # the tip deflection of a 1 N push is the cantilever's L^3 / (3 EI) along y
+    np.testing.assert_allclose(true[-1, 1], model.tip_compliance() * 1.5, rtol=1e-12)
+
+
+def test_tube_rings_have_the_radius_and_are_perpendicular_to_the_tangent() -> None:
+    model = beam_model_for(LENGTH_M, 4)
+    q_y, q_z = _static_shape(model, 20.0, 10.0)  # a visibly bent tube
+    line = nozzle_centerline(model, q_y, q_z, 9)
+    radius = 8e-4
+    rings = tube_vertices(line, radius, n_sides=10).reshape(9, 10, 3) - line[:, None, :]
+    np.testing.assert_allclose(np.linalg.norm(rings, axis=-1), radius, rtol=1e-12)
+    tangent = np.gradient(line, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("sij,sj->si", rings, tangent), 0.0, atol=1e-15)
+    faces = tube_faces(9, 10)
+    assert faces.shape == (2 * 8 * 10, 3)
+    assert faces.min() == 0 and faces.max() == 9 * 10 - 1
+    assert len({tuple(sorted(f)) for f in faces}) == len(faces)  # no duplicated triangle
+
+
+def test_world_pose_of_the_drawn_tip_is_the_contact_point() -> None:
+    """The scene tree world <- TCP <- nozzle puts the drawn tip where p_tcp + R (r + R_n e_r) is."""
+    model = beam_model_for(LENGTH_M, 2)
+    mount = ToolMount()
+    q_y, q_z = _static_shape(model, 1.0, -2.0)
+    rotation = Rotation.from_rotvec([0.3, -2.8, 0.4])
+    tcp = np.array([0.4, -0.1, 0.25])
+    tip_nozzle = nozzle_centerline(model, q_y, q_z, 8)[-1]
+    # compose the scene-node poses the way the browser does (quaternions from wxyz_from_matrix)
+    r_world_tcp = Rotation.from_quat(wxyz_from_matrix(rotation.as_matrix()), scalar_first=True)
+    r_tcp_nozzle = Rotation.from_quat(wxyz_from_matrix(mount.R_tcp_nozzle), scalar_first=True)
+    drawn = tcp + r_world_tcp.apply(mount.r_tcp_nozzle_m + r_tcp_nozzle.apply(tip_nozzle))
+    expected = tcp + rotation.as_matrix() @ (mount.r_tcp_nozzle_m + mount.R_tcp_nozzle @ model.tip_position(q_y, q_z))
+    np.testing.assert_allclose(drawn, expected, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "surface", [PlaneSurface.tilted(20.0, point_m=(0.01, 0.0, 0.02)), MembraneSurface(MembraneConfig(scale_z_m=0.02))]
+)
+def test_height_field_mesh_lies_on_the_surface(surface) -> None:
+    vertices, faces = height_field_mesh(surface, (-0.05, 0.05), (-0.04, 0.05), 21)
+    assert vertices.shape == (21 * 21, 3) and faces.shape == (2 * 20 * 20, 3)
+    np.testing.assert_allclose(surface.height_above(vertices), 0.0, atol=1e-15)
+    assert faces.min() == 0 and faces.max() == 21 * 21 - 1
+    # every triangle faces up (counter-clockwise seen from +z): the surface is lit from above
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    assert np.all(np.cross(b - a, c - a)[:, 2] > 0)
+
+
+def test_trail_fades_from_background_to_the_trail_colour() -> None:
+    points = np.cumsum(np.ones((6, 3)), axis=0)
+    segments, colors = trail_segments(points)
+    np.testing.assert_array_equal(segments[:, 0], points[:-1])
+    np.testing.assert_array_equal(segments[:, 1], points[1:])
+    np.testing.assert_array_equal(colors[0, 0], BACKGROUND_RGB)
+    np.testing.assert_array_equal(colors[-1, 1], TRAIL_RGB)
+    distance_to_trail = np.abs(colors[:, 0].astype(int) - TRAIL_RGB).sum(axis=1)
+    assert np.all(np.diff(distance_to_trail) < 0)  # newer segments are closer to the trail colour
