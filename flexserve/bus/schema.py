@@ -25,7 +25,7 @@ error naming the message and both versions.
 
 JSON encoding (every message except :class:`WrenchBatch`)
 ---------------------------------------------------------
-One UTF-8 JSON object: ``{"message": "<class name>", "schema_version": "1.0", "robot_id": ...,
+One UTF-8 JSON object: ``{"message_type": "<class name>", "schema_version": "1.0", "robot_id": ...,
 "stamp_ns": ..., <fields>}``. Arrays are nested lists in C (row-major) order with the documented
 shape; booleans are JSON booleans; NaN and ±inf (unknown / unavailable) are ``null`` (decoders read
 ``null`` in a float field as NaN). ns stamps exceed 2^53: JavaScript readers need a BigInt-aware
@@ -279,6 +279,8 @@ def message(type_id: int, *, binary: bool = False):
             if any(s.kind != "array" or s.array.shape[:1] != ("n",) or not all(isinstance(d, int) for d in s.array.shape[1:]) for s in body):
                 raise TypeError(f"{cls.__name__}: binary messages take only (n, fixed sizes...) array fields")
             cls.BINARY_LAYOUT = tuple((s.name, np.dtype(s.array.dtype), s.array.shape[1:]) for s in body)
+        if any(s.name == _TYPE_KEY for s in cls.SPECS):
+            raise TypeError(f"{cls.__name__}: field name {_TYPE_KEY!r} is reserved")
         if cls.__name__ in _REGISTRY_BY_NAME or type_id in _REGISTRY_BY_ID:
             raise TypeError(f"{cls.__name__}: duplicate message name or type id {type_id}")
         _REGISTRY_BY_NAME[cls.__name__] = cls
@@ -289,6 +291,7 @@ def message(type_id: int, *, binary: bool = False):
 
 
 _HEADER_FIELDS = ("robot_id", "stamp_ns", "schema_version")
+_TYPE_KEY = "message_type"  # the JSON member naming the message class
 
 F64 = "<f8"
 I64 = "<i8"
@@ -508,7 +511,7 @@ def encode(msg: Message) -> bytes:
 
 def encode_json(msg: Message) -> bytes:
     """JSON of any message, including WrenchBatch (for debugging and the cost comparison)."""
-    document = {"message": type(msg).__name__}
+    document = {_TYPE_KEY: type(msg).__name__}
     document.update((s.name, _json_value(s, getattr(msg, s.name))) for s in msg.SPECS)
     return json.dumps(document, separators=(",", ":"), allow_nan=False).encode()
 
@@ -543,9 +546,9 @@ def _decode_json(data: bytes) -> Message:
         document = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise SchemaError(f"payload is neither flexserve binary nor JSON ({error})") from None
-    if not isinstance(document, dict) or not isinstance(document.get("message"), str):
-        raise SchemaError("JSON payload has no 'message' name")
-    name = document["message"]
+    if not isinstance(document, dict) or not isinstance(document.get(_TYPE_KEY), str):
+        raise SchemaError(f"JSON payload has no '{_TYPE_KEY}' name")
+    name = document[_TYPE_KEY]
     cls = _REGISTRY_BY_NAME.get(name)
     if cls is None:
         raise SchemaError(f"unknown message {name!r} (known: {', '.join(sorted(_REGISTRY_BY_NAME))})")

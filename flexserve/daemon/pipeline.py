@@ -14,12 +14,13 @@ the normal; the others are computed beside it for comparison.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flexserve.devices.rdt import SATURATION_BITS
 from flexserve.estimation.contact import ContactKinematics, contact_kinematics
 from flexserve.estimation.decimation import Decimator
 from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
@@ -28,11 +29,9 @@ from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.tare import tare
 from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
 from flexserve.model import BeamModel, BeamParameters, ToolMount
-from flexserve.sim.sensor import STATUS_FT_OUT_OF_RANGE, STATUS_GAGE_OUT_OF_RANGE
 
 EstimatorName = Literal["quasistatic", "uio"]
 GRAVITY_WORLD_MPS2 = np.array([0.0, 0.0, -9.80665])
-SATURATION_BITS = STATUS_FT_OUT_OF_RANGE | STATUS_GAGE_OUT_OF_RANGE
 
 
 @dataclass(frozen=True)
@@ -45,6 +44,7 @@ class PipelineConfig:
     estimation_rate_hz: float = 500.0
     estimators: tuple[EstimatorName, ...] = ("quasistatic",)
     noise: WrenchNoise = field(default_factory=WrenchNoise)
+    uio: UIOConfig = field(default_factory=UIOConfig)  # its own beam discretisation (N = 1); runs at sensor_rate_hz
     normal: NormalEstimatorConfig = field(default_factory=NormalEstimatorConfig)
     contact_force_threshold_N: float = 0.3
     holder_mass_kg: float = 0.0
@@ -116,7 +116,7 @@ class EstimationPipeline:
             self.model, config.mount, config.noise, self._decimator.samples_per_output, config.max_compression_fraction
         )
         self._uio = (
-            UnknownInputObserver(UIOConfig(n_elements=config.beam.n_elements, sample_rate_hz=config.sensor_rate_hz), config.beam)
+            UnknownInputObserver(replace(config.uio, sample_rate_hz=config.sensor_rate_hz), config.beam)
             if "uio" in config.estimators
             else None
         )
@@ -177,7 +177,8 @@ class EstimationPipeline:
             else:
                 estimates[name] = self._decimated_uio(v[:, 25:], p)
         primary = estimates[config.estimators[0]]
-        contact = contact_kinematics(self.model, config.mount, tcp_pose, tcp_speed, primary)
+        primary_model = self._uio.model if config.estimators[0] == "uio" else self.model
+        contact = contact_kinematics(primary_model, config.mount, tcp_pose, tcp_speed, primary)
         force_magnitude = np.linalg.norm(np.column_stack([primary.axial_force_N, primary.tip_force_N]), axis=1)
         in_contact = force_magnitude > config.contact_force_threshold_N
         status = block.flags if block.flags is not None else np.zeros(k, np.int64)
@@ -187,13 +188,13 @@ class EstimationPipeline:
         return PipelineOutput(
             time_s=block.times if block.times is not None else np.zeros(k),
             tcp_pose=tcp_pose, estimates=estimates, primary=config.estimators[0],
-            tip_nozzle_m=self.model.tip_position(primary.q[:, 0], primary.q[:, 1]),
+            tip_nozzle_m=primary_model.tip_position(primary.q[:, 0], primary.q[:, 1]),
             contact=contact, normal_world=normals, in_contact=in_contact, valid=valid,
             invalid_reason=reasons, status=status,
         )
 
     def _decimated_uio(self, columns: np.ndarray, p: np.ndarray) -> DeflectionEstimate:
-        k, n_dof = columns.shape[0], self.model.n_dof
+        k, n_dof = columns.shape[0], self._uio.model.n_dof
         q = columns[:, : 2 * n_dof].reshape(k, 2, n_dof)
         qdot = columns[:, 2 * n_dof : 4 * n_dof].reshape(k, 2, n_dof)
         return DeflectionEstimate(q=q, qdot=qdot, tip_deflection_m=q[:, :, -2], tip_force_N=columns[:, 4 * n_dof :], axial_force_N=p)

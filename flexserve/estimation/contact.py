@@ -30,6 +30,7 @@ __all__ = [
     "contact_kinematics",
     "contact_point",
     "contact_velocity",
+    "cross",
     "nozzle_axis_world",
 ]
 
@@ -37,6 +38,7 @@ __all__ = [
 _LEVI_CIVITA = np.zeros((3, 3, 3))
 _LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
 _LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+_LEVI_CIVITA.flags.writeable = False
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -18,13 +18,14 @@ Discretised exactly at the estimation rate (Van Loan: Φ = e^{A Ts}, Qd = ∫ e^
 for the decimated (window-mean) measurements, whose noise covariance is the sensor noise propagated
 through the mount and divided by the window length. The steady-state gain comes from the discrete
 Riccati equation and is scheduled on the measured axial force p: discretisations and gains are
-designed on first use and cached per p rounded to ``axial_resolution_N`` (a few ms to design each).
+designed on first use and cached per p rounded to ``axial_resolution_N`` (~10 ms to design each).
 The estimate is the filtered (current-sample) one, x̂_k = Φ x̂_{k-1} + K (y_k - H Φ x̂_{k-1});
 q̇ is the filter's own velocity state.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,12 +46,14 @@ class KalmanConfig:
     Larger intensities track faster and pass more noise.
     ``axial_resolution_N``: step of the gain schedule on p.
     ``max_compression_fraction``: compressions above this fraction of P_cr are clipped (and counted).
+    ``max_cached_designs``: schedule points kept (least recently used dropped).
     """
 
     force_rate_random_walk_N2_s3: float | None = 100.0
     force_random_walk_N2_s: float | None = None
     axial_resolution_N: float = 0.1
     max_compression_fraction: float = 0.9
+    max_cached_designs: int = 128
 
     def __post_init__(self) -> None:
         if (self.force_rate_random_walk_N2_s3 is None) == (self.force_random_walk_N2_s is None):
@@ -64,6 +67,8 @@ class KalmanConfig:
                 raise ValueError(f"KalmanConfig.{name} = {value!r}: must be a finite number > 0")
         if not (np.isfinite(self.axial_resolution_N) and self.axial_resolution_N > 0):
             raise ValueError(f"KalmanConfig.axial_resolution_N = {self.axial_resolution_N!r}: must be > 0")
+        if not isinstance(self.max_cached_designs, int) or self.max_cached_designs < 1:
+            raise ValueError(f"KalmanConfig.max_cached_designs = {self.max_cached_designs!r}: must be an integer >= 1")
         if not 0 < self.max_compression_fraction < 1:
             raise ValueError(f"KalmanConfig.max_compression_fraction = {self.max_compression_fraction!r}: must be in (0, 1)")
 
@@ -99,7 +104,7 @@ class KalmanEstimator:
         self.max_compression_N = self.config.max_compression_fraction * model.buckling_load_N()
         self.clipped_samples = 0
         self._measurement_covariance = root_reaction_covariance(mount, self.noise, samples_per_estimate)
-        self._schedules: dict[int, _Schedule] = {}
+        self._schedules: OrderedDict[int, _Schedule] = OrderedDict()
         self._force_states = 1 if self.config.force_rate_random_walk_N2_s3 is None else 2
         self._states_per_plane = 2 * model.n_dof + self._force_states
         self.reset()
@@ -110,9 +115,13 @@ class KalmanEstimator:
 
     def _schedule(self, p_N: float) -> _Schedule:
         key = int(round(p_N / self.config.axial_resolution_N))
-        if key not in self._schedules:
-            self._schedules[key] = self._design(key * self.config.axial_resolution_N)
-        return self._schedules[key]
+        if key in self._schedules:
+            self._schedules.move_to_end(key)
+            return self._schedules[key]
+        schedule = self._schedules[key] = self._design(key * self.config.axial_resolution_N)
+        if len(self._schedules) > self.config.max_cached_designs:
+            self._schedules.popitem(last=False)
+        return schedule
 
     def _design(self, p_N: float) -> _Schedule:
         a, b, c, d = self.model.state_space(p_N)

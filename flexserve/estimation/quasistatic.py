@@ -13,15 +13,23 @@ minimum-variance estimate of (f_y, f_z) is the weighted least squares
     F̂ = (Hᵀ W H)⁻¹ Hᵀ W y,   H = diag(G(p), G(p)),   W = Σ_Q⁻¹,   cov F̂ = (Hᵀ W H)⁻¹,
 
 then q̂ = K(p)⁻¹ e F̂ and ŵ(L) = c(p) F̂. p is the measured axial force (compression positive): at
-p = 5 N the tip compliance is ~30 % above its p = 0 value, so ignoring p biases the deflection.
+p = 5 N the tip compliance is 27 % above its p = 0 value, so ignoring p biases the deflection.
 
 K(p)⁻¹ is evaluated for a whole block of different p at once from the generalised eigenvectors of
 (K_geo, K_ben): with K_geo V = K_ben V diag(mu) and Vᵀ K_ben V = I,
 K(p)⁻¹ = V diag(1 / (1 - p mu)) Vᵀ (the largest mu is 1/P_cr).
 
-q̇ is returned as zeros: the estimator assumes equilibrium, and a finite difference of 500 Hz
-estimates would carry a rate noise (about sqrt(2)·500 Hz·c·std F̂ ≈ 3 mm/s at Axia80 noise) as large
-as the tip rate of a 1 N, 1 Hz load.
+q̇ is returned as zeros: the estimator assumes equilibrium. A finite difference of its 500 Hz
+estimates would carry a white rate noise of sqrt(2)·500 Hz·c·std F̂: 0.7 mm/s RMS at Axia80 noise
+through the default mount, 8 mm/s at the datasheet noise, against 2.4 mm/s RMS tip rate for a 1 N,
+1 Hz load and ~0 while sliding at constant force. Where the tip rate matters, use the Kalman filter
+(:mod:`flexserve.estimation.kalman`), whose velocity state tracks it to ~12 % RMS at Axia80 noise.
+
+Measured (tests/estimation/test_quasistatic.py: N = 10 plant, N = 1 estimator, 1 N 1 Hz, tare,
+7812 → 500 Hz; RMS error in % of the truth's RMS, tip deflection / tip force, per plane):
+Axia80 noise 0.26 / 0.33 (default mount, 50 mm lever arm), 0.6 / 0.64 (sensor at the nozzle root);
+at p = 5 N the same, and 17.9 / 4.6 if p is ignored; datasheet noise 3.0 / 3.0. Noise-free 0.08 /
+0.21: the ignored inertia and motion-based damping load.
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ qdot[:, 1])`` give e_r and ė_r of eq. (25) directly.
 
 ``qdot`` convention: a dynamic estimator (Kalman, UIO) returns its own velocity state. The quasi-static
 estimator returns zeros: it assumes the tool is in static equilibrium (contact-force content well
-below the first natural frequency), and a finite difference of its estimates at 500 Hz would add a
-rate noise as large as the true tip rate (see :mod:`flexserve.estimation.quasistatic`).
+below the first natural frequency), and a finite difference of its 500 Hz estimates would add a rate
+noise comparable to the true tip rate (see :mod:`flexserve.estimation.quasistatic`).
 """
 
 from __future__ import annotations

@@ -81,12 +81,14 @@ class PlaneSurface:
     """The plane through ``point_m`` with upward normal ``normal`` (world frame)."""
 
     def __init__(self, point_m: np.ndarray = (0.0, 0.0, 0.0), normal: np.ndarray = (0.0, 0.0, 1.0)):
-        self.point_m = np.asarray(point_m, dtype=float)
+        self.point_m = np.array(point_m, dtype=float)
         if self.point_m.shape != (3,) or not np.all(np.isfinite(self.point_m)):
             raise ValueError(f"point_m must be a finite 3-vector, got {point_m!r}")
         self.unit_normal = _unit(normal, "normal")
         if self.unit_normal[2] <= 1e-9:
             raise ValueError(f"normal must point upwards (n_z > 0) for a height field, got {normal!r}")
+        self.point_m.flags.writeable = False
+        self.unit_normal.flags.writeable = False
 
     @classmethod
     def tilted(

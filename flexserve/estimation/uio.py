@@ -339,9 +339,12 @@ def design_uio(model: BeamModel, config: UIOConfig, p_N: float = 0.0) -> UIODesi
         warnings.simplefilter("ignore")
         k1 = np.asarray(control.place(a1.T, c.T, _target_poles(a1, config, discrete))).T
     f = a1 - k1 @ c  # eq. 20c
-    eigenvalues = np.linalg.eigvals(f)
-    if not all(_is_stable(lam, discrete) for lam in eigenvalues):
-        raise UIOExistenceError(STABILITY_CONDITION, f"pole placement gave eigenvalues {eigenvalues}", eigenvalues)
+    unstable = np.array([lam for lam in np.linalg.eigvals(f) if not _is_stable(lam, discrete)])
+    if unstable.size:  # place() missed its targets: the gains needed are beyond double precision
+        listed = ", ".join(f"{lam:.6g}" for lam in unstable)
+        raise UIOExistenceError(
+            STABILITY_CONDITION, f"pole placement left unstable eigenvalues of F: {listed}", unstable
+        )
     k2 = f @ h  # eq. 20d
     k = k1 + k2  # eq. 20e
     transition, input_matrix = (f, k) if discrete else zero_order_hold(f, k, config.sample_period_s)

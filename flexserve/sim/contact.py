@@ -82,6 +82,7 @@ class ContactState:
 
 _NO_JACOBIAN = np.zeros((3, 3))
 _NO_JACOBIAN.flags.writeable = False
+_EYE3 = np.eye(3)
 
 
 def contact_force(
@@ -115,15 +116,16 @@ def contact_force(
     else:
         tanh = math.tanh(ratio)
         phi = tanh / slip
-        dphi_over_s = (ratio / math.cosh(ratio) ** 2 - tanh) / (ratio**3 * v_s**3)
+        dphi_over_s = (ratio * (1.0 - tanh * tanh) - tanh) / (ratio**3 * v_s**3)  # sech^2 = 1 - tanh^2
     mu = params.friction_coefficient
     force = f_normal * n - mu * f_normal * phi * v_t
 
     # Jacobians, curvature dn/dr neglected: d f_n/dr = -k n, d f_n/dv = -c n; dF/d f_n = n - mu phi v_t
     lever = n - mu * phi * v_t
-    d_force_d_position = np.outer(lever, -params.stiffness_N_m * n)
-    friction_rate = phi * (np.eye(3) - np.outer(n, n)) + dphi_over_s * np.outer(v_t, v_t)
-    d_force_d_velocity = np.outer(lever, -params.damping_Ns_m * n) - mu * f_normal * friction_rate
+    lever_n = lever[:, None] * n
+    friction_rate = phi * (_EYE3 - n[:, None] * n) + dphi_over_s * (v_t[:, None] * v_t)
+    d_force_d_velocity = -params.damping_Ns_m * lever_n - mu * f_normal * friction_rate
+    d_force_d_position = -params.stiffness_N_m * lever_n
     return ContactState(force, delta, True, n, point, d_force_d_position, d_force_d_velocity)
 
 

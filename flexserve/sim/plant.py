@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 from flexserve.devices.rdt import RdtStatus
 from flexserve.model import BeamParameters, ToolMount
 from flexserve.sim.beam_plant import BeamPlant
-from flexserve.sim.contact import ContactParameters, contact_force
+from flexserve.sim.contact import ContactParameters, ContactState, HeightField, contact_force
 from flexserve.sim.scenarios import Scenario, make_scenario
 from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
 
@@ -40,6 +40,7 @@ AXIA80_M20_RANGE = (500.0, 500.0, 900.0, 20.0, 20.0, 20.0)
 
 FT_OUT_OF_RANGE_STATUS = int(RdtStatus.FT_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0xC0000000
 GAGE_OUT_OF_RANGE_STATUS = int(RdtStatus.GAGE_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0x88000000
+_EYE2 = np.eye(2)
 
 
 @dataclass(frozen=True)
@@ -182,25 +183,30 @@ class Plant:
         lever_root = R_tcp @ self._r_tcp_nozzle  # TCP -> nozzle root, world
         prescribed = self.scenario.tip_force_nozzle_N(t)
         surface = self.scenario.surface
-        n_dof = model.n_dof
+        # base velocity of the nozzle root, world: v_tcp + omega x (R_tcp r_tcp_nozzle)
+        root_velocity = motion.velocity_m_s + np.cross(motion.angular_velocity_rad_s, lever_root)
+        root = motion.position_m + lever_root
 
         tip_force_nozzle = np.zeros((n, 3))
+        held_p = np.empty(n)
         clipped = np.zeros(n, dtype=bool)
         penetration = np.full(n, np.nan)
         normal = np.full((n, 3), np.nan)
         point = np.full((n, 3), np.nan)
         in_contact = np.zeros(n, dtype=bool)
-        q = np.empty((n, 2, n_dof))
-        qdot = np.empty((n, 2, n_dof))
-        reaction = np.empty((n, 2, 2))
+        # predictor: the beam's own FOH update, x_{k+1} = Phi x_k + (Gamma0 - Gamma1) u_k + Gamma1 u_{k+1},
+        # run here per sample to solve the contact; the BeamPlant then steps the block authoritatively
+        x, u_prev = self.beam.x.copy(), self.beam.u.copy()
         for i in range(n):
+            held_p[i] = self._p
+            phi, gamma0, gamma1, _, _ = self.beam._discretisation(self._p)
+            x_free = x @ phi.T + u_prev[:, None] * (gamma0 - gamma1)
             external = np.zeros(3) if prescribed is None else prescribed[i]
             if surface is None:
                 force_nozzle = external
             else:
                 force_nozzle, state = self._solve_contact(
-                    R_wn[i], motion.position_m[i], lever_root[i], motion.velocity_m_s[i],
-                    motion.angular_velocity_rad_s[i], external, surface,
+                    x_free, gamma1, u_prev, R_wn[i], root[i], root_velocity[i], motion.angular_velocity_rad_s[i], external, surface
                 )
                 penetration[i], normal[i], in_contact[i] = state.penetration_m, state.normal_world, state.in_contact
                 if state.in_contact:
@@ -209,9 +215,11 @@ class Plant:
             if p > self.max_axial_force_N:
                 p, clipped[i] = self.max_axial_force_N, True
             tip_force_nozzle[i] = (-p, force_nozzle[1], force_nozzle[2])
-            out = self.beam.step_block(force_nozzle[None, 1:], np.array([self._p]))
+            u_prev = force_nozzle[1:].copy()
+            x = x_free + u_prev[:, None] * gamma1
             self._p = p
-            q[i], qdot[i], reaction[i] = out.q[0], out.qdot[0], out.root_reaction[0]
+        out = self.beam.step_block(tip_force_nozzle[:, 1:], held_p)
+        q, qdot, reaction = out.q, out.qdot, out.root_reaction
         self.samples += n
         self.axial_clip_count += int(clipped.sum())
 
@@ -241,36 +249,49 @@ class Plant:
             status=status_bits(wrench_true, cfg),
         )
 
-    def _solve_contact(self, R_wn, p_tcp, lever_root, v_tcp, omega, external, surface):  # type: ignore[no-untyped-def]
-        """Nozzle-frame tip force (3,) at the new sample and the contact state it was solved at.
+    def _solve_contact(
+        self,
+        x_free: np.ndarray,
+        gamma1: np.ndarray,
+        u_guess: np.ndarray,
+        R_wn: np.ndarray,
+        root: np.ndarray,
+        root_velocity: np.ndarray,
+        omega: np.ndarray,
+        external: np.ndarray,
+        surface: HeightField,
+    ) -> tuple[np.ndarray, ContactState]:
+        """Nozzle-frame tip force (-p, f_y, f_z) at the new sample and the contact state it was solved at.
 
         Newton on u = (f_y, f_z): the new tip offset is e_free + (0, g_w u) and its rate
-        ė_free + (0, g_v u), with g_w, g_v the tip rows of the FOH input matrix Gamma1.
+        ė_free + (0, g_v u), with g_w, g_v the tip rows of the FOH input matrix Gamma1. The tip
+        kinematics of eqs. (25)-(26) are written out here (model.tip_position is their vectorised
+        form, used for the block's truth) because numpy's per-call cost dominates per sample.
         """
-        model, beam = self.model, self.beam
-        n_dof = model.n_dof
-        phi, gamma0, gamma1, _, _ = beam._discretisation(self._p)
-        x_free = beam.x @ phi.T + np.outer(beam.u, gamma0 - gamma1)
-        q_free, qd_free = x_free[:, :n_dof], x_free[:, n_dof:]
-        e_free = model.tip_position(q_free[0], q_free[1])
-        ed_free = model.tip_velocity(q_free[0], q_free[1], qd_free[0], qd_free[1])
+        n_dof = self.model.n_dof
+        q, qd = x_free[:, :n_dof], x_free[:, n_dof:]
+        qU = q @ self.model.K_geo  # U_L = K_geo (eq. 26)
+        e_free = np.array([self.model.length_m - 0.5 * (qU[0] @ q[0] + qU[1] @ q[1]), q[0, -2], q[1, -2]])
+        ed_free = np.array([-(qU[0] @ qd[0] + qU[1] @ qd[1]), qd[0, -2], qd[1, -2]])
         g_w, g_v = gamma1[n_dof - 2], gamma1[2 * n_dof - 2]
         transverse = R_wn[:, 1:]
-        root = p_tcp + lever_root
-        u = beam.u.copy()
+        wx, wy, wz = omega
+        u = u_guess.copy()
         for _ in range(self.config.newton_iterations):
-            e = e_free + np.array([0.0, g_w * u[0], g_w * u[1]])
-            ed = ed_free + np.array([0.0, g_v * u[0], g_v * u[1]])
-            offset = R_wn @ e
-            tip = root + offset
-            velocity = v_tcp + np.cross(omega, lever_root + offset) + R_wn @ ed
-            state = contact_force(tip, velocity, surface, self.config.contact)
+            ox, oy, oz = R_wn @ (e_free + np.array([0.0, g_w * u[0], g_w * u[1]]))
+            velocity = root_velocity + np.array([wy * oz - wz * oy, wz * ox - wx * oz, wx * oy - wy * ox])
+            velocity += R_wn @ (ed_free + np.array([0.0, g_v * u[0], g_v * u[1]]))
+            state = contact_force(root + (ox, oy, oz), velocity, surface, self.config.contact)
             force_nozzle = R_wn.T @ state.force_world_N + external
-            d_force_du = state.d_force_d_position @ transverse * g_w + state.d_force_d_velocity @ transverse * g_v
-            jacobian = transverse.T @ d_force_du - np.eye(2)
-            du = np.linalg.solve(jacobian, u - force_nozzle[1:])
+            if not state.in_contact:
+                return force_nozzle, state
+            d_force_du = (state.d_force_d_position * g_w + state.d_force_d_velocity * g_v) @ transverse
+            (a, b), (c, d) = transverse.T @ d_force_du - _EYE2
+            r0, r1 = force_nozzle[1] - u[0], force_nozzle[2] - u[1]
+            det = a * d - b * c
+            du = np.array([-(d * r0 - b * r1) / det, -(a * r1 - c * r0) / det])  # J du = -residual
             axial = force_nozzle[0] + R_wn[:, 0] @ d_force_du @ du
             u = u + du
-            if not state.in_contact or np.max(np.abs(du)) < 1e-6:
+            if abs(du[0]) + abs(du[1]) < 1e-7:
                 break
         return np.array([axial, u[0], u[1]]), state

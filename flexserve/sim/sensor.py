@@ -1,14 +1,10 @@
-"""What an Axia80-class F/T sensor makes of the true wrench: bias, drift, noise, counts, status bits."""
+"""What an Axia80-class F/T sensor adds to the true wrench: bias, drift and white noise."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-
-# Status-word bits the simulated sensor sets (see flexserve.devices.rdt for the full decode).
-STATUS_FT_OUT_OF_RANGE = 1 << 16
-STATUS_GAGE_OUT_OF_RANGE = 1 << 17
 
 
 @dataclass(frozen=True)

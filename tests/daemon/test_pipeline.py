@@ -5,7 +5,8 @@ import pytest
 
 from flexserve.daemon.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
 from flexserve.reproduce import run_pipeline_on_tip_force
-from flexserve.sim.sensor import STATUS_FT_OUT_OF_RANGE, SensorNoise
+from flexserve.devices.rdt import RdtStatus
+from flexserve.sim.sensor import SensorNoise
 from flexserve.sim.tip_force_test import TipForceTest, relative_rms_error_pct, run_tip_force_test
 
 
@@ -62,7 +63,7 @@ def _static_blocks(n, wrench, status=0, stale=False):
 
 
 def test_saturation_and_stale_robot_mark_estimates_invalid():
-    out = EstimationPipeline(PipelineConfig()).process(*_static_blocks(160, np.zeros(6), status=STATUS_FT_OUT_OF_RANGE))
+    out = EstimationPipeline(PipelineConfig()).process(*_static_blocks(160, np.zeros(6), status=int(RdtStatus.FT_OUT_OF_RANGE)))
     assert out.n_samples == 10 and not out.valid.any()
     assert set(out.invalid_reason) == {"sensor saturated"}
     out = EstimationPipeline(PipelineConfig()).process(*_static_blocks(160, np.zeros(6), stale=True))

@@ -87,7 +87,8 @@ def test_calibration_read_over_http_is_applied():
     assert len(block) > 0
     # quantised to 1/1000 lbf and 1/2000 lbf in
     np.testing.assert_allclose(block.wrench_sensor, np.tile(WRENCH, (len(block), 1)),
-                               rtol=0, atol=[2.3e-3] * 3 + [2.9e-5] * 3)
+                               rtol=0, atol=2.3e-3)
+    np.testing.assert_allclose(block.torque_sensor_Nm, np.tile(WRENCH[3:], (len(block), 1)), rtol=0, atol=2.9e-5)
     np.testing.assert_allclose(block.force_sensor_N[0], WRENCH[:3], atol=2.3e-3)
 
 
@@ -121,7 +122,7 @@ def test_each_datagram_fault_is_counted_exactly(faults, client_counter, server_c
     assert all(getattr(health, name) == 0 for name in others), health
     rdt = np.concatenate([got["rdt_sequence"], tail["rdt_sequence"]]).astype(np.int64)
     assert np.all(np.diff(rdt) >= 1)  # delivered strictly in order: late and duplicate records are not handed out
-    assert int(rdt[-1]) - len(rdt) == health.lost
+    assert int(rdt[-1]) - len(rdt) == health.lost + health.out_of_order  # late ones are not handed out
 
 
 def test_status_bits_are_decoded_and_counted():

@@ -14,7 +14,9 @@ from flexserve.estimation.contact import (
     contact_velocity,
     nozzle_axis_world,
 )
+from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
 from flexserve.estimation.result import DeflectionEstimate
+from flexserve.estimation.surfaces import PlaneSurface, angle_between_deg
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
 # Tip of a deflected nozzle in its own frame: (L - u, w_y, w_z) with L = 15 mm, u = 20 um.
@@ -143,3 +145,42 @@ def test_bad_shapes_name_the_argument() -> None:
         contact_velocity(pose, np.zeros((2, 6)), np.zeros((2, 3)), np.zeros((1, 3)), mount)
     with pytest.raises(ValueError, match="contact_force_nozzle_N"):
         contact_force_world(pose, np.zeros((1, 3)), mount)
+
+
+def test_pipeline_on_a_tilted_plane_recovers_the_normal() -> None:
+    """Tool pointing down slides at 45 deg across a 20 deg plane; the nozzle bends under the contact
+    force (static, p-dependent compliance). Contact kinematics -> normal estimator must recover the plane."""
+    model, mount = BeamModel(BeamParameters()), ToolMount()
+    plane = PlaneSurface.tilted(20.0, point_m=(0.4, -0.1, 0.2))
+    level = np.array([1.0, 0.0, 0.0])
+    direction = (level + np.cross(plane.unit_normal, level)) / np.sqrt(2.0)
+    rate_hz, n = 500.0, 500
+    t = np.arange(n) / rate_hz
+    tip_world = plane.point_m + np.outer(t, 0.02 * direction)
+    force_world = 2.0 * plane.unit_normal - 0.3 * 2.0 * direction  # 2 N normal, Coulomb mu = 0.3
+    rotvec = np.array([np.pi, 0.0, 0.0])
+    r_world_nozzle = Rotation.from_rotvec(rotvec).as_matrix() @ mount.R_tcp_nozzle
+    force_nozzle = r_world_nozzle.T @ force_world  # (-p, f_y, f_z)
+    p_N = -force_nozzle[0]
+    assert p_N > 1.5  # pressing: compression
+    q_y, q_z = model.static_deflection(force_nozzle[1], p_N), model.static_deflection(force_nozzle[2], p_N)
+    tip_nozzle = model.tip_position(q_y, q_z)
+    lever = Rotation.from_rotvec(rotvec).apply(mount.r_tcp_nozzle_m) + r_world_nozzle @ tip_nozzle
+    poses = np.column_stack([tip_world - lever, np.tile(rotvec, (n, 1))])
+    speeds = np.tile(np.concatenate([0.02 * direction, np.zeros(3)]), (n, 1))
+    q = np.tile(np.stack([q_y, q_z]), (n, 1, 1))
+    estimate = DeflectionEstimate(
+        q=q,
+        qdot=np.zeros_like(q),
+        tip_deflection_m=q[:, :, -2],
+        tip_force_N=np.tile(force_nozzle[1:], (n, 1)),
+        axial_force_N=np.full(n, p_N),
+    )
+    kinematics = contact_kinematics(model, mount, poses, speeds, estimate)
+    np.testing.assert_allclose(kinematics.point_m, tip_world, atol=1e-15)
+    np.testing.assert_allclose(kinematics.force_N, np.tile(force_world, (n, 1)), atol=1e-14)
+    np.testing.assert_allclose(plane.height_above(kinematics.point_m), 0.0, atol=1e-15)
+    estimator = NormalEstimator(NormalEstimatorConfig(), initial_normal=-kinematics.nozzle_axis[0])
+    normals = estimator.update(kinematics.velocity_mps, kinematics.force_N, np.ones(n, bool), 1.0 / rate_hz)
+    assert angle_between_deg(normals[0], plane.unit_normal) > 19.0
+    assert angle_between_deg(normals[-1], plane.unit_normal) < 2.0

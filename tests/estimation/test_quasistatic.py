@@ -253,3 +253,19 @@ def test_datasheet_noise_degrades_gracefully():
         assert np.all(result["deflection_pct"] <= 6.0)
         assert np.all(result["force_pct"] <= 6.0)
         assert_error_is_predicted_noise_plus_model_error(result, compression_N, ToolMount())
+
+
+def test_deflection_estimate_checks_shapes_and_concatenates():
+    zeros = np.zeros
+    block = DeflectionEstimate(zeros((3, 2, 4)), zeros((3, 2, 4)), zeros((3, 2)), np.ones((3, 2)), zeros(3))
+    joined = DeflectionEstimate.concatenate([block, block])
+    assert (joined.n_samples, joined.n_dof) == (6, 4)
+    np.testing.assert_array_equal(joined.tip_force_N, 1.0)
+    with pytest.raises(ValueError, match="qdot"):
+        DeflectionEstimate(zeros((3, 2, 4)), zeros((3, 2, 2)), zeros((3, 2)), zeros((3, 2)), zeros(3))
+    with pytest.raises(ValueError, match="q:"):
+        DeflectionEstimate(zeros((3, 2, 3)), zeros((3, 2, 3)), zeros((3, 2)), zeros((3, 2)), zeros(3))
+    with pytest.raises(ValueError, match="axial_force_N"):
+        DeflectionEstimate(zeros((3, 2, 4)), zeros((3, 2, 4)), zeros((3, 2)), zeros((3, 2)), zeros((3, 1)))
+    with pytest.raises(ValueError, match="at least one"):
+        DeflectionEstimate.concatenate([])

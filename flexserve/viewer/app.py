@@ -1,0 +1,373 @@
+"""The viewer process: a Viser server, the Zenoh subscriptions and one paced update loop.
+
+Data flow per tick (``update_rate_hz``, 30 Hz by default): drain the subscriptions (none of them
+blocks or backs up zenoh: the scene streams are newest-wins, the plot streams small rings that drop
+their oldest), append every sample to the plot histories, then draw the scene and the readouts from
+the NEWEST sample only, all in one ``server.atomic()`` so a tick reaches the browser as one batch
+(users.md pain points 1-3). The loop sleeps to its next tick and never catches up on missed ticks
+(a tight loop starves Viser's event loop, stack.md §1.10). Plots refresh at ``PLOT_RATE_HZ``.
+
+A second thread looks for live daemons (liveliness) every ``DISCOVERY_PERIOD_S`` for the robot picker.
+
+    config = load_viewer_config()
+    with ViewerApp(config) as viewer:        # serves at viewer.url until stop() / the with-block ends
+        viewer.wait()                        # until Ctrl-C (KeyboardInterrupt) or stop()
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import viser
+import zenoh
+from scipy.spatial.transform import Rotation
+
+from flexserve.bus import keys
+from flexserve.bus.client import STREAM_KEYS, Bus, Subscription
+from flexserve.bus.schema import Estimate, Gains, Message, ReferenceNormal, RobotState, SchemaError, Status, WrenchBatch
+from flexserve.estimation.surfaces import angle_between_deg
+from flexserve.viewer.buffers import History
+from flexserve.viewer.config import ViewerConfig
+from flexserve.viewer.panels import ESTIMATE_COLUMNS, WRENCH_COLUMNS, PanelActions, Panels, Readouts, find_gains
+from flexserve.viewer.scene import SceneFrame, ToolScene
+
+PLOT_RATE_HZ = 10.0
+DISCOVERY_PERIOD_S = 2.0
+#: no estimate for this long -> the connection is shown as stale
+STALE_AFTER_S = 1.0
+#: a reference normal older than this is not drawn (the daemon stopped publishing one)
+REFERENCE_MAX_AGE_S = 0.5
+#: ring depths of the plot streams, in messages: several ticks' worth, so a slow tick loses nothing
+PLOT_RING_MESSAGES = {Estimate: 256, WrenchBatch: 512}
+#: rows kept per second of plot history (wrench: one mean row per WrenchBatch; estimates: per sample)
+HISTORY_ROWS_PER_S = 1000
+
+
+def bus_config(config: ViewerConfig, zenoh_config_file: str | Path | None = None) -> dict | Path:
+    """The viewer's Zenoh config: a JSON5 file if given (CLI, then viewer.toml), else a peer that
+    connects to ``zenoh_connect`` and listens nowhere (the Bus adds scouting off and peer mode)."""
+    path = zenoh_config_file if zenoh_config_file is not None else config.zenoh_config_file
+    if path is not None:
+        return Path(path)
+    return {"connect": {"endpoints": list(config.zenoh_connect)}}
+
+
+def _ring_subscription(bus: Bus, robot_id: str, message_type: type[Message], capacity: int) -> Subscription:
+    """A decoded subscription on a RingChannel(capacity): the newest ``capacity`` messages are kept,
+    the oldest dropped when the consumer is late, and zenoh is never blocked (a FIFO would block its
+    delivery to the whole session when full). The caller closes it."""
+    key = keys.RobotKeys(robot_id).key(STREAM_KEYS[message_type])
+    return Subscription(bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity)), message_type)
+
+
+@dataclass
+class ViewerStats:
+    """Counters of the running viewer (read by the GUI, the tests and the benchmark)."""
+
+    ticks: int = 0
+    draws: int = 0
+    late_ticks: int = 0
+    wrench_samples_lost: int = 0
+    last_tick_s: float = 0.0
+
+
+class _RobotFeed:
+    """The subscriptions and plot histories of the robot being watched."""
+
+    def __init__(self, bus: Bus, robot_id: str, history_s: float):
+        self.robot_id = robot_id
+        self.estimate = _ring_subscription(bus, robot_id, Estimate, PLOT_RING_MESSAGES[Estimate])
+        self.wrench = _ring_subscription(bus, robot_id, WrenchBatch, PLOT_RING_MESSAGES[WrenchBatch])
+        self.robot_state = bus.subscribe(robot_id, RobotState, newest_only=True)
+        self.reference = bus.subscribe(robot_id, ReferenceNormal, newest_only=True)
+        self.status = bus.subscribe(robot_id, Status, newest_only=True)
+        rows = int(history_s * HISTORY_ROWS_PER_S)
+        self.wrench_history = History(rows, len(WRENCH_COLUMNS))
+        self.estimate_history = History(rows, len(ESTIMATE_COLUMNS))
+        self.error_history = History(rows, 1)
+        self.latest_estimate: Estimate | None = None
+        self.latest_state: RobotState | None = None
+        self.latest_reference: tuple[ReferenceNormal, float] | None = None  # with arrival [s]
+        self.latest_status: Status | None = None
+        self._last_rdt: int | None = None
+
+    @property
+    def subscriptions(self) -> tuple[Subscription, ...]:
+        return (self.estimate, self.wrench, self.robot_state, self.reference, self.status)
+
+    def drain(self, now_s: float) -> int:
+        """Take everything queued; returns the wrench samples found missing (RDT sequence gaps)."""
+        for state in self.robot_state.drain():
+            self.latest_state = state
+        for reference in self.reference.drain():
+            self.latest_reference = (reference, now_s)
+        for status in self.status.drain():
+            self.latest_status = status
+        lost = 0
+        for batch in self.wrench.drain():
+            if batch.n_samples == 0:
+                continue
+            first = int(batch.rdt_sequence[0])
+            if self._last_rdt is not None and first > self._last_rdt + 1:
+                lost += first - self._last_rdt - 1
+            self._last_rdt = int(batch.rdt_sequence[-1])
+            self.wrench_history.extend(batch.sample_stamp_ns[-1:] / 1e9, batch.wrench_sensor.mean(axis=0, keepdims=True))
+        reference = self.reference_normal(now_s)
+        for estimate in self.estimate.drain():
+            if estimate.n_samples == 0:
+                continue
+            self.latest_estimate = estimate
+            time_s = estimate.sample_stamp_ns / 1e9
+            tip, force = estimate.tip_position_nozzle, estimate.tip_force_nozzle
+            self.estimate_history.extend(
+                time_s, np.column_stack([tip[:, 1], tip[:, 2], force[:, 1], force[:, 2], estimate.axial_force_N]))
+            if reference is not None:
+                error = np.where(estimate.in_contact, angle_between_deg(estimate.normal_world, reference), np.nan)
+                self.error_history.extend(time_s, error[:, None])
+        return lost
+
+    def reference_normal(self, now_s: float) -> np.ndarray | None:
+        if self.latest_reference is None or now_s - self.latest_reference[1] > REFERENCE_MAX_AGE_S:
+            return None
+        return self.latest_reference[0].normal_world
+
+    def malformed(self) -> int:
+        return sum(s.malformed for s in self.subscriptions)
+
+    def close(self) -> None:
+        for subscription in self.subscriptions:
+            subscription.close()
+
+
+def scene_frame(estimate: Estimate | None, state: RobotState | None, reference_normal: np.ndarray | None) -> SceneFrame:
+    """What to draw from the newest messages: the last sample of the newest estimate block.
+
+    Arrows and trail sit at the contact point when in contact, else at the estimated tip; the
+    reference normal only in contact.
+    """
+    if state is not None:
+        pose = state.tcp_pose_base
+        tcp, rotation = pose[:3], Rotation.from_rotvec(pose[3:]).as_matrix()
+    else:
+        tcp, rotation = np.zeros(3), np.eye(3)
+    if estimate is None:
+        return SceneFrame(tcp_position_m=tcp, R_world_tcp=rotation)
+    in_contact = bool(estimate.in_contact[-1])
+    contact = estimate.contact_point_world[-1]
+    anchor = contact if in_contact and np.all(np.isfinite(contact)) else estimate.tip_position_world[-1]
+    return SceneFrame(
+        tcp_position_m=tcp,
+        R_world_tcp=rotation,
+        q=estimate.q[-1],
+        contact_point_m=anchor if np.all(np.isfinite(anchor)) else None,
+        estimated_normal=estimate.normal_world[-1],
+        reference_normal=reference_normal if in_contact else None,
+        contact_force_N=estimate.tip_force_world[-1],
+    )
+
+
+class ViewerApp:
+    """Serves the viewer page and keeps it live. Use as a context manager, or start()/stop().
+
+    bus: an open :class:`Bus` to share (e.g. in-process with the daemon; the caller keeps it and
+    closes it); None opens one from the config, closed by :meth:`stop`.
+    """
+
+    def __init__(self, config: ViewerConfig, bus: Bus | None = None, zenoh_config_file: str | Path | None = None):
+        self.config = config
+        self._owns_bus = bus is None
+        self._bus = Bus(bus_config(config, zenoh_config_file)) if bus is None else bus
+        self.stats = ViewerStats()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()  # guards _pending_robot and _robots
+        self._pending_robot: str | None = None
+        self._robots: tuple[str, ...] = ()
+        self._trail_clear = threading.Event()
+        self.server: viser.ViserServer | None = None
+        self._feed: _RobotFeed | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def start(self) -> ViewerApp:
+        config = self.config
+        try:
+            self.server = viser.ViserServer(host=config.host, port=config.port, verbose=False)
+            self.scene = ToolScene(self.server, config.scene, config.mount, config.surface)
+            self.panels = Panels(self.server, config, PanelActions(
+                command=self._command, select_robot=self._select_robot, clear_trail=self._trail_clear.set))
+            self._feed = _RobotFeed(self._bus, config.robot_id, config.plot_history_s)
+        except BaseException:
+            self.stop()
+            raise
+        for target, name in ((self._loop, "viewer-loop"), (self._discover, "viewer-discovery")):
+            thread = threading.Thread(target=target, name=name, daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the threads, undeclare the subscriptions, close an owned bus, stop the server."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout_s)
+        self._threads.clear()
+        if self._feed is not None:
+            self._feed.close()
+            self._feed = None
+        if self._owns_bus:
+            self._bus.close()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    def __enter__(self) -> ViewerApp:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+    def wait(self) -> None:
+        """Block until :meth:`stop` (from another thread) or KeyboardInterrupt."""
+        while not self._stop.wait(0.2):
+            pass
+
+    @property
+    def port(self) -> int:
+        """The port actually served (Viser moves up from a busy one; port 0 picks a free one)."""
+        assert self.server is not None, "ViewerApp not started"
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.config.host}:{self.port}"
+
+    @property
+    def robot_id(self) -> str:
+        return self._feed.robot_id if self._feed is not None else self.config.robot_id
+
+    # -- GUI actions (run on Viser's callback threads) --------------------------------------------
+    def _select_robot(self, robot_id: str) -> None:
+        with self._lock:
+            self._pending_robot = robot_id
+
+    def _command(self, name: str, payload: dict[str, float] | None) -> tuple[bool, str]:
+        robot_id = self.robot_id
+        try:
+            message = None if payload is None else Gains(robot_id=robot_id, stamp_ns=time.time_ns(), **payload)
+            reply = self._bus.command(robot_id, name, message)
+        except (SchemaError, TimeoutError, RuntimeError, zenoh.ZError) as error:
+            return False, str(error)
+        return reply.ok, reply.message
+
+    # -- threads -------------------------------------------------------------------------------
+    def _discover(self) -> None:
+        """Liveliness look-ups for the robot picker, and the daemon's gains once it answers."""
+        gains_for: str | None = None
+        while not self._stop.is_set():
+            try:
+                robots = tuple(self._bus.live_robots(timeout_s=1.0))
+            except zenoh.ZError:
+                robots = ()
+            with self._lock:
+                self._robots = robots
+            robot_id = self.robot_id
+            if gains_for != robot_id and robot_id in robots:
+                try:
+                    self.panels.set_gains(find_gains(self._bus.get_config(robot_id, timeout_s=1.0).config))
+                    gains_for = robot_id
+                except (SchemaError, TimeoutError, RuntimeError, zenoh.ZError):
+                    pass  # a daemon without a config queryable keeps the fallback gains
+            self._stop.wait(DISCOVERY_PERIOD_S)
+
+    def _loop(self) -> None:
+        period = 1.0 / self.config.update_rate_hz
+        plot_every = max(1, round(self.config.update_rate_hz / PLOT_RATE_HZ))
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            started = time.monotonic()
+            self._tick(plot=self.stats.ticks % plot_every == 0)
+            self.stats.ticks += 1
+            self.stats.last_tick_s = time.monotonic() - started
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < 0:  # late: skip the missed ticks rather than run a backlog
+                self.stats.late_ticks += 1
+                next_tick = time.monotonic()
+            else:
+                self._stop.wait(delay)
+
+    def _switch_robot_if_asked(self) -> None:
+        with self._lock:
+            robot_id, self._pending_robot = self._pending_robot, None
+        if robot_id is None or self._feed is None or robot_id == self._feed.robot_id:
+            return
+        self._feed.close()
+        self._feed = _RobotFeed(self._bus, robot_id, self.config.plot_history_s)
+        self.scene.clear_trail()
+
+    def _tick(self, plot: bool) -> None:
+        self._switch_robot_if_asked()
+        feed = self._feed
+        server = self.server
+        if feed is None or server is None:
+            return
+        now_ns = time.time_ns()
+        now_s = now_ns / 1e9
+        self.stats.wrench_samples_lost += feed.drain(now_s)
+        if self._trail_clear.is_set():
+            self._trail_clear.clear()
+            self.scene.clear_trail()
+        panels = self.panels
+        with self._lock:
+            robots = self._robots
+        estimate = feed.latest_estimate
+        age_s = None if estimate is None else (now_ns - estimate.stamp_ns) / 1e9
+        with server.atomic():
+            panels.show_robots(robots)
+            panels.show_connection(
+                self._connection_state(feed.robot_id, robots, age_s, len(server.get_clients())),
+                None if estimate is None else int(estimate.sample_stamp_ns[-1]),
+                age_s,
+            )
+            panels.show_status(feed.latest_status)
+            if panels.pause.value:
+                return
+            reference = feed.reference_normal(now_s)
+            frame = scene_frame(estimate, feed.latest_state, reference)
+            self.scene.draw(frame, float(panels.exaggeration.value))
+            if panels.follow.value:
+                self.scene.follow(server.get_clients(), frame)
+            panels.show_readouts(None if estimate is None else Readouts.from_estimate(estimate, reference))
+            if plot:
+                panels.show_plots(feed.wrench_history, feed.estimate_history, feed.error_history, now_s)
+            self.stats.draws += 1
+
+    def _connection_state(self, robot_id: str, robots: tuple[str, ...], age_s: float | None, n_clients: int) -> str:
+        alive = "daemon alive" if robot_id in robots else "no liveliness token"
+        malformed = self._feed.malformed() if self._feed is not None else 0
+        extra = f"; {malformed} malformed" if malformed else ""
+        extra += f"; {self.stats.wrench_samples_lost} wrench samples lost" if self.stats.wrench_samples_lost else ""
+        if age_s is None:
+            return f"waiting for data ({alive}{extra})"
+        if age_s > STALE_AFTER_S:
+            return f"STALE: no estimate for {age_s:.1f} s ({alive}{extra})"
+        return f"live ({alive}; {n_clients} browser{'s' if n_clients != 1 else ''}{extra})"
+
+
+def run_viewer(config: ViewerConfig, zenoh_config_file: str | Path | None = None,
+               on_started: Callable[[ViewerApp], None] | None = None) -> int:
+    """Serve until Ctrl-C; ``on_started`` gets the running app (e.g. to print its URL)."""
+    with ViewerApp(config, zenoh_config_file=zenoh_config_file) as app:
+        if on_started is not None:
+            on_started(app)
+        try:
+            app.wait()
+        except KeyboardInterrupt:
+            pass
+    return 0

@@ -1,0 +1,212 @@
+"""A stand-in daemon for the viewer tests and benchmark: schema-correct, physically consistent messages.
+
+The tool slides in a circle on the horizontal plane z = 0 with the nozzle pointing down; the contact
+force is the normal load plus Coulomb friction against the motion, so the nozzle bends backwards.
+The deflection is the beam model's static shape for that tip force, the tip and contact point follow
+from the tool mount, and the sensor wrench is the static root reaction (the mount's inverse map).
+The estimated normal starts tilted and converges on the true +z; ``cmd/reset`` restarts it (and is
+counted, and reported in Status.notes), as the real daemon's normal estimator would.
+
+It listens on its own loopback endpoint; the viewer under test connects to it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flexserve.bus.client import Bus
+from flexserve.bus.schema import (
+    CommandReply,
+    ConfigSnapshot,
+    Estimate,
+    Gains,
+    ReferenceNormal,
+    RobotState,
+    Status,
+    WrenchBatch,
+    decode,
+)
+from flexserve.model import BeamModel, ToolMount
+
+NORMAL_LOAD_N = 2.0
+FRICTION = 0.4
+CIRCLE_RADIUS_M = 0.03
+CIRCLE_PERIOD_S = 4.0
+NORMAL_TIME_CONSTANT_S = 1.5
+INITIAL_NORMAL_TILT_RAD = 0.5
+#: TCP orientation: the flange (and so the nozzle) points straight down
+R_WORLD_TCP = Rotation.from_rotvec([np.pi, 0.0, 0.0]).as_matrix()
+CONFIG = {"normal": {"gamma1": 30.0, "gamma2": 20.0, "beta_per_s": 4.0}}
+
+
+@dataclass(frozen=True)
+class SyntheticRates:
+    """Publishing rates [Hz] (estimates carry ``samples_per_estimate`` samples each)."""
+
+    estimate_hz: float = 100.0
+    samples_per_estimate: int = 5
+    robot_hz: float = 100.0
+    wrench_hz: float = 50.0
+    samples_per_wrench: int = 16
+    status_hz: float = 5.0
+
+
+class SyntheticDaemon:
+    """Publishes on ``flexserve/<robot_id>/...`` from a thread until :meth:`close`; counts commands."""
+
+    def __init__(self, robot_id: str, listen_endpoint: str, rates: SyntheticRates = SyntheticRates()):
+        self.robot_id = robot_id
+        self.rates = rates
+        self.model = BeamModel()
+        self.mount = ToolMount()
+        self.command_calls = {"tare": 0, "reset": 0, "gains": 0}
+        self.last_gains: Gains | None = None
+        self.published_estimates = 0
+        self._normal_start_s = time.monotonic()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.bus = Bus({"listen": {"endpoints": [listen_endpoint]}})
+        try:
+            self._estimate = self.bus.publisher(robot_id, Estimate)
+            self._state = self.bus.publisher(robot_id, RobotState)
+            self._wrench = self.bus.publisher(robot_id, WrenchBatch)
+            self._status = self.bus.publisher(robot_id, Status)
+            self._reference = self.bus.publisher(robot_id, ReferenceNormal)
+            for name in self.command_calls:
+                self.bus.serve(robot_id, f"cmd/{name}", self._handler(name))
+            self.bus.serve(robot_id, "config", lambda _payload: ConfigSnapshot(
+                robot_id=robot_id, stamp_ns=time.time_ns(), config=CONFIG))
+            self.bus.declare_alive(robot_id)
+        except BaseException:
+            self.bus.close()
+            raise
+        self._thread = threading.Thread(target=self._run, name="synthetic-daemon", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.bus.close()
+
+    def __enter__(self) -> SyntheticDaemon:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _handler(self, name: str):
+        def handle(payload: bytes | None) -> CommandReply:
+            with self._lock:
+                if name == "gains":
+                    self.last_gains = decode(payload or b"", Gains)
+                if name == "reset":
+                    self._normal_start_s = time.monotonic()
+                self.command_calls[name] += 1
+                count = self.command_calls[name]
+            return CommandReply(robot_id=self.robot_id, stamp_ns=time.time_ns(), ok=True, message=f"{name} #{count}")
+        return handle
+
+    # -- the synthetic motion ------------------------------------------------------------------
+    def tool_state(self, t_s: float) -> dict[str, np.ndarray]:
+        """Everything at time t: TCP pose, beam state, tip/contact, forces, in world and nozzle frames."""
+        phase = 2 * np.pi * t_s / CIRCLE_PERIOD_S
+        omega = 2 * np.pi / CIRCLE_PERIOD_S
+        velocity = CIRCLE_RADIUS_M * omega * np.array([-np.sin(phase), np.cos(phase), 0.0])
+        force_world = np.array([0.0, 0.0, NORMAL_LOAD_N]) - FRICTION * NORMAL_LOAD_N * velocity / np.linalg.norm(velocity)
+        R_world_nozzle = R_WORLD_TCP @ self.mount.R_tcp_nozzle
+        force_nozzle = R_world_nozzle.T @ force_world  # (-p, f_y, f_z)
+        p = -force_nozzle[0]
+        q = np.stack([self.model.static_deflection(force_nozzle[1], p), self.model.static_deflection(force_nozzle[2], p)])
+        tip_nozzle = self.model.tip_position(q[0], q[1])
+        root_world_offset = R_WORLD_TCP @ self.mount.r_tcp_nozzle_m
+        contact = CIRCLE_RADIUS_M * np.array([np.cos(phase), np.sin(phase), 0.0])
+        tcp = contact - root_world_offset - R_world_nozzle @ tip_nozzle
+        q_m = np.array([[-force_nozzle[1], -self.model.length_m * force_nozzle[1]],
+                        [-force_nozzle[2], -self.model.length_m * force_nozzle[2]]])
+        force_sensor, torque_sensor = self.mount.root_to_wrench(q_m, np.array(p))
+        with self._lock:
+            since_reset = time.monotonic() - self._normal_start_s
+        tilt = INITIAL_NORMAL_TILT_RAD * np.exp(-since_reset / NORMAL_TIME_CONSTANT_S)
+        normal = np.array([np.sin(tilt) * np.cos(phase), np.sin(tilt) * np.sin(phase), np.cos(tilt)])
+        return {"tcp": tcp, "q": q, "tip_nozzle": tip_nozzle, "tip_world": contact, "force_nozzle": force_nozzle,
+                "force_world": force_world, "p": np.array(p), "velocity": velocity, "normal": normal,
+                "wrench_sensor": np.concatenate([force_sensor, torque_sensor])}
+
+    def _run(self) -> None:
+        rates = self.rates
+        start = time.monotonic()
+        start_ns = time.time_ns()
+        due = {"estimate": 0.0, "robot": 0.0, "wrench": 0.0, "status": 0.0}
+        period = {"estimate": 1 / rates.estimate_hz, "robot": 1 / rates.robot_hz,
+                  "wrench": 1 / rates.wrench_hz, "status": 1 / rates.status_hz}
+        rdt = 0
+        while not self._stop.is_set():
+            elapsed = time.monotonic() - start
+            for stream, when in due.items():
+                if elapsed >= when:
+                    due[stream] = when + period[stream] if when + period[stream] > elapsed else elapsed + period[stream]
+                    if stream == "estimate":
+                        self._publish_estimate(start_ns, elapsed)
+                    elif stream == "robot":
+                        self._publish_state(elapsed)
+                    elif stream == "wrench":
+                        rdt = self._publish_wrench(start_ns, elapsed, rdt)
+                    else:
+                        self._publish_status(elapsed)
+            self._stop.wait(max(0.0, min(due.values()) - (time.monotonic() - start)))
+
+    def _publish_estimate(self, start_ns: int, elapsed_s: float) -> None:
+        n = self.rates.samples_per_estimate
+        times = elapsed_s - (np.arange(n)[::-1]) / (n * self.rates.estimate_hz)
+        states = [self.tool_state(t) for t in times]
+        stack = lambda key: np.stack([s[key] for s in states])  # noqa: E731
+        now = time.time_ns()
+        self._estimate.put(Estimate(
+            robot_id=self.robot_id, stamp_ns=now, estimator="synthetic", n_elements=self.model.params.n_elements,
+            sample_stamp_ns=(start_ns + times * 1e9).astype(np.int64), ft_sequence=np.arange(n) + self.published_estimates * n,
+            q=stack("q"), tip_position_nozzle=stack("tip_nozzle"), tip_position_world=stack("tip_world"),
+            tip_force_nozzle=stack("force_nozzle"), tip_force_world=stack("force_world"), axial_force_N=stack("p"),
+            contact_point_world=stack("tip_world"), contact_velocity_world=stack("velocity"), normal_world=stack("normal"),
+            in_contact=np.ones(n, bool), valid=np.ones(n, bool), invalid_reason=np.array([""] * n),
+        ))
+        self._reference.put(ReferenceNormal(robot_id=self.robot_id, stamp_ns=now, surface="plane",
+                                            contact_point_world=states[-1]["tip_world"], normal_world=np.array([0.0, 0.0, 1.0])))
+        self.published_estimates += 1
+
+    def _publish_state(self, elapsed_s: float) -> None:
+        state = self.tool_state(elapsed_s)
+        now = time.time_ns()
+        pose = np.concatenate([state["tcp"], Rotation.from_matrix(R_WORLD_TCP).as_rotvec()])
+        self._state.put(RobotState(
+            robot_id=self.robot_id, stamp_ns=now, controller_timestamp_s=elapsed_s, host_receive_ns=now,
+            sample_stamp_ns=now, tcp_pose_base=pose, tcp_speed_base=np.concatenate([state["velocity"], np.zeros(3)]),
+            robot_mode=7, safety_mode=1, runtime_state=2,
+        ))
+
+    def _publish_wrench(self, start_ns: int, elapsed_s: float, rdt: int) -> int:
+        n = self.rates.samples_per_wrench
+        wrench = self.tool_state(elapsed_s)["wrench_sensor"]
+        stamps = (start_ns + elapsed_s * 1e9 - np.arange(n)[::-1] * 1e9 / (n * self.rates.wrench_hz)).astype(np.int64)
+        sequence = (rdt + np.arange(n)).astype(np.uint32)
+        self._wrench.put(WrenchBatch(
+            robot_id=self.robot_id, stamp_ns=time.time_ns(), host_receive_ns=stamps, sample_stamp_ns=stamps,
+            wrench_sensor=np.tile(wrench, (n, 1)), rdt_sequence=sequence, ft_sequence=sequence,
+            status=np.zeros(n, np.uint32),
+        ))
+        return rdt + n
+
+    def _publish_status(self, elapsed_s: float) -> None:
+        with self._lock:
+            resets = self.command_calls["reset"]
+        rates = self.rates
+        self._status.put(Status(
+            robot_id=self.robot_id, stamp_ns=time.time_ns(), uptime_s=elapsed_s,
+            ft_rate_hz=rates.wrench_hz * rates.samples_per_wrench, rtde_rate_hz=rates.robot_hz,
+            estimate_rate_hz=rates.estimate_hz * rates.samples_per_estimate, estimator_name="synthetic",
+            estimator_valid_fraction=1.0, notes=(f"normal estimator resets: {resets}",),
+        ))
