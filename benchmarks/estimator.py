@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import itertools
 import time
 from collections.abc import Callable
 
@@ -129,7 +130,7 @@ def time_blocks(
     """Per-block cost per input sample [µs] and the total time [s]."""
     per_sample = np.empty(bounds.shape[0] - 1)
     total = 0.0
-    for i, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:])):
+    for i, (start, stop) in enumerate(itertools.pairwise(bounds)):
         began = time.perf_counter()
         run(readings[start:stop])
         elapsed = time.perf_counter() - began

@@ -8,6 +8,7 @@ and the dataclass's own validation runs last; every message starts with the dott
 from __future__ import annotations
 
 import dataclasses
+import enum
 import types
 import typing
 from collections.abc import Mapping
@@ -60,6 +61,11 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
         if len(value) != len(args):
             raise ConfigError(f"{key} = {value!r}: expected {_describe(tp)}")
         return tuple(_convert(f"{key}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args)))
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        for member in tp:
+            if value == member.name or (not isinstance(value, bool) and value == member.value):
+                return member
+        raise ConfigError(f"{key} = {value!r}: expected one of {', '.join(m.name for m in tp)}")
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, Mapping):
             raise ConfigError(f"{key} = {value!r}: expected a table of {tp.__name__} settings")

@@ -53,26 +53,27 @@ Little-endian throughout::
             u32[n]    ft_sequence
             u32[n]    status            (sensor status word, protocols.md §1.6)
 
-Size = D + 76 n bytes (1 108 B for n = 16 + robot id "ur5e"). The arrays are 8-byte aligned, so C,
-Rust or numpy readers can view them in place (``np.frombuffer(buf, "<i8", n, D)`` ...). A newer
+Size = D + 76 n bytes (1 248 B for n = 16 and robot id "ur5e"). The arrays are 8-byte aligned, so
+C, Rust or numpy readers can view them in place (``np.frombuffer(buf, "<i8", n, D)`` ...). A newer
 minor version may append arrays after ``status`` and header fields before D: readers use D and
 ignore trailing bytes.
 
-Cost (measured on the 2-core dev machine, Python 3.11, numpy 2.4, median of 2000 runs; see
-``benchmarks``-style snippet in ``tests/bus/test_schema.py::test_print_codec_cost``)::
+Cost (2-core dev machine under load, Python 3.11, numpy 2.4; median of 2000 calls; decode includes
+the field checks of construction)::
 
-    WrenchBatch  n = 16:  binary encode  ~9 µs, decode  ~8 µs  (1 108 B)
-                          JSON   encode ~95 µs, decode ~75 µs  (~3.0 kB)
-    WrenchBatch  n = 70:  binary encode ~11 µs, decode  ~9 µs  (5 212 B)
-                          JSON   encode ~390 µs, decode ~300 µs (~13 kB)
-    Estimate     n = 1:   JSON   encode ~45 µs, decode ~60 µs  (~0.9 kB)
-    Estimate     n = 5:   JSON   encode ~75 µs, decode ~95 µs  (~2.6 kB)
+    WrenchBatch n = 16   binary: encode   3 µs, decode  15 µs, 1 248 B
+                         JSON:   encode  60 µs, decode  45 µs, 2 855 B
+    WrenchBatch n = 70   binary: encode   3 µs, decode  15 µs, 5 352 B
+                         JSON:   encode 250 µs, decode 150 µs, 11 944 B
+    Estimate    n = 1    JSON:   encode  36 µs, decode  39 µs,   927 B
+    Estimate    n = 5    JSON:   encode  90 µs, decode  72 µs, 3 123 B
 
-At 7.8 kHz in 16-sample blocks JSON would cost ~8 % of a core for the raw stream alone against
-<1 % binary, and its cost grows with n, so the raw wrench is binary. Estimates are batched: one
-:class:`Estimate` carries the n (typically 1-5) estimates of one processing block, which are ready
-at the same instant anyway, so batching adds no latency and costs ~15 µs per extra sample against
-~45 µs per extra message.
+At 7.8 kHz in 16-sample blocks (490 messages/s) JSON would cost ~3 % of a core to encode and as
+much again in every subscriber, growing with n; binary costs 0.15 % and stays flat, so the raw
+wrench is binary. Estimates are batched: one :class:`Estimate` carries the n (typically 1-5)
+estimates of one processing block, which are ready at the same instant anyway, so batching adds no
+latency; an extra sample costs ~14 µs to encode against ~36 µs for an extra message (plus a zenoh
+put per message).
 """
 
 from __future__ import annotations

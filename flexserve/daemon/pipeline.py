@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from flexserve.devices.rdt import SATURATION_BITS
 from flexserve.estimation.contact import ContactKinematics, contact_kinematics
 from flexserve.estimation.decimation import Decimator
+from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
 from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
 from flexserve.estimation.quasistatic import QuasiStaticEstimator, WrenchNoise
 from flexserve.estimation.result import DeflectionEstimate
@@ -30,7 +31,8 @@ from flexserve.estimation.tare import tare
 from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
-EstimatorName = Literal["quasistatic", "uio"]
+EstimatorName = Literal["quasistatic", "kalman", "uio"]
+ESTIMATOR_NAMES = ("quasistatic", "kalman", "uio")
 GRAVITY_WORLD_MPS2 = np.array([0.0, 0.0, -9.80665])
 
 
@@ -45,6 +47,8 @@ class PipelineConfig:
     estimators: tuple[EstimatorName, ...] = ("quasistatic",)
     noise: WrenchNoise = field(default_factory=WrenchNoise)
     uio: UIOConfig = field(default_factory=UIOConfig)  # its own beam discretisation (N = 1); runs at sensor_rate_hz
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    kalman_elements: int = 5  # the Kalman filter's own beam discretisation
     normal: NormalEstimatorConfig = field(default_factory=NormalEstimatorConfig)
     contact_force_threshold_N: float = 0.3
     holder_mass_kg: float = 0.0
@@ -53,8 +57,10 @@ class PipelineConfig:
     normal_restart_after_s: float = 0.2
 
     def __post_init__(self) -> None:
-        if not self.estimators or not set(self.estimators) <= {"quasistatic", "uio"} or len(set(self.estimators)) != len(self.estimators):
-            raise ValueError(f"estimators = {self.estimators!r}: a non-empty list of distinct 'quasistatic', 'uio'")
+        if not self.estimators or not set(self.estimators) <= set(ESTIMATOR_NAMES) or len(set(self.estimators)) != len(self.estimators):
+            raise ValueError(f"estimators = {self.estimators!r}: a non-empty list of distinct {', '.join(ESTIMATOR_NAMES)}")
+        if not (isinstance(self.kalman_elements, int) and 1 <= self.kalman_elements <= 20):
+            raise ValueError(f"kalman_elements = {self.kalman_elements!r}: must be an integer in [1, 20]")
         for name in ("sensor_rate_hz", "estimation_rate_hz", "contact_force_threshold_N"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: must be a finite number > 0")
@@ -112,14 +118,24 @@ class EstimationPipeline:
         self.config = config
         self.model = BeamModel(config.beam)
         self._decimator = Decimator(config.sensor_rate_hz, config.estimation_rate_hz)
-        self._quasistatic = QuasiStaticEstimator(
-            self.model, config.mount, config.noise, self._decimator.samples_per_output, config.max_compression_fraction
-        )
+        per_estimate = self._decimator.samples_per_output
+        # estimators at the estimation rate: name -> (their beam model, estimate(Q_m, p))
+        self._decimated: dict[str, tuple[BeamModel, object]] = {}
+        if "quasistatic" in config.estimators:
+            wls = QuasiStaticEstimator(self.model, config.mount, config.noise, per_estimate, config.max_compression_fraction)
+            self._decimated["quasistatic"] = (self.model, wls.estimate)
+        if "kalman" in config.estimators:
+            model = BeamModel(replace(config.beam, n_elements=config.kalman_elements))
+            kalman = KalmanEstimator(model, config.mount, config.noise, config.estimation_rate_hz, per_estimate, config.kalman)
+            self._decimated["kalman"] = (model, kalman.estimate)
         self._uio = (
             UnknownInputObserver(replace(config.uio, sample_rate_hz=config.sensor_rate_hz), config.beam)
             if "uio" in config.estimators
             else None
         )
+        self.models = {name: model for name, (model, _) in self._decimated.items()}
+        if self._uio is not None:
+            self.models["uio"] = self._uio.model
         self.normal_estimator = NormalEstimator(config.normal)
         self.bias = np.zeros(6)
         self._tare_gravity = np.zeros(6)
@@ -171,13 +187,14 @@ class EstimationPipeline:
         tcp_pose = np.hstack([v[:, 5:8], Rotation.from_matrix(v[:, 8:17].reshape(k, 3, 3)).as_rotvec()]) if k else np.zeros((0, 6))
         tcp_speed, stale, non_finite = v[:, 17:23], v[:, 23] > 0, v[:, 24] > 0
         estimates: dict[str, DeflectionEstimate] = {}
+        q_m, p_clean = np.where(non_finite[:, None, None], 0.0, q_m), np.where(non_finite, 0.0, p)
         for name in config.estimators:
-            if name == "quasistatic":
-                estimates[name] = self._quasistatic.estimate(np.where(non_finite[:, None, None], 0.0, q_m), np.where(non_finite, 0.0, p))
-            else:
+            if name == "uio":
                 estimates[name] = self._decimated_uio(v[:, 25:], p)
+            else:
+                estimates[name] = self._decimated[name][1](q_m, p_clean)
         primary = estimates[config.estimators[0]]
-        primary_model = self._uio.model if config.estimators[0] == "uio" else self.model
+        primary_model = self.models[config.estimators[0]]
         contact = contact_kinematics(primary_model, config.mount, tcp_pose, tcp_speed, primary)
         force_magnitude = np.linalg.norm(np.column_stack([primary.axial_force_N, primary.tip_force_N]), axis=1)
         in_contact = force_magnitude > config.contact_force_threshold_N

@@ -378,9 +378,9 @@ class NetFTClient:
             marks = self._link.rate_marks
             rate = 0.0
             if marks:
-                t0, delivered0 = marks[0]
+                t0, records0 = marks[0]
                 if now > t0:
-                    rate = (intake.records - delivered0) * _NS_PER_S / (now - t0)
+                    rate = (intake.records - records0) * _NS_PER_S / (now - t0)
             return NetFTHealth(
                 connected=age_s is not None and age_s < self.config.silence_timeout_s,
                 last_receive_age_s=age_s,

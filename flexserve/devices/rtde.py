@@ -203,6 +203,7 @@ class RTDEConnection:
         self._reply_timeout_s = reply_timeout_s
         self._framer = PackageFramer(max_package_size)
         self._backlog: deque[tuple[int, Package]] = deque()
+        self._framing_error: RTDEFramingError | None = None
         self._send_lock = threading.Lock()
         self.messages: deque[TextMessage] = deque(maxlen=32)
 
@@ -223,6 +224,8 @@ class RTDEConnection:
             items = list(self._backlog)
             self._backlog.clear()
             return items
+        if self._framing_error is not None:
+            raise self._framing_error
         self._sock.settimeout(timeout_s)
         try:
             data = self._sock.recv(65536)
@@ -233,7 +236,13 @@ class RTDEConnection:
             pending = self._framer.pending_bytes
             truncated = f" ({pending} bytes of a truncated package)" if pending else ""
             raise ConnectionError("controller closed the connection" + truncated)
-        return [(received_ns, package) for package in self._framer.feed(data)]
+        try:
+            packages = self._framer.feed(data)
+        except RTDEFramingError as error:
+            if not error.packages:
+                raise
+            self._framing_error, packages = error, list(error.packages)  # raised on the next read
+        return [(received_ns, package) for package in packages]
 
     def request(self, data: bytes, reply_type: PackageType) -> Package:
         """Send a request and wait for the package of `reply_type` answering it."""
@@ -359,7 +368,8 @@ class RTDEClient:
             raise RuntimeError("rtde-reader thread did not stop")
         self._thread = None
         with self._lock:
-            self._shared.state = "closed"
+            if self._shared.state != "failed":  # keep a fatal error visible
+                self._shared.state = "closed"
 
     def __enter__(self) -> RTDEClient:
         return self.start()

@@ -70,7 +70,14 @@ class RTDEError(Exception):
 
 
 class RTDEFramingError(RTDEError):
-    """The byte stream cannot be split into packages any more (bad header): drop the link."""
+    """The byte stream cannot be split into packages any more (bad header): drop the link.
+
+    `packages` holds the complete packages that arrived before the bad header in the same chunk.
+    """
+
+    def __init__(self, message: str, packages: Sequence[Package] = ()) -> None:
+        super().__init__(message)
+        self.packages = tuple(packages)
 
 
 class RTDEMalformedPackage(RTDEError):
@@ -272,9 +279,7 @@ FLEXSERVE_OUTPUTS: tuple[str, ...] = (
 )  # fmt: skip
 
 
-def lookup_types(
-    names: Sequence[str], table: Mapping[str, str], unavailable: Iterable[str] = ()
-) -> tuple[str, ...]:
+def lookup_types(names: Sequence[str], table: Mapping[str, str], unavailable: Iterable[str] = ()) -> tuple[str, ...]:
     """Type name of each variable, ``NOT_FOUND`` for names not in `table` or in `unavailable`."""
     hidden = frozenset(unavailable)
     return tuple(NOT_FOUND if n in hidden else table.get(n, NOT_FOUND) for n in names)
@@ -305,8 +310,9 @@ class PackageFramer:
 
     Handles any fragmentation (down to 1 byte) and many packages per chunk. A header with a size
     below 3 or above `max_package_size`, or an unknown type byte, means the stream has lost sync:
-    :class:`RTDEFramingError` is raised and every later `feed` raises again (the caller drops the
-    connection; a TCP stream cannot be resynchronised reliably).
+    :class:`RTDEFramingError` is raised (carrying the good packages before the bad header) and
+    every later `feed` raises again: the caller drops the connection, since a TCP stream cannot
+    be resynchronised reliably.
     """
 
     def __init__(self, max_package_size: int = DEFAULT_MAX_PACKAGE_SIZE) -> None:
@@ -331,12 +337,13 @@ class PackageFramer:
         while available - position >= HEADER_SIZE:
             size, package_type = HEADER.unpack_from(buffer, position)
             if size < HEADER_SIZE or size > self._max or package_type not in _PACKAGE_TYPES:
-                self._error = RTDEFramingError(
+                message = (
                     f"bad package header at stream offset +{position}: size={size} "
                     f"(allowed 3..{self._max}), type=0x{package_type:02x}"
                 )
+                self._error = RTDEFramingError(message)
                 buffer.clear()
-                raise self._error
+                raise RTDEFramingError(message, packages)
             if available - position < size:
                 break
             packages.append(Package(package_type, bytes(buffer[position + HEADER_SIZE : position + size])))

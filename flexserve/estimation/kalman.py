@@ -21,6 +21,13 @@ Riccati equation and is scheduled on the measured axial force p: discretisations
 designed on first use and cached per p rounded to ``axial_resolution_N`` (~10 ms to design each).
 The estimate is the filtered (current-sample) one, x̂_k = Φ x̂_{k-1} + K (y_k - H Φ x̂_{k-1});
 q̇ is the filter's own velocity state.
+
+Measured (tests/estimation/test_kalman.py: N = 10 plant, N = 5 filter, 1 N 1 Hz, tare, 7812 → 500 Hz;
+RMS error in % of the truth's RMS, tip deflection / tip force): default tuning 0.21 / 0.23 at Axia80
+noise (tip rate 12 %), 1.3 / 1.35 at the datasheet noise, 0.003 / 0.06 noise-free; the plain random
+walk (qd = 1 N²/s) 2.6 / 3.2 at Axia80 noise and 0.12 / 1.07 noise-free. The predicted noise (from the
+posterior covariance) includes the assumed force variability and overstates the error of a smooth
+load by up to ~1.7×.
 """
 
 from __future__ import annotations
@@ -114,7 +121,7 @@ class KalmanEstimator:
         self._x = np.zeros(2 * self._states_per_plane)
 
     def _schedule(self, p_N: float) -> _Schedule:
-        key = int(round(p_N / self.config.axial_resolution_N))
+        key = round(p_N / self.config.axial_resolution_N)
         if key in self._schedules:
             self._schedules.move_to_end(key)
             return self._schedules[key]

@@ -146,27 +146,35 @@ class TabulatedSurface:
         self._y = np.linspace(*y_range_m, ny)
         grid_x, grid_y = np.meshgrid(self._x, self._y, indexing="ij")
         heights = np.asarray(surface.height(grid_x, grid_y), dtype=float)
+        self._bounds = (float(self._x[0]), float(self._x[-1]), float(self._y[0]), float(self._y[-1]))
         self._spline = RectBivariateSpline(self._x, self._y, heights, kx=3, ky=3)
+        # derivative splines built once: evaluating with dx/dy re-derives the spline on every call
+        self._slope_x = self._spline.partial_derivative(1, 0)
+        self._slope_y = self._spline.partial_derivative(0, 1)
 
     def _inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return (x >= self._x[0]) & (x <= self._x[-1]) & (y >= self._y[0]) & (y <= self._y[-1])
+        return (x >= self._bounds[0]) & (x <= self._bounds[1]) & (y >= self._bounds[2]) & (y <= self._bounds[3])
+
+    def _scalar_inside(self, x_m: object, y_m: object) -> bool:
+        """A single point (Python floats) on the grid: the per-sample fast path."""
+        x0, x1, y0, y1 = self._bounds
+        return isinstance(x_m, float) and isinstance(y_m, float) and x0 <= x_m <= x1 and y0 <= y_m <= y1
 
     def height(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        if self._scalar_inside(x_m, y_m):
+            return self._spline(x_m, y_m, grid=False)
         x, y = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float))
-        inside = self._inside(x, y)
-        if np.all(inside):
-            return self._spline.ev(x, y)
-        return np.where(inside, self._spline.ev(x, y), self.source.height(x, y))
+        return np.where(self._inside(x, y), self._spline(x, y, grid=False), self.source.height(x, y))
 
     def normal(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        if self._scalar_inside(x_m, y_m):
+            gx, gy = float(self._slope_x(x_m, y_m, grid=False)), float(self._slope_y(x_m, y_m, grid=False))
+            return np.array([-gx, -gy, 1.0]) / math.sqrt(gx * gx + gy * gy + 1.0)
         x, y = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float))
-        dz_dx, dz_dy = self._spline.ev(x, y, dx=1), self._spline.ev(x, y, dy=1)
+        dz_dx, dz_dy = self._slope_x(x, y, grid=False), self._slope_y(x, y, grid=False)
         normal = np.stack([-dz_dx, -dz_dy, np.ones_like(dz_dx)], axis=-1)
         normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
-        inside = self._inside(x, y)
-        if np.all(inside):
-            return normal
-        return np.where(inside[..., None], normal, self.source.normal(x, y))
+        return np.where(self._inside(x, y)[..., None], normal, self.source.normal(x, y))
 
     def height_above(self, points_m: np.ndarray) -> np.ndarray:
         points_m = np.asarray(points_m, dtype=float)

@@ -183,23 +183,26 @@ class Plant:
         lever_root = R_tcp @ self._r_tcp_nozzle  # TCP -> nozzle root, world
         prescribed = self.scenario.tip_force_nozzle_N(t)
         surface = self.scenario.surface
+        n_dof = model.n_dof
         # base velocity of the nozzle root, world: v_tcp + omega x (R_tcp r_tcp_nozzle)
         root_velocity = motion.velocity_m_s + np.cross(motion.angular_velocity_rad_s, lever_root)
         root = motion.position_m + lever_root
 
         tip_force_nozzle = np.zeros((n, 3))
-        held_p = np.empty(n)
         clipped = np.zeros(n, dtype=bool)
         penetration = np.full(n, np.nan)
         normal = np.full((n, 3), np.nan)
         point = np.full((n, 3), np.nan)
         in_contact = np.zeros(n, dtype=bool)
-        # predictor: the beam's own FOH update, x_{k+1} = Phi x_k + (Gamma0 - Gamma1) u_k + Gamma1 u_{k+1},
-        # run here per sample to solve the contact; the BeamPlant then steps the block authoritatively
-        x, u_prev = self.beam.x.copy(), self.beam.u.copy()
+        q = np.empty((n, 2, n_dof))
+        qdot = np.empty((n, 2, n_dof))
+        reaction = np.empty((n, 2, 2))
+        # The BeamPlant's exact FOH step, x_{k+1} = Phi x_k + (Gamma0 - Gamma1) u_k + Gamma1 u_{k+1}, is
+        # split here into the free response and the new force's part, so the contact can be solved
+        # for u_{k+1} in between; the discretisation (and its cache) is the BeamPlant's.
+        x, u_prev = self.beam.x, self.beam.u
         for i in range(n):
-            held_p[i] = self._p
-            phi, gamma0, gamma1, _, _ = self.beam._discretisation(self._p)
+            phi, gamma0, gamma1, c, d = self.beam._discretisation(self._p)
             x_free = x @ phi.T + u_prev[:, None] * (gamma0 - gamma1)
             external = np.zeros(3) if prescribed is None else prescribed[i]
             if surface is None:
@@ -217,9 +220,10 @@ class Plant:
             tip_force_nozzle[i] = (-p, force_nozzle[1], force_nozzle[2])
             u_prev = force_nozzle[1:].copy()
             x = x_free + u_prev[:, None] * gamma1
+            q[i], qdot[i] = x[:, :n_dof], x[:, n_dof:]
+            reaction[i] = x @ c.T + u_prev[:, None] * d  # Q_m, eq. 17
             self._p = p
-        out = self.beam.step_block(tip_force_nozzle[:, 1:], held_p)
-        q, qdot, reaction = out.q, out.qdot, out.root_reaction
+        self.beam.x, self.beam.u = x, u_prev
         self.samples += n
         self.axial_clip_count += int(clipped.sum())
 

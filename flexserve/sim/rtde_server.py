@@ -1,6 +1,6 @@
 """Simulated UR e-Series controller speaking RTDE v2 on TCP (default 127.0.0.1:30004).
 
-Faithful enough for ur-rtde's `RTDEReceiveInterface` and UR's Python client (protocols.md §2.8):
+Faithful enough for ur-rtde's `RTDEReceiveInterface` (tests/peer) per protocols.md §2.8:
 ``V``/``v``/``O``/``I``/``S``/``P``/``U``/``M``, every output ur-rtde requests by default with its
 exact type, ``NOT_FOUND`` for unknown names, output recipes above 500 Hz refused with a text
 message, ``timestamp`` in 0.002 s steps from a 500 Hz cycle paced on the monotonic clock without
@@ -30,8 +30,8 @@ import numpy as np
 from flexserve.devices.rtde_protocol import (
     CONTROL_PERIOD_S,
     DATA_TYPES,
-    INPUT_VARIABLES,
     IN_USE,
+    INPUT_VARIABLES,
     MAX_FREQUENCY_HZ,
     MIN_FREQUENCY_HZ,
     NOT_FOUND,
@@ -180,6 +180,7 @@ class SimulatedURStats:
     slow_readers_dropped: int
     malformed_received: int
     input_packages_received: int
+    source_errors: int  # robot_state()/apply_inputs() raised, or a value did not fit its wire type
     requests: Mapping[str, int]  # by package type letter
     output_requests: tuple[OutputRequest, ...]
     messages_received: tuple[TextMessage, ...]
@@ -261,7 +262,7 @@ class SimulatedURController:
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
         self._thread: threading.Thread | None = None
-        self._selector = selectors.DefaultSelector()
+        self._selector = selectors.DefaultSelector()  # replaced on every start()
         self._stop = threading.Event()
         self._t0 = 0.0
         self._cycle = 0
@@ -285,6 +286,8 @@ class SimulatedURController:
             raise
         listener.setblocking(False)
         self._listener = listener
+        self._selector = selectors.DefaultSelector()
+        self._stop.clear()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._t0 = time.monotonic()
@@ -343,6 +346,7 @@ class SimulatedURController:
                 slow_readers_dropped=self._counts["slow_dropped"],
                 malformed_received=self._counts["malformed"],
                 input_packages_received=self._counts["inputs"],
+                source_errors=self._counts["source_errors"],
                 requests=dict(self._requests),
                 output_requests=tuple(self._output_requests),
                 messages_received=tuple(self._messages),
@@ -484,7 +488,13 @@ class SimulatedURController:
         for cycle in range(self._cycle, due + 1):
             due_clients = [c for c in streaming if c.next_cycle <= cycle]
             if due_clients:
-                state = self._cycle_state(cycle, protective_stop)
+                try:
+                    state = self._cycle_state(cycle, protective_stop)
+                except Exception:  # a plant bug must not silence the controller for every client
+                    log.exception("robot state source failed")
+                    with self._lock:
+                        self._counts["source_errors"] += 1
+                    continue
                 for connection in due_clients:
                     # emit on the cycles closest to the requested period; never burst after a gap
                     connection.next_cycle += connection.period_cycles
@@ -674,4 +684,9 @@ class SimulatedURController:
         self._input_values.update(registers)
         with self._lock:
             self._counts["inputs"] += 1
-        self._source.apply_inputs(values)
+        try:
+            self._source.apply_inputs(values)
+        except Exception:
+            log.exception("robot state source refused inputs %s", values)
+            with self._lock:
+                self._counts["source_errors"] += 1

@@ -11,10 +11,10 @@ times, the surface the tip can touch (or None), and an optionally prescribed ext
 * ``free``: a slow circle with a wobbling orientation, out of contact.
 * ``twist``: the TCP integrates a commanded twist (for the controller), above the membrane.
 
-The slides are periodic: approach (descend onto the surface), dwell, slide, lift, return.
-The pressing depth along the path comes from the quasi-static balance of penalty contact, friction
-and the nozzle's transverse compliance (:func:`pressing_depth_m`), so the normal force stays near its
-target on slopes. The beam's response to TCP *acceleration* is not modelled (the paper's model has
+The slides are periodic: approach (descend onto the surface), dwell, slide, lift, return. The TCP
+height along the path comes from the quasi-static balance of penalty contact, friction and the
+nozzle's bending (:func:`quasi_static_rigid_tip_m`), so the normal force stays near its target on
+slopes. The beam's response to TCP *acceleration* is not modelled (the paper's model has
 a clamped root too); scenarios keep accelerations small.
 """
 
@@ -92,44 +92,46 @@ def rigid_tip_offset_tcp_m(mount: ToolMount, beam: BeamParameters) -> np.ndarray
     return mount.r_tcp_nozzle_m + mount.R_tcp_nozzle[:, 0] * beam.length_m
 
 
-def pressing_depth_m(
-    force_N: float,
+def quasi_static_rigid_tip_m(
+    tip_m: np.ndarray,
     normal: np.ndarray,
     motion_direction: np.ndarray,
-    tool_axis: np.ndarray,
+    rotation_world_nozzle: np.ndarray,
+    force_N: float,
     contact: ContactParameters,
-    tip_compliance_m_N: float,
+    model: BeamModel,
 ) -> np.ndarray:
-    """Depth d of the rigid tip along the tool axis below the surface giving normal force ``force_N``.
+    """Where the *undeflected* tip must be so that the real tip sits at ``tip_m`` (n, 3) on a surface
+    with normal ``normal`` (n, 3), sliding along ``motion_direction`` (n, 3) with normal force ``force_N``.
 
-    Quasi-static: the contact force F (n - mu t) (t = motion direction in the tangent plane) deflects
-    the tip by c_b times its part transverse to the tool axis a, which relieves the penetration by
-    n . (that deflection); so F = d (-n . a) / (1/k + c_b n_perp . (n - mu t)_perp). Vectorised over
-    rows of ``normal`` and ``motion_direction`` (n, 3).
+    Quasi-static balance: the tip penetrates F/k along the normal; the contact force F (n - mu t)
+    (t = motion direction in the tangent plane) bends the nozzle (static deflection with its axial
+    force p, eq. 14) and shortens it (eq. 26); the rigid tip is the real tip minus that deflection.
     """
-    a = np.asarray(tool_axis, dtype=float)
     n = np.atleast_2d(normal)
     m = np.atleast_2d(motion_direction)
     tangent = m - np.sum(m * n, axis=-1, keepdims=True) * n
     norm = np.linalg.norm(tangent, axis=-1, keepdims=True)
     tangent = np.divide(tangent, norm, out=np.zeros_like(tangent), where=norm > 1e-12)
-    force_direction = n - contact.friction_coefficient * tangent
-
-    def perpendicular(vector: np.ndarray) -> np.ndarray:
-        return vector - (vector @ a)[:, None] * a
-
-    relief = np.sum(perpendicular(n) * perpendicular(force_direction), axis=-1)
-    return force_N * (1.0 / contact.stiffness_N_m + tip_compliance_m_N * relief) / -(n @ a)
+    force_world = force_N * (n - contact.friction_coefficient * tangent)
+    force_nozzle = force_world @ rotation_world_nozzle  # (-p, f_y, f_z)
+    rigid = np.empty_like(force_world)
+    for i, (axial, f_y, f_z) in enumerate(force_nozzle):
+        e_r = model.tip_position(model.static_deflection(f_y, -axial), model.static_deflection(f_z, -axial))
+        rigid[i] = tip_m[i] - force_N / contact.stiffness_N_m * n[i] - rotation_world_nozzle @ (e_r - (model.length_m, 0.0, 0.0))
+    return rigid
 
 
 @dataclass(frozen=True)
 class SurfaceSlide(_Scripted):
     """Periodic slide of the tip along a straight horizontal line over ``surface``, tool orientation fixed.
 
-    Phases: approach (the tip descends ``lift_m`` onto the surface), dwell, slide at ``speed_m_s``
-    from ``start_xy_m`` to ``end_xy_m`` with the pressing depth of :func:`pressing_depth_m`, lift,
-    return (lifted) to the start. The rigid-tip target curve is tabulated every ``profile_step_m``
-    and interpolated by a monotone cubic (C1, exact derivative), so surface kinks do not ring.
+    Phases: approach (the tip descends along the tool axis from a safe height ``lift_m`` above the
+    path's highest point), dwell, slide at ``speed_m_s`` from ``start_xy_m`` to ``end_xy_m`` with the
+    TCP placed by :func:`quasi_static_rigid_tip_m` for a normal force ``contact_force_N``, lift to the
+    safe height, return to the start. The rigid-tip curve is tabulated every ``profile_step_m`` of
+    the tip's path and interpolated by a monotone cubic (C1, exact derivative), so surface kinks do
+    not ring; the speed is the tip's, the TCP's differs by the change of the deflection.
     """
 
     name: str
@@ -139,10 +141,10 @@ class SurfaceSlide(_Scripted):
     speed_m_s: float = 0.012
     contact_force_N: float = 2.0
     rotvec: tuple[float, float, float] = TOOL_DOWN_ROTVEC
-    approach_s: float = 0.5
+    approach_s: float = 1.0
     dwell_s: float = 0.3
-    lift_s: float = 0.5
-    return_s: float = 1.5
+    lift_s: float = 1.0
+    return_s: float = 2.0
     lift_m: float = 0.003
     profile_step_m: float = 2.5e-4
     mount: ToolMount = field(default_factory=ToolMount, repr=False)
@@ -150,31 +152,34 @@ class SurfaceSlide(_Scripted):
     contact: ContactParameters = field(default_factory=ContactParameters, repr=False)
     _curve: PchipInterpolator = field(init=False, repr=False, compare=False)
     _offset_world: np.ndarray = field(init=False, repr=False, compare=False)
-    _axis_world: np.ndarray = field(init=False, repr=False, compare=False)
+    _up_start: np.ndarray = field(init=False, repr=False, compare=False)
+    _up_end: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for key in ("speed_m_s", "approach_s", "lift_s", "return_s", "lift_m", "profile_step_m"):
+        for key in ("speed_m_s", "approach_s", "lift_s", "return_s", "lift_m", "profile_step_m", "contact_force_N"):
             if not getattr(self, key) > 0:
                 raise ValueError(f"SurfaceSlide.{key} = {getattr(self, key)!r}: must be > 0")
-        if not (self.dwell_s >= 0 and self.contact_force_N > 0):
-            raise ValueError("SurfaceSlide: dwell_s must be >= 0 and contact_force_N > 0")
+        if not self.dwell_s >= 0:
+            raise ValueError(f"SurfaceSlide.dwell_s = {self.dwell_s!r}: must be >= 0")
         start, end = np.asarray(self.start_xy_m, float), np.asarray(self.end_xy_m, float)
         length = float(np.linalg.norm(end - start))
         if not length > 0:
             raise ValueError("SurfaceSlide: start_xy_m and end_xy_m must differ")
         rotation = Rotation.from_rotvec(self.rotvec).as_matrix()
-        axis = rotation @ self.mount.R_tcp_nozzle[:, 0]
+        rotation_world_nozzle = rotation @ self.mount.R_tcp_nozzle
+        axis = rotation_world_nozzle[:, 0]
         s = np.linspace(0.0, length, max(2, int(np.ceil(length / self.profile_step_m)) + 1))
         xy = start + np.outer(s / length, end - start)
-        height = np.asarray(self.surface.height(xy[:, 0], xy[:, 1]), float)
+        tip = np.column_stack([xy, np.asarray(self.surface.height(xy[:, 0], xy[:, 1]), float)])
         normal = np.asarray(self.surface.normal(xy[:, 0], xy[:, 1]), float)
-        direction = np.append((end - start) / length, 0.0)
-        compliance = BeamModel(self.beam).tip_compliance(0.0)
-        depth = pressing_depth_m(self.contact_force_N, normal, np.tile(direction, (len(s), 1)), axis, self.contact, compliance)
-        curve = np.column_stack([xy, height]) + depth[:, None] * axis
+        direction = np.tile(np.append((end - start) / length, 0.0), (len(s), 1))
+        curve = quasi_static_rigid_tip_m(tip, normal, direction, rotation_world_nozzle, self.contact_force_N, self.contact, BeamModel(self.beam))
+        # safe height: lift_m above the highest point of the path, measured against the tool axis
+        clearance = float(np.max(-(curve @ axis))) + self.lift_m
         object.__setattr__(self, "_curve", PchipInterpolator(s, curve, axis=0))
         object.__setattr__(self, "_offset_world", rotation @ rigid_tip_offset_tcp_m(self.mount, self.beam))
-        object.__setattr__(self, "_axis_world", axis)
+        object.__setattr__(self, "_up_start", -axis * (clearance + curve[0] @ axis))
+        object.__setattr__(self, "_up_end", -axis * (clearance + curve[-1] @ axis))
 
     @property
     def slide_length_m(self) -> float:
@@ -190,13 +195,12 @@ class SurfaceSlide(_Scripted):
         """Rigid-tip target position (n, 3) and its velocity (n, 3) [m, m/s]."""
         t_approach, t_dwell, t_slide, t_lift, period = self.phase_ends_s
         t = np.mod(np.atleast_1d(np.asarray(time_s, dtype=float)), period)
-        up = -self._axis_world * self.lift_m
         first, last = self._curve(0.0), self._curve(self.slide_length_m)
         velocity_along = self._curve.derivative()
 
         sigma, dsigma = _smoothstep(t / self.approach_s)
-        position = first + (1.0 - sigma)[:, None] * up
-        velocity = -(dsigma / self.approach_s)[:, None] * up
+        position = first + (1.0 - sigma)[:, None] * self._up_start
+        velocity = -(dsigma / self.approach_s)[:, None] * self._up_start
 
         s = np.clip((t - t_dwell) * self.speed_m_s, 0.0, self.slide_length_m)
         sliding = (t >= t_dwell) & (t < t_slide)
@@ -206,13 +210,14 @@ class SurfaceSlide(_Scripted):
 
         sigma, dsigma = _smoothstep((t - t_slide) / self.lift_s)
         lifting = (t >= t_slide) & (t < t_lift)
-        position = np.where(lifting[:, None], last + sigma[:, None] * up, position)
-        velocity = np.where(lifting[:, None], (dsigma / self.lift_s)[:, None] * up, velocity)
+        position = np.where(lifting[:, None], last + sigma[:, None] * self._up_end, position)
+        velocity = np.where(lifting[:, None], (dsigma / self.lift_s)[:, None] * self._up_end, velocity)
 
         sigma, dsigma = _smoothstep((t - t_lift) / self.return_s)
         returning = t >= t_lift
-        position = np.where(returning[:, None], last + up + sigma[:, None] * (first - last), position)
-        velocity = np.where(returning[:, None], (dsigma / self.return_s)[:, None] * (first - last), velocity)
+        span = first + self._up_start - last - self._up_end
+        position = np.where(returning[:, None], last + self._up_end + sigma[:, None] * span, position)
+        velocity = np.where(returning[:, None], (dsigma / self.return_s)[:, None] * span, velocity)
         return position, velocity
 
     def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

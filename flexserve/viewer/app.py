@@ -16,7 +16,6 @@ A second thread looks for live daemons (liveliness) every ``DISCOVERY_PERIOD_S``
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -75,6 +74,7 @@ class ViewerStats:
     late_ticks: int = 0
     wrench_samples_lost: int = 0
     last_tick_s: float = 0.0
+    max_tick_s: float = 0.0
 
 
 class _RobotFeed:
@@ -294,6 +294,7 @@ class ViewerApp:
             self._tick(plot=self.stats.ticks % plot_every == 0)
             self.stats.ticks += 1
             self.stats.last_tick_s = time.monotonic() - started
+            self.stats.max_tick_s = max(self.stats.max_tick_s, self.stats.last_tick_s)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay < 0:  # late: skip the missed ticks rather than run a backlog

@@ -48,7 +48,7 @@ class SceneConfig:
     normal_arrow_m: float = 0.02
     force_arrow_m_per_N: float = 0.005
     follow_camera: bool = False
-    camera_distance_m: float = 0.12
+    camera_distance_m: float = 0.06
 
     def __post_init__(self) -> None:
         for name in ("max_exaggeration", "nozzle_length_m", "nozzle_radius_m", "normal_arrow_m",

@@ -183,7 +183,7 @@ class Panels:
             self.axial = _Readout(gui, "Axial force p [N]", "compression positive")
             self.error = _Readout(gui, "Normal error [deg]", "angle between estimated and reference normal")
             self.contact = _Readout(gui, "Contact")
-        with gui.add_folder("Daemon status", expand_by_default=False):
+        with gui.add_folder("Daemon status"):
             self.status = gui.add_markdown(status_markdown(None))
         with gui.add_folder("Controls"):
             self.tare = gui.add_button("Tare", hint="zero the F/T sensor bias (cmd/tare)")

@@ -29,6 +29,7 @@ REFERENCE_NORMAL_RGB = (30, 80, 230)
 FORCE_RGB = (20, 160, 60)
 NOZZLE_RGB = (235, 150, 30)
 GHOST_RGB = (150, 150, 150)
+HOLDER_RGB = (110, 110, 120)
 TRAIL_RGB = (200, 30, 160)
 BACKGROUND_RGB = (255, 255, 255)
 SURFACE_RGB = (170, 200, 225)
@@ -135,6 +136,19 @@ def arrow(origin_m: np.ndarray, vector_m: np.ndarray) -> np.ndarray:
     return np.stack([origin_m, origin_m + np.asarray(vector_m, dtype=float)])[None]
 
 
+def wxyz_z_to(direction: np.ndarray) -> np.ndarray:
+    """Scalar-first quaternion of the smallest rotation taking +z onto ``direction`` (non-zero).
+
+    Half-angle form q ~ (1 + z.d, z x d) (z = +z, d unit), exact and cheap enough for every tick;
+    the antiparallel case is a half turn about x.
+    """
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    quaternion = np.array([1.0 + d[2], -d[1], d[0], 0.0])
+    norm = np.linalg.norm(quaternion)
+    return quaternion / norm if norm > 1e-9 else np.array([0.0, 1.0, 0.0, 0.0])
+
+
 def wxyz_from_matrix(rotation: np.ndarray) -> np.ndarray:
     """Viser's scalar-first quaternion of a rotation matrix."""
     return Rotation.from_matrix(rotation).as_quat(scalar_first=True)
@@ -174,6 +188,10 @@ class ToolScene:
         self.nozzle = scene.add_frame(
             "/world/tcp/nozzle", show_axes=False, position=mount.r_tcp_nozzle_m, wxyz=wxyz_from_matrix(mount.R_tcp_nozzle)
         )
+        # the rigid holder (TCP -> sensor -> nozzle root), so the nozzle visibly hangs on the flange
+        self.holder = scene.add_line_segments(
+            "/world/tcp/holder", np.stack([np.zeros(3), mount.r_tcp_nozzle_m])[None], HOLDER_RGB, thickness=length / 15
+        )
         ghost_model = beam_model_for(length, 2)
         rest = np.zeros(ghost_model.n_dof)
         self._faces = tube_faces(config.n_stations)
@@ -185,14 +203,18 @@ class ToolScene:
             "/world/tcp/nozzle/deflected", ghost_vertices * 1.0, self._faces, color=NOZZLE_RGB, cast_shadow=False
         )
         self.contact = scene.add_icosphere("/world/contact", radius=config.nozzle_radius_m * 1.5, color=TRAIL_RGB, visible=False)
-        start = np.zeros((1, 2, 3))
+        unit = arrow(np.zeros(3), np.array([0.0, 0.0, 1.0]))
         self.trail = scene.add_line_segments(
             "/world/trail", np.zeros((1, 2, 3)), np.zeros((1, 2, 3), np.uint8), thickness=length / 60, visible=False
         )
+        # Arrows are unit arrows along their node's z, aimed by the node pose and sized by its scale, so
+        # that each tick changes poses only (geometry updates reach the browser later than poses).
         arrow_size = {"shaft_radius": length / 50, "head_radius": length / 20, "head_length": length / 6}
-        self.estimated_normal = scene.add_arrows("/world/estimated_normal", start, ESTIMATED_NORMAL_RGB, **arrow_size, visible=False)
-        self.reference_normal = scene.add_arrows("/world/reference_normal", start, REFERENCE_NORMAL_RGB, **arrow_size, visible=False)
-        self.contact_force = scene.add_arrows("/world/contact_force", start, FORCE_RGB, **arrow_size, visible=False)
+        self.estimated_normal = scene.add_arrows(
+            "/world/estimated_normal", config.normal_arrow_m * unit, ESTIMATED_NORMAL_RGB, **arrow_size, visible=False)
+        self.reference_normal = scene.add_arrows(
+            "/world/reference_normal", config.normal_arrow_m * unit, REFERENCE_NORMAL_RGB, **arrow_size, visible=False)
+        self.contact_force = scene.add_arrows("/world/contact_force", unit, FORCE_RGB, **arrow_size, visible=False)
         built = surface.build()
         self.surface = None
         if built is not None:
@@ -200,7 +222,7 @@ class ToolScene:
             self.surface = scene.add_mesh_simple(
                 "/world/surface", vertices, faces, color=SURFACE_RGB, opacity=0.8, side="double", cast_shadow=False
             )
-        server.initial_camera.position = (0.08, -0.10, 0.08)
+        server.initial_camera.position = (0.10, -0.12, 0.12)
         server.initial_camera.look_at = (0.0, 0.0, 0.0)
         server.initial_camera.near = 1e-3
 
@@ -234,17 +256,23 @@ class ToolScene:
         if len(self._trail) >= 2:
             self.trail.points, self.trail.colors = trail_segments(self._trail)
             self.trail.visible = True
-        self._set_arrow(self.estimated_normal, point, frame.estimated_normal, config.normal_arrow_m)
-        self._set_arrow(self.reference_normal, point, frame.reference_normal, config.normal_arrow_m)
-        self._set_arrow(self.contact_force, point, frame.contact_force_N, config.force_arrow_m_per_N)
+        self._aim(self.estimated_normal, point, frame.estimated_normal)
+        self._aim(self.reference_normal, point, frame.reference_normal)
+        force = frame.contact_force_N
+        if self._aim(self.contact_force, point, force):
+            length = config.force_arrow_m_per_N * float(np.linalg.norm(force))
+            self.contact_force.scale = (1.0, 1.0, length)  # along the arrow only: the shaft keeps its radius
 
     @staticmethod
-    def _set_arrow(handle: viser.ArrowsHandle, origin: np.ndarray, vector: np.ndarray | None, scale: float) -> None:
-        if vector is None or not np.all(np.isfinite(vector)) or not np.any(vector):
+    def _aim(handle: viser.ArrowsHandle, origin: np.ndarray, direction: np.ndarray | None) -> bool:
+        """Put the arrow node at ``origin`` with its z along ``direction``; hide it if there is none."""
+        if direction is None or not np.all(np.isfinite(direction)) or not np.any(direction):
             handle.visible = False
-            return
-        handle.points = arrow(origin, scale * np.asarray(vector, dtype=float)).astype(np.float32)
+            return False
+        handle.position = origin
+        handle.wxyz = wxyz_z_to(direction)
         handle.visible = True
+        return True
 
     def follow(self, clients: dict[int, viser.ClientHandle], frame: SceneFrame) -> None:
         """Follow-the-tool camera: look at the contact point (or the nozzle tip region) from a fixed
@@ -256,6 +284,6 @@ class ToolScene:
             offset = np.asarray(camera.position) - np.asarray(camera.look_at)
             norm = np.linalg.norm(offset)
             direction = offset / norm if norm > 0 else np.array([0.5, -0.6, 0.6]) / np.linalg.norm([0.5, -0.6, 0.6])
-            with client.atomic():
-                camera.look_at = target
+            with client.atomic():  # position first: setting it shifts look_at along (viser CameraHandle)
                 camera.position = target + self._config.camera_distance_m * direction
+                camera.look_at = target

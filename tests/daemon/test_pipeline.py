@@ -49,6 +49,13 @@ def test_tare_removes_a_constant_offset():
     np.testing.assert_allclose(after.estimates["quasistatic"].tip_force_N[1:], 0.0, atol=1e-12)
 
 
+def test_kalman_as_primary_meets_targets_and_gives_a_tip_rate(noisy_run):
+    time_s, estimates = run_pipeline_on_tip_force(noisy_run, PipelineConfig(estimators=("kalman", "quasistatic")))
+    deflection, force = _errors(noisy_run, time_s, estimates["kalman"])
+    assert deflection <= 1.5 and force <= 2.0
+    assert estimates["kalman"].n_dof == 10 and np.abs(estimates["kalman"].qdot).max() > 0
+
+
 def test_uio_beside_the_default_noise_free():
     run = run_tip_force_test(TipForceTest(noise=SensorNoise.noise_free(), duration_s=2.0))
     time_s, estimates = run_pipeline_on_tip_force(run, PipelineConfig(estimators=("quasistatic", "uio")))
@@ -102,7 +109,7 @@ def test_holder_gravity_is_compensated_across_orientations():
     assert abs(np.linalg.norm(readings[1][0, :3] - bias[:3]) - 0.05 * 9.80665) < 1e-9
 
 
-@pytest.mark.parametrize("key, value", [("estimators", ()), ("estimators", ("kalman",)), ("sensor_rate_hz", -1.0),
+@pytest.mark.parametrize("key, value", [("estimators", ()), ("estimators", ("lms",)), ("sensor_rate_hz", -1.0),
                                         ("estimation_rate_hz", 1e5), ("holder_mass_kg", -0.1)])
 def test_config_errors_name_the_key(key, value):
     with pytest.raises(ValueError, match=key):

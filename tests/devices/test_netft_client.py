@@ -151,17 +151,20 @@ def test_reconnects_after_silence():
         dev.set_faults(Axia80Faults(silent=True))
         assert wait_for(lambda: not ft.health().connected, 1.0)
         time.sleep(0.4)
+        before_tail = ft.read_block()
         during = ft.health()
         dev.set_faults(Axia80Faults())
         after = collect(ft, 0.15)
         health = ft.health()
     assert during.start_commands_sent >= 3  # re-sent with backoff (0.1 s, then 0.2 s ...), ignored while silent
     assert health.connected and len(after["rdt_sequence"]) > 100
-    # the sensor kept streaming into the void (or restarted on a late start): every gap is counted, nothing else
-    rdt = np.concatenate([before["rdt_sequence"], after["rdt_sequence"]]).astype(np.int64)
-    assert health.lost >= 0.3 * 2000 or health.streams == 2
     assert health.duplicate == health.out_of_order == health.malformed == 0
-    assert len(rdt) == health.delivered - health.pending
+    last_before = int(np.concatenate([before["rdt_sequence"], before_tail.rdt_sequence])[-1])
+    first_after = int(after["rdt_sequence"][0])
+    if health.streams == 1:  # the sensor streamed into the void during the silence: one counted gap
+        assert health.lost == first_after - last_before - 1 > 0.4 * 2000
+    else:  # a start re-sent just before the silence ended restarted the stream
+        assert health.streams == 2 and first_after == 1 and health.lost == 0
 
 
 def test_reconnects_after_a_device_restart():
@@ -173,6 +176,7 @@ def test_reconnects_after_a_device_restart():
             port = first.address[1]
             first.close()
             assert wait_for(lambda: not ft.health().connected, 1.0)
+            ft.read_block()  # the old stream's last records
             time.sleep(0.25)  # the client re-sends start into nothing: ICMP port unreachable
             with device(rate_hz=2000.0, port=port) as second:
                 assert wait_for(lambda: ft.health().connected, 3.0)
@@ -184,7 +188,7 @@ def test_reconnects_after_a_device_restart():
     finally:
         first.close()
     assert health.streams == 2 and health.receive_errors >= 1
-    assert got["rdt_sequence"][0] < 400  # the new stream began at rdt_sequence 1 a moment ago
+    np.testing.assert_array_equal(got["rdt_sequence"], np.arange(1, len(got["rdt_sequence"]) + 1))
     assert health.lost == health.duplicate == 0
 
 
@@ -233,27 +237,23 @@ def test_full_buffer_counts_overflow_and_keeps_the_oldest():
 
 
 def test_read_block_times_out_empty_and_blocks_are_read_only():
-    with device(http_port=0) as dev:
-        ft = client_for(dev).start()
-        try:
-            first = ft.read_block(timeout_s=1.0)
-            with pytest.raises(ValueError):
-                first.wrench_sensor[0, 0] = 1.0
-        finally:
-            ft.close()
-    with device() as idle:  # a device nobody else commands; this client never sends start to it
-        host, port = idle.address
-        silent_peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        silent_peer.bind(("127.0.0.1", 0))
-        config = NetFTClientConfig(host="127.0.0.1", port=silent_peer.getsockname()[1], calibration=Calibration.axia80())
-        try:
-            with NetFTClient(config) as ft:
-                t0 = time.monotonic()
-                empty = ft.read_block(timeout_s=0.05)
-                assert len(empty) == 0 and empty.wrench_sensor.shape == (0, 6)
-                assert 0.04 < time.monotonic() - t0 < 1.0
-        finally:
-            silent_peer.close()
+    with device() as dev, client_for(dev) as ft:
+        first = ft.read_block(timeout_s=1.0)
+        with pytest.raises(ValueError):
+            first.wrench_sensor[0, 0] = 1.0
+    mute = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a "sensor" that never answers
+    mute.bind(("127.0.0.1", 0))
+    config = NetFTClientConfig(host="127.0.0.1", port=mute.getsockname()[1], calibration=Calibration.axia80())
+    try:
+        with NetFTClient(config) as ft:
+            t0 = time.monotonic()
+            empty = ft.read_block(timeout_s=0.05)
+            waited = time.monotonic() - t0
+            health = ft.health()
+    finally:
+        mute.close()
+    assert len(empty) == 0 and empty.wrench_sensor.shape == (0, 6) and waited >= 0.05
+    assert not health.connected and health.last_receive_age_s is None
 
 
 @pytest.mark.parametrize(

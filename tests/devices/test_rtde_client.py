@@ -122,7 +122,8 @@ def test_stall_is_detected_and_the_client_reconnects(server):
         status = client.status()
         before = status.packets
         assert _wait(lambda: client.status().packets > before + 20, 1.0)
-    assert status.disconnects >= 1 and "no data" in (status.last_error or "") or "reply" in (status.last_error or "")
+    assert status.disconnects >= 1  # the last failure: silence, or a handshake unanswered during the stall
+    assert "no data package" in status.last_error or "reply within" in status.last_error
     assert server.stats().connections_accepted >= 2
 
 
@@ -172,21 +173,23 @@ def test_input_recipe_writes_registers_and_in_use_is_retried(server):
     inputs = ("input_double_register_24", "input_int_register_24")
     owner = RTDEClient(_config(server, input_variables=inputs, variables=("timestamp", *inputs)))
     rival = RTDEClient(_config(server, input_variables=inputs[1:], backoff_initial_s=0.05, backoff_max_s=0.05))
-    with owner:
-        assert owner.wait_streaming(2.0)
-        rival.start()  # only now: the first to claim the register owns it
-        assert owner.send_inputs({"input_double_register_24": -1.25, "input_int_register_24": 42})
-        assert _wait(lambda: list(owner.latest().values["input_int_register_24"]) == [42], 1.0)
-        assert owner.latest().values["input_double_register_24"][0] == -1.25
-        assert server._source.inputs == {"input_double_register_24": -1.25, "input_int_register_24": 42}
-        assert _wait(lambda: "RTDEInputInUse" in str(rival.status().last_error), 1.0)
-        assert rival.status().state != "streaming"
-        with pytest.raises(ValueError, match="input_int_register_24"):
-            owner.send_inputs({"input_double_register_24": 0.0})
-        owner.close()
-        assert rival.wait_streaming(2.0)  # the register was released with the owner's connection
-        assert rival.send_inputs({"input_int_register_24": 7})
-        assert _wait(lambda: server._source.inputs["input_int_register_24"] == 7, 1.0)
+    try:
+        with owner:
+            assert owner.wait_streaming(2.0)
+            rival.start()  # only now: the first to claim the register owns it
+            assert owner.send_inputs({"input_double_register_24": -1.25, "input_int_register_24": 42})
+            assert _wait(lambda: list(owner.latest().values["input_int_register_24"]) == [42], 1.0)
+            assert owner.latest().values["input_double_register_24"][0] == -1.25
+            assert server._source.inputs == {"input_double_register_24": -1.25, "input_int_register_24": 42}
+            assert _wait(lambda: "RTDEInputInUse" in str(rival.status().last_error), 1.0)
+            assert rival.status().state != "streaming"
+            with pytest.raises(ValueError, match="input_int_register_24"):
+                owner.send_inputs({"input_double_register_24": 0.0})
+            owner.close()
+            assert rival.wait_streaming(2.0)  # the register was released with the owner's connection
+            assert rival.send_inputs({"input_int_register_24": 7})
+            assert _wait(lambda: server._source.inputs["input_int_register_24"] == 7, 1.0)
+    finally:
         rival.close()
     assert owner.status().inputs_sent == 1 and not owner.send_inputs({"input_double_register_24": 1.0})
 
@@ -300,7 +303,8 @@ def test_bad_packages_are_counted_never_raised_and_garbage_forces_a_reconnect():
     finally:
         controller.close()
     assert status.malformed == 4  # short U, bad M, wrong recipe id, framing error
-    assert status.timestamp_gaps == 1 and status.missed_samples == 3 and status.timestamp_regressions == 1
+    # 1.000 -> 1.006 (two bad packages in between) and 1.006 -> 1.014: 2 + 3 samples missing
+    assert status.timestamp_gaps == 2 and status.missed_samples == 5 and status.timestamp_regressions == 1
     assert status.text_messages == 1 and status.last_message.message == "ok"
     assert status.disconnects == 1 and "bad package header" in status.last_error
     np.testing.assert_allclose(rows.timestamp_s[:4], [1.000, 1.006, 1.014, 1.012])

@@ -280,6 +280,12 @@ def test_framer_rejects_bad_headers_and_stays_failed():
             framer.feed(V_REPLY_OK)
 
 
+def test_framing_error_keeps_the_packages_before_the_bad_header():
+    with pytest.raises(RTDEFramingError) as error:
+        PackageFramer().feed(V_REPLY_OK + U_POSE + h("0001 55"))
+    assert error.value.packages == (_one(V_REPLY_OK), _one(U_POSE))
+
+
 _PACKAGE_TYPE_VALUES = [int(t) for t in PackageType]
 packages = st.lists(
     st.builds(Package, st.sampled_from(_PACKAGE_TYPE_VALUES), st.binary(max_size=300)), min_size=1, max_size=12

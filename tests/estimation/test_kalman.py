@@ -3,11 +3,11 @@ quasi-static estimator (noise + bias → tare → 7812 → 500 Hz → mount → 
 
 import numpy as np
 import pytest
+from test_quasistatic import AXIA80, DATASHEET_M20, NEGLIGIBLE, run_chain
 
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
 from flexserve.estimation.quasistatic import WrenchNoise
 from flexserve.model import BeamModel, BeamParameters, ToolMount
-from test_quasistatic import AXIA80, DATASHEET_M20, NEGLIGIBLE, run_chain
 
 FIVE_ELEMENTS = BeamModel(BeamParameters(n_elements=5))
 RANDOM_WALK = KalmanConfig(force_rate_random_walk_N2_s3=None, force_random_walk_N2_s=1.0)  # model-notes §5

@@ -1,7 +1,7 @@
 """Quasi-static WLS estimator: statics against the FE model, noise prediction, and the full chain on an
 N = 10 plant (sensor noise + bias → tare → 7812 → 500 Hz decimation → mount → estimate)."""
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -22,6 +22,7 @@ SETTLE_S = 0.2  # errors are taken from FORCE_START_S + SETTLE_S on
 AXIA80 = (0.02, 0.0005)  # assumed per-sample noise, model-notes §5 [N, N·m]
 DATASHEET_M20 = (0.125, 0.0075)  # third-party Axia80-M20 resolution [N, N·m]
 NEGLIGIBLE = (1e-9, 1e-9)  # "noise-free": isolates the quasi-static model error
+DEFAULT_MOUNT = ToolMount()
 TILTED_MOUNT = ToolMount(
     sensor_to_nozzle_rotvec=tuple(Rotation.from_euler("xyz", [20, -35, 70], degrees=True).as_rotvec()),
     sensor_to_nozzle_offset_m=(0.01, -0.02, 0.06),
@@ -37,27 +38,35 @@ def quasi_static(mount: ToolMount, noise: WrenchNoise, samples_per_estimate: flo
     return QuasiStaticEstimator(BeamModel(BeamParameters()), mount, noise, samples_per_estimate)
 
 
-@lru_cache(maxsize=None)
+@cache
+def plant_response(compression_N: float, duration_s: float):
+    """The N = 10 plant at 7812 Hz under 1 N, 1 Hz (plane y: +sin, plane z: -sin) from FORCE_START_S."""
+    t = np.arange(1, int(duration_s * SENSOR_RATE_HZ) + 1) / SENSOR_RATE_HZ
+    loaded = t >= FORCE_START_S
+    wave = np.where(loaded, np.sin(2 * np.pi * (t - FORCE_START_S)), 0.0)
+    return BeamPlant(sample_rate_hz=SENSOR_RATE_HZ).step_block(
+        np.stack([wave, -wave], axis=1), np.where(loaded, compression_N, 0.0)
+    )
+
+
+@cache
 def run_chain(
     noise_std: tuple[float, float],
     compression_N: float,
     *,
     make_estimator=quasi_static,
-    mount: ToolMount = ToolMount(),
+    mount: ToolMount = DEFAULT_MOUNT,
     ignore_axial_force: bool = False,
     duration_s: float = 3.0,
     seed: int = 7,
 ) -> dict[str, np.ndarray]:
-    """1 N, 1 Hz tip force (plane y: +sin, plane z: -sin) from FORCE_START_S with constant compression;
-    returns RMS errors in % of the truth's RMS per plane, and the estimator's predicted noise.
-    ``make_estimator(mount, noise, samples_per_estimate)`` builds the estimator under test."""
-    n = int(duration_s * SENSOR_RATE_HZ)
+    """:func:`plant_response` read by a noisy, biased sensor through ``mount``, tared, decimated and
+    estimated by ``make_estimator(mount, noise, samples_per_estimate)``. Returns the RMS errors per plane
+    in % of the truth's RMS (truth averaged over the same windows) and the predicted noise."""
+    truth = plant_response(compression_N, duration_s)
+    n = truth.axial_force_N.shape[0]
     t = np.arange(1, n + 1) / SENSOR_RATE_HZ
     loaded = t >= FORCE_START_S
-    wave = np.where(loaded, np.sin(2 * np.pi * (t - FORCE_START_S)), 0.0)
-    truth = BeamPlant(sample_rate_hz=SENSOR_RATE_HZ).step_block(
-        np.stack([wave, -wave], axis=1), np.where(loaded, compression_N, 0.0)
-    )
     force_s, torque_s = mount.root_to_wrench(truth.root_reaction, truth.axial_force_N)
     sensor = ForceTorqueSensor(SensorNoise(force_sigma_N=noise_std[0], torque_sigma_Nm=noise_std[1], seed=seed))
     readings = sensor.read(np.hstack([force_s, torque_s]), t)
@@ -224,7 +233,11 @@ def test_quasi_static_model_error_at_1_hz_is_small(compression_N):
 
 
 @pytest.mark.parametrize("compression_N", [0.0, 5.0])
-@pytest.mark.parametrize("mount", [ToolMount(), ToolMount(sensor_to_nozzle_offset_m=(0.0, 0.0, 0.0))], ids=["offset", "at-root"])
+@pytest.mark.parametrize(
+    "mount",
+    [ToolMount(), ToolMount(sensor_to_nozzle_offset_m=(0.0, 0.0, 0.0)), TILTED_MOUNT],
+    ids=["offset", "at-root", "tilted"],
+)
 def test_axia80_noise_meets_the_targets(compression_N, mount):
     """Axia80-class noise + bias, 7812 → 500 Hz: deflection RMS error <= 1.5 %, force <= 2 % per plane."""
     result = run_chain(AXIA80, compression_N, mount=mount)

@@ -29,16 +29,27 @@ out = {}
 if scenario == "one":
     out["measurement"] = sensor.getMeasurement()
 elif scenario == "stream":
+    # netft leaves SO_RCVBUF at the default (~270 datagrams on Linux): on a loaded 2-core machine a
+    # descheduled peer would drop datagrams, which says nothing about the device. Enlarge it and count
+    # what is still queued at the end of the window as received within it.
+    sensor.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
     sensor.startStreaming(handler=False)
     first = sensor.receive()
     t_first = time.monotonic()
     n = 1
-    while True:
+    while time.monotonic() - t_first < 3.0:
         sensor.receive()
-        if time.monotonic() - t_first > 3.0:
-            break
         n += 1
-    out.update(first=first, count=n)
+    t_end = time.monotonic()
+    sensor.sock.setblocking(False)
+    while True:
+        try:
+            sensor.sock.recv(1024)
+            n += 1
+        except BlockingIOError:
+            break
+    sensor.sock.settimeout(timeout_s)
+    out.update(first=first, count=n, window_s=t_end - t_first)
     sensor.stopStreaming()          # sleeps 0.1 s, then sends 0x0000
     time.sleep(0.05)
     sensor.sock.setblocking(False)
@@ -97,8 +108,9 @@ def test_streaming_at_7812_hz_for_3_s_and_stop_stops():  # A2, A3
         out = run_peer("127.0.0.22", "stream")
         stats = dev.stats()
     assert out["first"] == WRENCH_COUNTS
-    expected = 7812 * 3.0
-    assert abs(out["count"] / expected - 1) < 0.01, out["count"]
+    assert 3.0 <= out["window_s"] < 3.5
+    expected = 7812 * out["window_s"] + 1
+    assert abs(out["count"] / expected - 1) < 0.01, (out["count"], expected)
     assert out["after_stop"] == 0 and not stats.streaming
 
 

@@ -356,3 +356,34 @@ def test_close_ends_the_thread_and_the_port_can_be_reused():
     connection.close()
     with SimulatedURController(StaticRobotSource(), SimulatedURConfig(port=address[1])) as again:
         assert _connection(again).negotiate_protocol_version()
+
+
+class FlakySource(StaticRobotSource):
+    """Raises on every other call, and once gives a value that does not fit INT32."""
+
+    calls = 0
+
+    def robot_state(self):
+        self.calls += 1
+        if self.calls % 2:
+            raise RuntimeError("plant exploded")
+        state = dict(super().robot_state())
+        if self.calls == 4:
+            state["robot_mode"] = 2**40
+        return state
+
+
+def test_a_failing_source_is_counted_and_the_controller_keeps_serving():
+    with SimulatedURController(FlakySource(), SimulatedURConfig(port=0)) as srv:
+        connection = _connection(srv)
+        try:
+            recipe = connection.setup_outputs(["timestamp", "robot_mode"], 500.0)
+            connection.start()
+            rows = _collect(connection, recipe, 0.3)
+        finally:
+            connection.close()
+        stats = srv.stats()
+    assert stats.source_errors >= 70 and len(rows) >= 70
+    assert all(r["robot_mode"] == 7 for r in rows)
+    cycles = np.round(np.diff([r["timestamp"] for r in rows]) / 0.002)
+    assert cycles[0] == 4 and set(cycles[1:]) == {2}  # odd calls raised; call 4 did not fit the wire type

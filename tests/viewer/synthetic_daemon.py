@@ -37,10 +37,11 @@ NORMAL_LOAD_N = 2.0
 FRICTION = 0.4
 CIRCLE_RADIUS_M = 0.03
 CIRCLE_PERIOD_S = 4.0
-NORMAL_TIME_CONSTANT_S = 1.5
+NORMAL_TIME_CONSTANT_S = 4.0
 INITIAL_NORMAL_TILT_RAD = 0.5
-#: TCP orientation: the flange (and so the nozzle) points straight down
-R_WORLD_TCP = Rotation.from_rotvec([np.pi, 0.0, 0.0]).as_matrix()
+TOOL_TILT_RAD = np.deg2rad(20.0)
+#: TCP orientation: the flange (and so the nozzle) points down, tilted by TOOL_TILT_RAD about world x
+R_WORLD_TCP = Rotation.from_rotvec([np.pi - TOOL_TILT_RAD, 0.0, 0.0]).as_matrix()
 CONFIG = {"normal": {"gamma1": 30.0, "gamma2": 20.0, "beta_per_s": 4.0}}
 
 

@@ -20,6 +20,7 @@ from flexserve.viewer.scene import (
     tube_faces,
     tube_vertices,
     wxyz_from_matrix,
+    wxyz_z_to,
 )
 
 LENGTH_M = 0.015
@@ -124,3 +125,11 @@ def test_trail_fades_from_background_to_the_trail_colour() -> None:
     np.testing.assert_array_equal(colors[-1, 1], TRAIL_RGB)
     distance_to_trail = np.abs(colors[:, 0].astype(int) - TRAIL_RGB).sum(axis=1)
     assert np.all(np.diff(distance_to_trail) < 0)  # newer segments are closer to the trail colour
+
+
+def test_arrow_orientation_takes_z_onto_the_direction() -> None:
+    rng = np.random.default_rng(8)
+    directions = list(rng.normal(size=(20, 3))) + [np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -2.0])]
+    for direction in directions:
+        rotation = Rotation.from_quat(wxyz_z_to(direction), scalar_first=True)
+        np.testing.assert_allclose(rotation.apply([0.0, 0.0, 1.0]), direction / np.linalg.norm(direction), atol=1e-12)

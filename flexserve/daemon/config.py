@@ -1,0 +1,136 @@
+"""The daemon's configuration: one frozen dataclass per TOML table, validated at start.
+
+``web_config/flexserve.toml`` is the shipped default; it points at the simulated devices on loopback,
+so it works as it is. Every error names the key (``[ft_sensor] port = 70000: ...``).
+Device tables reuse the clients' own configuration dataclasses, the beam and mount tables the model's,
+so there is one definition of each setting.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from flexserve.config_loader import ConfigError, from_mapping
+from flexserve.daemon.pipeline import EstimatorName, PipelineConfig
+from flexserve.devices.netft import NetFTClientConfig
+from flexserve.devices.rtde import RTDEClientConfig
+from flexserve.estimation.normal import NormalEstimatorConfig
+from flexserve.estimation.quasistatic import WrenchNoise
+from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface
+from flexserve.estimation.uio import UIOConfig
+from flexserve.model import BeamParameters, ToolMount
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "web_config" / "flexserve.toml"
+
+
+@dataclass(frozen=True)
+class RobotSection:
+    id: str = "ur5e"  # key chunk of every Zenoh key: flexserve/<id>/...
+
+
+@dataclass(frozen=True)
+class EstimationSection:
+    """How raw samples become estimates (see :class:`flexserve.daemon.pipeline.PipelineConfig`)."""
+
+    estimators: tuple[EstimatorName, ...] = ("quasistatic", "uio")  # the first is primary; also "kalman"
+    sensor_rate_hz: float = 7812.0  # the Axia80's RDT output rate (nominal; the real one is measured)
+    estimation_rate_hz: float = 500.0
+    force_noise_std_N: float = 0.02  # per raw sample, 1 sigma (weights of the WLS inversion)
+    torque_noise_std_Nm: float = 0.0005
+    contact_force_threshold_N: float = 0.3
+    holder_mass_kg: float = 0.0  # 0 disables holder gravity compensation
+    holder_com_sensor_m: tuple[float, float, float] = (0.0, 0.0, 0.02)
+    tare_at_start_s: float = 0.3  # tare over this long after the first samples (tool must touch nothing); 0 = no
+    robot_stale_after_s: float = 0.05  # F/T samples further than this from a robot sample are "stale"
+    uio_p_grid_step_N: float = 0.25  # the UIO's design grid; its designs are made at start over [-p, p_max]
+    uio_p_max_N: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("tare_at_start_s", "robot_stale_after_s", "uio_p_grid_step_N", "uio_p_max_N"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: must be >= 0")
+
+
+@dataclass(frozen=True)
+class ReferenceSection:
+    """A known surface, for the reference normal and the viewer's mesh; "none" on an unknown part."""
+
+    surface: Literal["none", "membrane", "plane"] = "membrane"
+    membrane: MembraneConfig = field(default_factory=lambda: MembraneConfig(origin_m=(0.45, 0.0, 0.0)))
+    plane_point_m: tuple[float, float, float] = (0.45, 0.0, 0.0)
+    plane_normal: tuple[float, float, float] = (0.3420201433256687, 0.0, 0.9396926207859084)  # 20° tilt
+
+    def build(self) -> MembraneSurface | PlaneSurface | None:
+        if self.surface == "membrane":
+            return MembraneSurface(self.membrane)
+        if self.surface == "plane":
+            return PlaneSurface(self.plane_point_m, self.plane_normal)
+        return None
+
+
+@dataclass(frozen=True)
+class PublishSection:
+    status_rate_hz: float = 5.0
+    raw_wrench: bool = True  # publish every raw sample (batched per block) on .../wrench/raw
+
+    def __post_init__(self) -> None:
+        if not 0.1 <= self.status_rate_hz <= 50:
+            raise ValueError(f"status_rate_hz = {self.status_rate_hz!r}: must be in [0.1, 50]")
+
+
+@dataclass(frozen=True)
+class ZenohSection:
+    config_file: str = "zenoh-peer.json5"  # relative to the daemon config file's folder
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    robot: RobotSection = field(default_factory=RobotSection)
+    ft_sensor: NetFTClientConfig = field(default_factory=NetFTClientConfig)
+    robot_controller: RTDEClientConfig = field(default_factory=RTDEClientConfig)
+    beam: BeamParameters = field(default_factory=BeamParameters)
+    mount: ToolMount = field(default_factory=ToolMount)
+    estimation: EstimationSection = field(default_factory=EstimationSection)
+    normal: NormalEstimatorConfig = field(default_factory=NormalEstimatorConfig)
+    reference: ReferenceSection = field(default_factory=ReferenceSection)
+    publish: PublishSection = field(default_factory=PublishSection)
+    zenoh: ZenohSection = field(default_factory=ZenohSection)
+    source: str = ""  # the file it was read from ("" = built-in defaults)
+
+    def pipeline_config(self) -> PipelineConfig:
+        e = self.estimation
+        return PipelineConfig(
+            beam=self.beam, mount=self.mount, sensor_rate_hz=e.sensor_rate_hz, estimation_rate_hz=e.estimation_rate_hz,
+            estimators=e.estimators, noise=WrenchNoise(e.force_noise_std_N, e.torque_noise_std_Nm), normal=self.normal,
+            uio=UIOConfig(sample_rate_hz=e.sensor_rate_hz, p_grid_step_N=e.uio_p_grid_step_N, p_max_N=e.uio_p_max_N),
+            contact_force_threshold_N=e.contact_force_threshold_N, holder_mass_kg=e.holder_mass_kg,
+            holder_com_sensor_m=e.holder_com_sensor_m,
+        )
+
+    def zenoh_config_path(self) -> Path:
+        base = Path(self.source).parent if self.source else DEFAULT_CONFIG.parent
+        return (base / self.zenoh.config_file).resolve()
+
+
+def load_config(path: Path | None = None, overrides: dict[str, dict[str, Any]] | None = None) -> DaemonConfig:
+    """Read ``path`` (default: the shipped web_config/flexserve.toml), apply ``overrides`` by table, validate."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    for table, values in (overrides or {}).items():
+        data.setdefault(table, {}).update(values)
+    if "source" in data:
+        raise ConfigError(f"{path}: 'source' is not a setting")
+    config = from_mapping(DaemonConfig, data, path.name)
+    try:  # cross-table checks, after each table validated itself
+        config.pipeline_config()
+    except ValueError as error:
+        raise ConfigError(f"{path.name}: [estimation] {error}") from None
+    return replace(config, source=str(path))

@@ -1,0 +1,190 @@
+"""`flexserve router` in its own process routes between two sessions that can only reach it.
+
+Topologies (all on 127.0.0.1, every process ended by the test):
+
+* publisher (peer, no listener, connects to the router) -> router -> subscriber (client);
+* deploy layout: the daemon-like publisher listens on loopback only and the *router* connects to
+  it (``--connect``), the subscriber is a client of the router (deploy/zenoh-router.json5).
+
+Neither publisher nor subscriber has an endpoint of the other and scouting is off, so a message
+that arrives has crossed the router.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from flexserve.bus import keys
+from flexserve.bus.router import DEFAULT_LISTEN, RouterSettings, describe, router_config
+
+KEY = keys.RobotKeys("router-test").key(keys.STATUS)
+TIMEOUT_S = 10.0
+
+SESSION = textwrap.dedent(
+    """
+    import json, sys, time, zenoh
+    mode, listen, connect, key, role, payload = sys.argv[1:7]
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("listen/endpoints", listen)
+    cfg.insert_json5("connect/endpoints", connect)
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(cfg) as session:
+        if role == "sub":
+            sub = session.declare_subscriber(key)   # FIFO handler: no callback thread at exit
+            print("ready", flush=True)
+            sample = sub.recv()
+            print("got " + sample.payload.to_bytes().decode(), flush=True)
+        else:
+            pub = session.declare_publisher(key)
+            print("ready", flush=True)
+            for i in range(400):                    # 20 s at most; the test ends us sooner
+                pub.put(payload)
+                time.sleep(0.05)
+    """
+)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def start(*argv: str) -> subprocess.Popen[str]:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(
+        [sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+
+
+def session(mode: str, listen: list[str], connect: list[str], role: str, payload: str = "") -> subprocess.Popen[str]:
+    return start("-c", SESSION, mode, json.dumps(listen), json.dumps(connect), KEY, role, payload)
+
+
+def read_line_with(proc: subprocess.Popen[str], needle: str, timeout_s: float) -> str:
+    """The first stdout line containing ``needle``; fails (with stderr) on timeout or exit."""
+    deadline = time.monotonic() + timeout_s
+    with selectors.DefaultSelector() as selector:
+        selector.register(proc.stdout, selectors.EVENT_READ)
+        while (remaining := deadline - time.monotonic()) > 0:
+            if selector.select(remaining):
+                line = proc.stdout.readline()
+                if needle in line:
+                    return line
+                if not line:
+                    break
+    if proc.poll() is None:
+        proc.kill()
+    _, stderr = proc.communicate(timeout=5.0)
+    pytest.fail(f"no {needle!r} from {proc.args[:3]} within {timeout_s} s; stderr: {stderr[-2000:]}")
+
+
+def stop(proc: subprocess.Popen[str]) -> int:
+    """SIGTERM, then SIGKILL after 5 s; the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    for stream in (proc.stdout, proc.stderr):
+        if not stream.closed:
+            stream.close()
+    return proc.returncode
+
+
+@pytest.mark.parametrize("layout", ["publisher_connects", "router_connects"])
+def test_message_crosses_router(layout: str) -> None:
+    router_port, daemon_port = free_port(), free_port()
+    router_ep, daemon_ep = f"tcp/127.0.0.1:{router_port}", f"tcp/127.0.0.1:{daemon_port}"
+    payload = f"hello via router ({layout}, {time.time_ns()})"
+    router_args = ["-m", "flexserve.bus.router", "--listen", router_ep]
+    if layout == "router_connects":
+        router_args += ["--connect", daemon_ep]
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        router = start(*router_args)
+        procs.append(router)
+        assert router_ep in read_line_with(router, "listening on", TIMEOUT_S)
+        subscriber = session("client", [], [router_ep], "sub")
+        procs.append(subscriber)
+        if layout == "publisher_connects":
+            publisher = session("peer", [], [router_ep], "pub", payload)
+        else:
+            publisher = session("peer", [daemon_ep], [], "pub", payload)
+        procs.append(publisher)
+        read_line_with(subscriber, "ready", TIMEOUT_S)
+        assert read_line_with(subscriber, "got ", TIMEOUT_S).strip() == f"got {payload}"
+        assert subscriber.wait(TIMEOUT_S) == 0
+        procs.remove(subscriber)
+        stop(subscriber)
+        stop(publisher)
+        procs.remove(publisher)
+        assert stop(router) == 0, "router did not shut down cleanly on SIGTERM"
+        procs.remove(router)
+    finally:
+        for proc in procs:
+            stop(proc)
+
+
+def test_router_refuses_a_busy_port() -> None:
+    with socket.socket() as blocker:
+        blocker.bind(("127.0.0.1", 0))
+        blocker.listen(1)
+        port = blocker.getsockname()[1]
+        router = start("-m", "flexserve.bus.router", "--listen", f"tcp/127.0.0.1:{port}")
+        try:
+            assert router.wait(TIMEOUT_S) == 1
+            assert "cannot start" in router.stderr.read()
+        finally:
+            stop(router)
+
+
+def test_default_config_is_loopback_router_without_scouting() -> None:
+    config = router_config(RouterSettings())
+    assert json.loads(config.get_json("mode")) == "router"
+    assert json.loads(config.get_json("listen/endpoints")) == list(DEFAULT_LISTEN) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    assert "access control: off" in describe(config)
+
+
+def test_flags_replace_file_endpoints_and_acl_is_merged(tmp_path: Path) -> None:
+    file = tmp_path / "router.json5"
+    file.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.5:7447"] }, scouting: { multicast: { enabled: true } } }')
+    acl = tmp_path / "acl.json5"
+    acl.write_text('{ access_control: { enabled: true, default_permission: "deny" } }')
+    from_file = router_config(RouterSettings(config_file=file))
+    assert json.loads(from_file.get_json("listen/endpoints")) == ["tcp/127.0.0.5:7447"]
+    assert json.loads(from_file.get_json("scouting/multicast/enabled")) is True  # configured: kept
+    overridden = router_config(
+        RouterSettings(config_file=file, listen=("tcp/127.0.0.6:1234",), connect=("tcp/127.0.0.1:7448",),
+                       access_control_file=acl)
+    )
+    assert json.loads(overridden.get_json("listen/endpoints")) == ["tcp/127.0.0.6:1234"]
+    assert json.loads(overridden.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7448"]
+    assert json.loads(overridden.get_json("access_control/enabled")) is True
+    assert "access control: on (default deny)" in describe(overridden)
+
+
+def test_a_peer_config_is_refused(tmp_path: Path) -> None:
+    file = tmp_path / "peer.json5"
+    file.write_text('{ mode: "peer" }')
+    with pytest.raises(ValueError, match="mode = 'peer'"):
+        router_config(RouterSettings(config_file=file))
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ listen: { endpoints: 7 } }")
+    with pytest.raises(ValueError, match="--config"):
+        router_config(RouterSettings(config_file=bad))

@@ -1,0 +1,45 @@
+"""Helpers of the viewer tests and benchmark: free loopback ports, headless Chromium from Debian."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+CHROMIUM = Path("/usr/bin/chromium")
+#: flags for a headless Chromium that contacts nothing but the page (stack.md §5.6)
+CHROMIUM_FLAGS = (
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+)
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (zenoh cannot report the port of tcp/127.0.0.1:0)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+#: value of the GUI input whose row carries the label (Viser rows: <label> ... <input> in one flex row)
+_READ_FIELD_JS = """(label) => {
+  for (const element of document.querySelectorAll('label')) {
+    if (element.innerText.trim() !== label) continue;
+    const row = element.closest('.mantine-Flex-root');
+    const input = row && row.querySelector('input');
+    if (input) return input.value;
+  }
+  return null;
+}"""
+
+
+def launch_chromium(playwright, user_data_dir: Path, width: int = 1280, height: int = 800):
+    """A persistent headless Chromium context on a fresh profile (never `playwright install`)."""
+    return playwright.chromium.launch_persistent_context(
+        str(user_data_dir), executable_path=str(CHROMIUM), args=list(CHROMIUM_FLAGS), headless=True,
+        viewport={"width": width, "height": height},
+    )
+
+
+def read_field(page, label: str) -> str | None:
+    """The text shown in the GUI field labelled ``label`` (None if there is no such field)."""
+    return page.evaluate(_READ_FIELD_JS, label)

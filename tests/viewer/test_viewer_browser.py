@@ -1,0 +1,163 @@
+"""The viewer in a real browser: headless Debian Chromium driven by playwright.
+
+In this process: a synthetic daemon (schema-correct messages over Zenoh on a free loopback port,
+tests/viewer/synthetic_daemon.py), a second one for the robot picker, and the viewer on a free port
+connected to both. The page must load, render the scene (pixel check on a screenshot), show live
+values that agree with the published physics and change over time, and its buttons must reach the
+daemon's queryables. Screenshots go to artifacts/.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from browser_support import ARTIFACTS, CHROMIUM, free_port, launch_chromium, read_field
+from synthetic_daemon import FRICTION, INITIAL_NORMAL_TILT_RAD, NORMAL_LOAD_N, SyntheticDaemon, SyntheticRates
+
+from flexserve.model import BeamModel
+from flexserve.viewer.app import ViewerApp
+from flexserve.viewer.config import SceneConfig, ViewerConfig
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install chromium chromium-driver)")
+
+ROBOT, OTHER_ROBOT = "ur5e", "ur5e-b"
+PANEL_LEFT_PX = 870  # the GUI panel covers the canvas right of this (1280 px wide viewport)
+
+
+def wait_until(predicate: Callable[[], object], timeout_s: float, what: str) -> object:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory) -> Iterator[dict]:
+    sync_api = pytest.importorskip("playwright.sync_api")
+    ports = (free_port(), free_port())
+    with SyntheticDaemon(ROBOT, f"tcp/127.0.0.1:{ports[0]}") as daemon, \
+         SyntheticDaemon(OTHER_ROBOT, f"tcp/127.0.0.1:{ports[1]}", SyntheticRates(estimate_hz=20.0, robot_hz=20.0, wrench_hz=10.0)) as other:
+        config = ViewerConfig(port=0, robot_id=ROBOT, zenoh_connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports),
+                              scene=replace(SceneConfig(), follow_camera=True, exaggeration=5.0))
+        with ViewerApp(config) as viewer, sync_api.sync_playwright() as playwright:
+            context = launch_chromium(playwright, tmp_path_factory.mktemp("chromium-profile"))
+            try:
+                page = context.pages[0] if context.pages else context.new_page()
+                page.set_default_timeout(20_000)
+                page.goto(viewer.url)
+                page.wait_for_selector("canvas")
+                wait_until(lambda: read_field(page, "Sample time") not in (None, "—"), 20.0, "the first live sample in the GUI")
+                yield {"daemon": daemon, "other": other, "viewer": viewer, "page": page}
+            finally:
+                context.close()
+
+
+def _screenshot(page, name: str) -> np.ndarray:
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / name
+    page.screenshot(path=str(path))
+    return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def test_page_serves_on_the_actual_port_on_loopback(rig) -> None:
+    viewer = rig["viewer"]
+    assert viewer.port > 0 and viewer.url == f"http://127.0.0.1:{viewer.port}"
+    assert rig["page"].title() != ""
+
+
+def test_webgl_canvas_shows_the_nozzle_and_arrows(rig) -> None:
+    page = rig["page"]
+    time.sleep(1.0)  # the follow-the-tool camera has moved in
+    image = _screenshot(page, "viewer_scene.png")
+    scene = image[170:, :PANEL_LEFT_PX]  # below the SwiftShader notice, left of the GUI panel
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    non_background = np.any(np.abs(scene - 255) > 30, axis=-1).mean()
+    assert non_background > 0.01, f"canvas looks blank: {100 * non_background:.2f} % non-background pixels"
+    nozzle = ((r > 150) & (g > 70) & (g < 200) & (b < 90) & (r - g > 40)).sum()  # orange (235, 150, 30), shaded
+    red = ((r > 140) & (g < 80) & (b < 80)).sum()  # estimated normal (220, 30, 30)
+    blue = ((b > 140) & (r < 90) & (g < 130)).sum()  # reference normal (30, 80, 230) and world z axis
+    green = ((g > 110) & (r < 90) & (b < 110)).sum()  # contact-force arrow (20, 160, 60) and axes
+    assert nozzle > 200 and red > 50 and blue > 50 and green > 50, (nozzle, red, blue, green)
+
+
+def test_gui_shows_live_values_that_follow_the_published_physics(rig) -> None:
+    page = rig["page"]
+    first = read_field(page, "Sample time")
+    time.sleep(0.5)
+    second = read_field(page, "Sample time")
+    assert first != second, "the sample time readout did not change in 0.5 s"
+    shown = datetime.datetime.strptime(second, "%H:%M:%S.%f").time()
+    now = datetime.datetime.now(datetime.timezone.utc)
+    lag_s = (now - datetime.datetime.combine(now.date(), shown, tzinfo=datetime.timezone.utc)).total_seconds()
+    assert 0.0 <= lag_s < 2.0, f"sample time {second} is {lag_s:.3f} s behind now"
+    assert read_field(page, "State").startswith("live (daemon alive")
+    # |f_c| = N sqrt(1 + mu^2); transverse = mu N; p = N; tip deflection = compliance(p) * mu N
+    force = float(read_field(page, "|F| [N]"))
+    assert math.isclose(force, NORMAL_LOAD_N * math.hypot(1.0, FRICTION), abs_tol=2e-3)
+    assert math.isclose(float(read_field(page, "Tip force [N]")), FRICTION * NORMAL_LOAD_N, abs_tol=2e-3)
+    assert math.isclose(float(read_field(page, "Axial force p [N]")), NORMAL_LOAD_N, abs_tol=2e-3)
+    deflection_mm = 1e3 * BeamModel().tip_compliance(NORMAL_LOAD_N) * FRICTION * NORMAL_LOAD_N
+    assert math.isclose(float(read_field(page, "Tip deflection [mm]")), deflection_mm, rel_tol=2e-3)
+    assert read_field(page, "Contact") == "in contact"
+    # the daemon's config queryable set the gain inputs (synthetic_daemon.CONFIG)
+    assert [read_field(page, label) for label in ("γ1", "γ2", "β [1/s]")] == ["30", "20", "4"]
+    assert rig["viewer"].stats.wrench_samples_lost == 0
+
+
+def test_reset_button_reaches_the_daemon_and_its_status_shows_it(rig) -> None:
+    page, daemon = rig["page"], rig["daemon"]
+    before = daemon.command_calls["reset"]
+    page.get_by_role("button", name="Reset normal").click()
+    wait_until(lambda: daemon.command_calls["reset"] == before + 1, 5.0, "cmd/reset to be called once")
+    wait_until(lambda: read_field(page, "Last command") == f"reset: ok — reset #{before + 1}", 5.0, "the reply in the GUI")
+    wait_until(lambda: page.get_by_text(f"normal estimator resets: {before + 1}").count() == 1, 5.0,
+               "the daemon's status note in the GUI")
+    # the restarted estimate starts tilted again: the angular-error readout jumps towards 28.6 deg
+    error_deg = float(wait_until(lambda: read_field(page, "Normal error [deg]"), 2.0, "the error readout"))
+    assert 10.0 < error_deg <= math.degrees(INITIAL_NORMAL_TILT_RAD) + 0.1
+    _screenshot(page, "viewer_after_reset.png")
+    assert daemon.command_calls["tare"] == 0 and daemon.command_calls["gains"] == 0
+
+
+def test_tare_and_gains_buttons_call_their_queryables(rig) -> None:
+    page, daemon = rig["page"], rig["daemon"]
+    page.get_by_role("button", name="Tare").click()
+    wait_until(lambda: daemon.command_calls["tare"] == 1, 5.0, "cmd/tare")
+    page.get_by_role("button", name="Apply gains").click()
+    wait_until(lambda: daemon.command_calls["gains"] == 1, 5.0, "cmd/gains")
+    gains = daemon.last_gains
+    assert (gains.gamma1, gains.gamma2, gains.beta, gains.robot_id) == (30.0, 20.0, 4.0, ROBOT)
+
+
+def test_pause_freezes_the_scene(rig) -> None:
+    page, viewer = rig["page"], rig["viewer"]
+    checkbox = page.get_by_label("Pause")
+    checkbox.check()
+    wait_until(lambda: viewer.panels.pause.value, 3.0, "the pause checkbox to reach the server")
+    draws = viewer.stats.draws
+    time.sleep(0.4)
+    assert viewer.stats.draws == draws
+    checkbox.uncheck()
+    wait_until(lambda: viewer.stats.draws > draws + 3, 3.0, "drawing to resume")
+
+
+def test_robot_picker_lists_daemons_by_liveliness_and_switches(rig) -> None:
+    page, viewer = rig["page"], rig["viewer"]
+    wait_until(lambda: OTHER_ROBOT in viewer.panels.robot.options, 6.0, "the second daemon in the picker")
+    viewer.panels.robot.value = OTHER_ROBOT  # what choosing it in the dropdown does (on_update)
+    wait_until(lambda: viewer.robot_id == OTHER_ROBOT, 3.0, "the viewer to switch robots")
+    wait_until(lambda: read_field(page, "Robot") == OTHER_ROBOT, 3.0, "the dropdown to show it")
+    wait_until(lambda: (read_field(page, "State") or "").startswith("live"), 5.0, "live data of the second daemon")
+    viewer.panels.robot.value = ROBOT
+    wait_until(lambda: viewer.robot_id == ROBOT, 3.0, "the viewer to switch back")
