@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -41,8 +43,6 @@ def process_cpu_s(pid: int) -> float:
     """utime + stime of a process from /proc (Linux)."""
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
-    import os
-
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
@@ -92,9 +92,11 @@ class _Protocol(asyncio.DatagramProtocol):
 async def _asyncio_client(port: int, seconds: float, block_ms: float) -> dict:
     intake = RecordIntake(Calibration.axia80(), 1 << 17)
     loop = asyncio.get_running_loop()
-    transport, _ = await loop.create_datagram_endpoint(
-        lambda: _Protocol(intake), local_addr=("127.0.0.1", 0), remote_addr=("127.0.0.1", port)
-    )
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # same SO_RCVBUF as the thread client
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, NetFTClientConfig().receive_buffer_bytes)
+    sock.bind(("127.0.0.1", 0))
+    sock.connect(("127.0.0.1", port))
+    transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(intake), sock=sock)
     transport.sendto(pack_request(RdtCommand.START_REALTIME))
     await asyncio.sleep(0.2)
     r0, cpu0, wall0 = intake.records, time.process_time(), time.monotonic()

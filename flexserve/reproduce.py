@@ -83,6 +83,65 @@ def tip_force_experiment(noise: SensorNoise, estimators=("quasistatic", "uio")) 
     return TipForceResult(run, time_s, estimates, figures)
 
 
+@dataclass(frozen=True)
+class MembraneResult:
+    """Normal estimation along the path over the L-shaped membrane (the paper's Fig. 9)."""
+
+    time_s: np.ndarray  # (k,) estimate times in the judged window
+    angular_error_deg: np.ndarray  # (k,)
+    figures: dict[str, float]
+
+
+def membrane_normal_experiment(seed: int = 0, transient_s: float = 0.5) -> MembraneResult:
+    """Slide across the membrane on the full plant; angle between estimated and true normal.
+
+    Judged while sliding on the membrane, from ``transient_s`` after the slide starts (the estimate
+    starts along the tool axis, up to 40° off on the membrane's slopes), away from the re-entrant
+    corner (5 mm), not on the flat base around it (the slope jumps at the membrane's edge).
+    """
+    from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, angle_between_deg
+    from flexserve.sim.plant import Plant, PlantConfig
+    from flexserve.sim.scenarios import MEMBRANE_CENTRE_M, make_scenario
+
+    scenario = make_scenario("membrane")
+    plant_config = PlantConfig(noise=SensorNoise(seed=seed))
+    plant = Plant(scenario, plant_config)
+    _, slide_start, slide_end, _, _ = scenario.phase_ends_s
+    pipeline = EstimationPipeline(PipelineConfig(holder_mass_kg=plant_config.holder_mass_kg,
+                                                 holder_com_sensor_m=plant_config.holder_com_sensor_m))
+    times, normals, truth, contact_xy = [], [], [], []
+    tare_blocks: list[tuple[SensorBlock, RobotBlock]] | None = []
+    while plant.time_s < slide_end:
+        b = plant.step(BLOCK_SAMPLES)
+        sensor = SensorBlock(b.time_s, b.wrench_sensor, b.status)
+        robot = RobotBlock(np.hstack([b.tcp_position_m, b.tcp_rotvec]),
+                           np.hstack([b.tcp_velocity_m_s, b.tcp_angular_velocity_rad_s]), np.zeros(len(b), bool))
+        if tare_blocks is not None:  # the approach starts out of contact: tare over its first 0.5 s
+            if b.time_s[-1] < 0.5:
+                tare_blocks.append((sensor, robot))
+                continue
+            pipeline.tare(_concat([x[0] for x in tare_blocks]), _concat([x[1] for x in tare_blocks]))
+            tare_blocks = None
+        out = pipeline.process(sensor, robot)
+        nearest = np.clip(np.searchsorted(b.time_s, out.time_s), 0, len(b) - 1)
+        times.append(out.time_s)
+        normals.append(out.normal_world)
+        truth.append(b.normal_world[nearest])
+        contact_xy.append(b.contact_point_world_m[nearest, :2])
+    time_s, estimated, reference, xy = (np.concatenate(a) for a in (times, normals, truth, contact_xy))
+    membrane = MembraneSurface(MembraneConfig(origin_m=MEMBRANE_CENTRE_M))
+    judged = (time_s >= slide_start + transient_s) & (time_s <= slide_end) & np.isfinite(reference).all(axis=1)
+    judged &= membrane.contains(xy[:, 0], xy[:, 1]) & membrane.away_from_corner(xy[:, 0], xy[:, 1], 0.005)
+    error = angle_between_deg(estimated[judged], reference[judged])
+    figures = {"mean_deg": float(error.mean()), "std_deg": float(error.std()), "max_deg": float(error.max()),
+               "judged_s": float(judged.sum() / pipeline.config.estimation_rate_hz), "transient_s": transient_s}
+    return MembraneResult(time_s[judged], error, figures)
+
+
+def _concat(blocks):
+    return type(blocks[0])(**{k: np.concatenate([getattr(b, k) for b in blocks]) for k in vars(blocks[0])})
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures like the paper's Fig. 6 and 9 here")
@@ -104,14 +163,8 @@ def run(args: argparse.Namespace) -> int:
         "robust_datasheet_noise": coarse.figures["quasistatic"],
     }
     report: dict[str, object] = {name: vars(f) for name, f in results.items()}
-    membrane = None
-    try:
-        from flexserve.sim.membrane_experiment import membrane_normal_experiment
-    except ImportError:  # pragma: no cover - the full plant lands separately
-        membrane_normal_experiment = None
-    if membrane_normal_experiment is not None:
-        membrane = membrane_normal_experiment(seed=args.seed)
-        report["normal_membrane"] = membrane.figures
+    membrane = membrane_normal_experiment(seed=args.seed)
+    report["normal_membrane"] = membrane.figures
     report["paper"] = {"normal_membrane": PAPER_MEMBRANE, "fig6": "UIO tip deflection and force 'almost identical' (no figure)"}
     report["noise"] = {"axia80": _noise_dict(axia80), "datasheet": _noise_dict(datasheet)}
     if args.json:

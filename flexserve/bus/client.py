@@ -26,7 +26,7 @@ import json
 import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 
@@ -194,7 +194,7 @@ class Bus:
         self._entities: list[Any] = []  # undeclared in reverse order on close
         self._closed = False
 
-    def __enter__(self) -> Bus:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:
@@ -218,19 +218,31 @@ class Bus:
 
     # ---- subscriber side -------------------------------------------------------------------
 
-    def subscribe(self, robot_id: str | None, message_type: type[Message], *, newest_only: bool = False,
-                  capacity: int = _FIFO_CAPACITY) -> Subscription:
+    def subscribe(
+        self,
+        robot_id: str | None,
+        message_type: type[Message],
+        *,
+        newest_only: bool = False,
+        capacity: int | None = None,
+    ) -> Subscription:
         """Decoded ``message_type`` of one robot (``robot_id=None``: of every robot).
 
-        newest_only: a RingChannel of depth 1, the latest message wins (viewers; a slow consumer
-        never backs up zenoh). Otherwise a FIFO of ``capacity`` (recorders; when full it blocks
-        zenoh's delivery to this session, so drain it promptly).
+        newest_only: a RingChannel keeping the newest ``capacity`` (default 1) messages; older ones
+        are dropped, so a slow consumer never backs up zenoh (viewers). Otherwise a FIFO of
+        ``capacity`` (default 256) that loses nothing but, when full, blocks zenoh's delivery to
+        this session (recorders: drain it promptly).
         """
         suffix = STREAM_KEYS.get(message_type)
         if suffix is None:
-            raise ValueError(f"message_type = {message_type.__name__}: not a stream (one of {', '.join(t.__name__ for t in STREAM_KEYS)})")
+            raise ValueError(
+                f"message_type = {message_type.__name__}: not a stream (one of {', '.join(t.__name__ for t in STREAM_KEYS)})"
+            )
+        size = (1 if newest_only else _FIFO_CAPACITY) if capacity is None else capacity
+        if not (isinstance(size, int) and size >= 1):
+            raise ValueError(f"capacity = {capacity!r}: must be an integer >= 1")
         key = keys.any_robot(suffix) if robot_id is None else keys.RobotKeys(robot_id).key(suffix)
-        handler = zenoh.handlers.RingChannel(1) if newest_only else zenoh.handlers.FifoChannel(capacity)
+        handler = zenoh.handlers.RingChannel(size) if newest_only else zenoh.handlers.FifoChannel(size)
         subscription = Subscription(self.session.declare_subscriber(key, handler), message_type)
         self._entities.append(subscription)
         return subscription
@@ -249,7 +261,12 @@ class Bus:
     def _query(self, key: str, payload: bytes | None, expected: type[Message], timeout_s: float) -> Message:
         for reply in self.session.get(key, payload=payload, timeout=timeout_s):
             if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), expected)
+                msg = decode(reply.ok.payload.to_bytes())
+                if isinstance(msg, CommandReply) and expected is not CommandReply and not msg.ok:
+                    raise RuntimeError(f"{key}: refused: {msg.message}")
+                if type(msg) is not expected:
+                    raise SchemaError(f"{key}: expected a {expected.__name__} reply, got {type(msg).__name__}")
+                return msg
             raise RuntimeError(f"{key}: error reply: {reply.err.payload.to_bytes().decode(errors='replace')}")
         raise TimeoutError(f"{key}: no reply within {timeout_s} s (is the daemon running? see {keys.ALIVE_WILDCARD})")
 
@@ -264,16 +281,25 @@ class Bus:
 
     # ---- daemon side -----------------------------------------------------------------------
 
-    def publisher(self, robot_id: str, message_type: type[Message], *,
-                  congestion_control: zenoh.CongestionControl | None = None,
-                  priority: zenoh.Priority | None = None, express: bool | None = None) -> MessagePublisher:
+    def publisher(
+        self,
+        robot_id: str,
+        message_type: type[Message],
+        *,
+        congestion_control: zenoh.CongestionControl | None = None,
+        priority: zenoh.Priority | None = None,
+        express: bool | None = None,
+    ) -> MessagePublisher:
         """A publisher of ``message_type`` on its stream key (QoS left to the caller, None = zenoh default)."""
         suffix = STREAM_KEYS.get(message_type)
         if suffix is None:
             raise ValueError(f"message_type = {message_type.__name__}: not a stream")
         publisher = self.session.declare_publisher(
-            keys.RobotKeys(robot_id).key(suffix), encoding=_encoding(message_type),
-            congestion_control=congestion_control, priority=priority, express=express,
+            keys.RobotKeys(robot_id).key(suffix),
+            encoding=_encoding(message_type),
+            congestion_control=congestion_control,
+            priority=priority,
+            express=express,
         )
         wrapped = MessagePublisher(publisher, robot_id, message_type)
         self._entities.append(wrapped)
@@ -289,8 +315,9 @@ class Bus:
         """Answer queries on ``flexserve/<robot_id>/<suffix>`` (``config``, ``cmd/tare`` ...).
 
         ``handler(payload)`` runs on zenoh's callback thread: keep it short (hand the work to the
-        daemon loop). A SchemaError or ValueError it raises becomes
-        ``CommandReply(ok=False, message=...)``, so a bad query never kills the daemon.
+        daemon loop). Any exception it raises (a SchemaError for a malformed payload, a ValueError
+        for a refused value, or a bug) becomes ``CommandReply(ok=False, message=...)``: a bad query
+        never kills the daemon and the caller always gets an answer.
         """
         key = keys.RobotKeys(robot_id).key(suffix)
 
@@ -298,8 +325,9 @@ class Bus:
             payload = None if query.payload is None else query.payload.to_bytes()
             try:
                 reply = handler(payload)
-            except (SchemaError, ValueError) as error:
-                reply = CommandReply(robot_id=robot_id, stamp_ns=time.time_ns(), ok=False, message=str(error))
+            except Exception as error:  # noqa: BLE001 -- reported to the caller, see docstring
+                text = str(error) if isinstance(error, ValueError) else f"{type(error).__name__}: {error}"
+                reply = CommandReply(robot_id=robot_id, stamp_ns=time.time_ns(), ok=False, message=text)
             query.reply(key, encode(reply), encoding=_encoding(type(reply)))
 
         queryable = self.session.declare_queryable(key, answer)

@@ -191,7 +191,7 @@ def _coerce_array(spec: _FieldSpec, value: Any, where: str, dims: dict[str, int]
             array = np.asarray(value, dtype=str)
         else:
             array = np.asarray(value, dtype=np.dtype(declared.dtype))
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OverflowError) as error:
         raise SchemaError(f"{where}: cannot convert to {declared.dtype} ({error})") from None
     if array.size == 0 and array.ndim != len(declared.shape):  # JSON [] for an empty batch
         array = array.reshape(tuple(d if isinstance(d, int) else 0 for d in declared.shape))
@@ -202,7 +202,9 @@ def _coerce_array(spec: _FieldSpec, value: Any, where: str, dims: dict[str, int]
             if size != expected:
                 raise SchemaError(f"{where}: shape {array.shape}, expected {declared.shape} (axis {axis})")
         elif dims.setdefault(expected, size) != size:
-            raise SchemaError(f"{where}: shape {array.shape} has {expected} = {size}, other fields have {dims[expected]}")
+            raise SchemaError(
+                f"{where}: shape {array.shape} has {expected} = {size}, other fields have {dims[expected]}"
+            )
     return array
 
 
@@ -234,6 +236,9 @@ class Message:
             else:
                 coerced = _coerce_scalar(spec, value, where)
             object.__setattr__(self, spec.name, coerced)
+        _parse_version(self.schema_version, name)
+        if not -(2**63) <= self.stamp_ns < 2**63:
+            raise SchemaError(f"{name}.stamp_ns = {self.stamp_ns}: outside int64")
         self._check()
 
     def _check(self) -> None:
@@ -277,7 +282,12 @@ def message(type_id: int, *, binary: bool = False):
         cls.BINARY = binary
         if binary:
             body = [s for s in cls.SPECS if s.name not in _HEADER_FIELDS]
-            if any(s.kind != "array" or s.array.shape[:1] != ("n",) or not all(isinstance(d, int) for d in s.array.shape[1:]) for s in body):
+            if any(
+                s.kind != "array"
+                or s.array.shape[:1] != ("n",)
+                or not all(isinstance(d, int) for d in s.array.shape[1:])
+                for s in body
+            ):
                 raise TypeError(f"{cls.__name__}: binary messages take only (n, fixed sizes...) array fields")
             cls.BINARY_LAYOUT = tuple((s.name, np.dtype(s.array.dtype), s.array.shape[1:]) for s in body)
         if any(s.name == _TYPE_KEY for s in cls.SPECS):
@@ -391,7 +401,9 @@ class Estimate(Message):
         if self.n_elements < 1:
             raise SchemaError(f"Estimate.n_elements = {self.n_elements}: must be >= 1")
         if self.q.shape[0] and self.q.shape[2] != 2 * self.n_elements:
-            raise SchemaError(f"Estimate.q: shape {self.q.shape}, expected (n, 2, {2 * self.n_elements}) for n_elements = {self.n_elements}")
+            raise SchemaError(
+                f"Estimate.q: shape {self.q.shape}, expected (n, 2, {2 * self.n_elements}) for n_elements = {self.n_elements}"
+            )
 
 
 @message(type_id=4)
@@ -558,7 +570,9 @@ def _decode_json(data: bytes) -> Message:
     _check_version(name, document["schema_version"])
     missing = [s.name for s in cls.SPECS if s.required and s.name not in document]
     if missing:
-        raise SchemaError(f"{name} (schema {document['schema_version']}): missing required field(s) {', '.join(map(repr, missing))}")
+        raise SchemaError(
+            f"{name} (schema {document['schema_version']}): missing required field(s) {', '.join(map(repr, missing))}"
+        )
     known = {s.name: document[s.name] for s in cls.SPECS if s.name in document}
     try:
         return cls(**known)
@@ -573,9 +587,13 @@ def _encode_binary(msg: Message) -> bytes:
     data_offset = -(-(_BINARY_HEADER.size + len(robot)) // 8) * 8
     n = msg.n_samples
     major, minor = _parse_version(msg.schema_version, type(msg).__name__)
-    header = _BINARY_HEADER.pack(BINARY_MAGIC, major, minor, msg.MESSAGE_TYPE_ID, len(robot), n, data_offset, msg.stamp_ns)
+    header = _BINARY_HEADER.pack(
+        BINARY_MAGIC, major, minor, msg.MESSAGE_TYPE_ID, len(robot), n, data_offset, msg.stamp_ns
+    )
     parts = [header, robot, bytes(data_offset - len(header) - len(robot))]
-    parts += [np.ascontiguousarray(getattr(msg, name), dtype=dtype).tobytes() for name, dtype, _row in type(msg).BINARY_LAYOUT]
+    parts += [
+        np.ascontiguousarray(getattr(msg, name), dtype=dtype).tobytes() for name, dtype, _row in type(msg).BINARY_LAYOUT
+    ]
     return b"".join(parts)
 
 
@@ -600,7 +618,9 @@ def _decode_binary(data: bytes) -> Message:
         count = n * math.prod(row)
         end = offset + count * dtype.itemsize
         if end > len(data):
-            raise SchemaError(f"{name}: payload of {len(data)} bytes ends inside {field_name} (needs {end} for n = {n})")
+            raise SchemaError(
+                f"{name}: payload of {len(data)} bytes ends inside {field_name} (needs {end} for n = {n})"
+            )
         arrays[field_name] = np.frombuffer(data, dtype, count, offset).reshape((n, *row))
         offset = end
     if offset != len(data) and (major, minor) <= _OWN_VERSION:

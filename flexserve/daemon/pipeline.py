@@ -121,9 +121,10 @@ class EstimationPipeline:
         per_estimate = self._decimator.samples_per_output
         # estimators at the estimation rate: name -> (their beam model, estimate(Q_m, p))
         self._decimated: dict[str, tuple[BeamModel, object]] = {}
+        self._wls = None
         if "quasistatic" in config.estimators:
-            wls = QuasiStaticEstimator(self.model, config.mount, config.noise, per_estimate, config.max_compression_fraction)
-            self._decimated["quasistatic"] = (self.model, wls.estimate)
+            self._wls = QuasiStaticEstimator(self.model, config.mount, config.noise, per_estimate, config.max_compression_fraction)
+            self._decimated["quasistatic"] = (self.model, self._wls.estimate)
         if "kalman" in config.estimators:
             model = BeamModel(replace(config.beam, n_elements=config.kalman_elements))
             kalman = KalmanEstimator(model, config.mount, config.noise, config.estimation_rate_hz, per_estimate, config.kalman)
@@ -148,6 +149,17 @@ class EstimationPipeline:
         It applies from the next sample on (the estimation window open at that moment mixes both).
         """
         self.bias = tare(sensor.wrench_sensor).bias - self._holder_wrench(robot.tcp_pose).mean(axis=0)
+
+    def prepare_uio(self, p_N: float) -> None:
+        """Make the UIO's design for axial force ``p_N`` now (each takes ~0.1 s; do it before streaming)."""
+        if self._uio is not None:
+            self._uio.design(p_N)
+
+    def predicted_force_noise_N(self, p_N: float = 0.0) -> float:
+        """1-sigma noise of the primary (quasi-static) tip-force estimate per plane, from its weights."""
+        if self._wls is None:
+            return float("nan")
+        return float(self._wls.predicted_noise(np.array([p_N])).tip_force_std_N.max())
 
     def reset_normal(self) -> None:
         """Forget the normal estimate; it restarts from minus the tool axis at the next sample."""

@@ -27,17 +27,20 @@ method can observe (a constant of tens of µs on a direct cable).
 Resets and gaps: a gap (lost datagrams, a silent sensor, an RTDE reconnect) leaves the counter
 consistent with the elapsed host time and is bridged by the fit. A sample whose arrival is more
 than ``reset_late_s`` after, or ``reset_early_s`` before, the fitted time means the counter was
-restarted (device power cycle, controller reboot) or the host clock stepped: the clock starts a new
-epoch (``resets`` counts them) from the nominal prior. RDT ``ft_sequence`` is unsigned 32-bit and
-wraps: it is unwrapped by the signed difference to the previous sample, which is unambiguous for
+restarted (device power cycle, controller reboot) or the host clock stepped, and so does a counter
+that runs backwards by more than ``reset_backward_s``: the clock starts a new epoch (``resets``
+counts them) from the nominal prior. RDT ``ft_sequence`` is unsigned 32-bit and
+wraps: each value is unwrapped to the one nearest the previous sample's, which is unambiguous for
 steps below 2^31 ticks (3 days at 7.8 kHz).
 
 Jitter = arrival - reconstructed time (>= 0), p50/p99 over the last ``jitter_samples`` samples.
 
-Measured (tests/daemon/test_timesync.py, seeded): 7812 Hz RDT with exponential delays of mean
-80 µs, 4 ms bursts every 0.25 s, a 0.5 s outage and a u32 wrap: reconstruction error p99 ~4 µs,
-max ~10 µs after the first 0.2 s, fitted rate within 1e-6 of the truth; 500 Hz RTDE with
-exponential delays of mean 150 µs and 6 ms bursts: p99 ~25 µs.
+Measured (tests/daemon/test_timesync.py, seeded synthetic truth): RDT at 7812.7 Hz true against a
+7812 Hz prior, exponential delays of mean 80 µs, 4 ms bursts every 0.25 s, a 0.5 s outage and a
+u32 wrap, fed in blocks of 16: reconstruction error max 3 µs and p99 1 µs after the first 0.2 s
+(max 0.3 ms before, on the prior), fitted rate within 1e-9 of the truth. RTDE at 500 Hz with
+20 ppm skew, exponential delays of mean 150 µs and a 6 ms reader stall every second: max 0.7 µs
+after the first second. Cost: ~30 µs per ``update`` of 16 RDT samples.
 
 Pose interpolation
 ------------------
@@ -46,11 +49,14 @@ Pose interpolation
 rotation by slerp. A query up to ``max_extrapolation_s`` past the newest state (the F/T block is
 usually a little newer than the last RTDE package) is extrapolated with the reported twist and
 flagged ``extrapolated``; later queries, queries before the buffer and queries across a gap longer
-than ``max_gap_s`` are flagged not ``valid`` (stale robot stream) instead of being guessed.
+than ``max_gap_s`` are flagged not ``valid`` (stale robot stream) instead of being guessed. A call
+costs ~120 µs (scipy Rotation overhead), nearly independent of the number of queries: call it
+once per block with all its sample times.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -68,9 +74,13 @@ class ClockConfig:
     window_s          span of bins the line is fitted over [s]; longer = better slope, slower to
                       follow a host clock that NTP slews
     bin_s             one minimum-delay point is kept per bin [s]
-    max_rate_error    relative deviation of the fitted rate from nominal beyond which the prior is used
+    max_rate_error    relative deviation of the fitted rate from nominal beyond which the prior is
+                      used (0.2 admits an Axia whose counter runs at 7000 Hz, the rate an older
+                      manual gives, against the 7812 Hz default)
     reset_late_s      arrival later than the fit by more than this: counter restarted [s]
     reset_early_s     arrival earlier than the fit by more than this: counter restarted [s]
+    reset_backward_s  counter more than this (in nominal time) behind the largest value seen:
+                      restarted (UDP reordering is far shorter) [s]
     min_fit_span_s    minimum span of bins before the slope is fitted rather than taken nominal [s]
     jitter_samples    residuals kept for the jitter percentiles
     counter_bits      32: the counter is an unsigned 32-bit integer that wraps; None: no wrap
@@ -79,15 +89,25 @@ class ClockConfig:
     nominal_rate_hz: float
     window_s: float = 4.0
     bin_s: float = 0.05
-    max_rate_error: float = 0.01
+    max_rate_error: float = 0.2
     reset_late_s: float = 1.0
     reset_early_s: float = 0.05
+    reset_backward_s: float = 0.05
     min_fit_span_s: float = 0.5
     jitter_samples: int = 8192
     counter_bits: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("nominal_rate_hz", "window_s", "bin_s", "max_rate_error", "reset_late_s", "reset_early_s", "min_fit_span_s"):
+        for name in (
+            "nominal_rate_hz",
+            "window_s",
+            "bin_s",
+            "max_rate_error",
+            "reset_late_s",
+            "reset_early_s",
+            "reset_backward_s",
+            "min_fit_span_s",
+        ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"ClockConfig.{name} = {value!r}: must be a finite number > 0")
@@ -113,14 +133,16 @@ def _lower_hull(x: np.ndarray, y: np.ndarray) -> list[int]:
     return hull
 
 
-def _envelope_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """(intercept, slope) of the line below all points minimising the summed gap (LP, see module doc)."""
+def _envelope_slope(x: np.ndarray, y: np.ndarray) -> float:
+    """Slope of the line below all points minimising the summed gap (LP, see module doc).
+
+    The line itself is the lower-hull edge above mean(x); its intercept is min(y - slope x).
+    """
     hull = _lower_hull(x, y)
     x_mean = float(np.mean(x))
-    for i, j in zip(hull[:-1], hull[1:]):
+    for i, j in itertools.pairwise(hull):
         if x[i] <= x_mean <= x[j] and x[j] > x[i]:
-            slope = (y[j] - y[i]) / (x[j] - x[i])
-            return float(y[i] - slope * x[i]), float(slope)
+            return float((y[j] - y[i]) / (x[j] - x[i]))
     raise ValueError("envelope fit needs points at two distinct counter values")
 
 
@@ -132,6 +154,7 @@ class SequenceClock:
         self._nominal_ns = 1e9 / config.nominal_rate_hz  # host ns per counter unit
         self._bin_units = config.bin_s * config.nominal_rate_hz
         self._window_units = config.window_s * config.nominal_rate_hz
+        self._backward_units = config.reset_backward_s * config.nominal_rate_hz
         self._residuals = np.zeros(config.jitter_samples)
         self.resets = 0
         self.samples = 0
@@ -154,7 +177,7 @@ class SequenceClock:
         """Host time [epoch ns] at which the (unwrapped) counter of this epoch read 0 (None before data)."""
         if self._ref_ns is None:
             return None
-        return self._ref_ns + int(round(self._intercept - self._slope * self._x_ref))
+        return self._ref_ns + round(self._intercept - self._slope * self._x_ref)
 
     def jitter_ns(self, percentile: float) -> float:
         """Percentile of arrival minus reconstructed time over the recent samples [ns] (NaN before data)."""
@@ -182,6 +205,7 @@ class SequenceClock:
         self._x_ref = x_first  # absolute (unwrapped) counter at the epoch start
         self._ref_ns = arrival_first
         self._x_last = x_first
+        self._x_max = 0.0  # largest counter seen in this epoch, relative to _x_ref
         self._bins: deque[tuple[float, float]] = deque()  # closed bins' minimum-delay (x, y), relative
         self._open: tuple[int, float, float] | None = None  # (bin id, x, y) of the open bin
         self._slope = self._nominal_ns
@@ -208,11 +232,13 @@ class SequenceClock:
         x = self._unwrap(counter) - self._x_ref
         y = (arrival_ns - self._ref_ns).astype(np.float64)
         used = len(x)
+        backward = x < np.maximum(np.maximum.accumulate(x), self._x_max) - self._backward_units
         if np.isfinite(self._intercept):
             residual = y - (self._intercept + self._slope * x)
-            bad = np.flatnonzero((residual > self.config.reset_late_s * 1e9) | (residual < -self.config.reset_early_s * 1e9))
-            if bad.size:
-                used = int(bad[0])
+            backward |= (residual > self.config.reset_late_s * 1e9) | (residual < -self.config.reset_early_s * 1e9)
+        bad = np.flatnonzero(backward)
+        if bad.size:
+            used = int(bad[0])
         if used:
             self._absorb(x[:used], y[:used])
             line = self._intercept + self._slope * x[:used]
@@ -223,6 +249,7 @@ class SequenceClock:
             out[:used] = self._ref_ns + np.round(line).astype(np.int64)
             self._record_residuals(y[:used] - line)
             self._x_last = self._x_ref + float(x[used - 1])
+            self._x_max = max(self._x_max, float(x[:used].max()))
         if used < len(x):
             self.resets += 1
             self._ref_ns = None  # the next call of _update_epoch starts a new epoch at this sample
@@ -258,7 +285,7 @@ class SequenceClock:
         bx, by = points[:, 0], points[:, 1]
         self._slope_fitted = False
         if len(self._bins) >= 2 and bx[-2] - bx[0] >= self.config.min_fit_span_s * self.config.nominal_rate_hz:
-            intercept, slope = _envelope_line(bx[:-1], by[:-1])  # closed bins only: the open one is still moving
+            slope = _envelope_slope(bx[:-1], by[:-1])  # closed bins only: the open one is still moving
             if abs(slope / self._nominal_ns - 1) <= self.config.max_rate_error:
                 self._slope, self._slope_fitted = slope, True
         if not self._slope_fitted:
@@ -297,7 +324,8 @@ class ControllerClock(SequenceClock):
         settings = {"bin_s": 0.1, "window_s": 8.0} | config
         super().__init__(ClockConfig(nominal_rate_hz=1.0, counter_bits=None, **settings))
 
-    def update(self, timestamp_s: np.ndarray, arrival_ns: np.ndarray) -> np.ndarray:  # noqa: D102 (same as base)
+    def update(self, timestamp_s: np.ndarray, arrival_ns: np.ndarray) -> np.ndarray:
+        """Host times [epoch ns, int64] of packages with these controller timestamps [s]."""
         return super().update(np.asarray(timestamp_s, dtype=np.float64), arrival_ns)
 
 
@@ -369,17 +397,21 @@ class PoseInterpolator:
         pose = np.asarray(tcp_pose_base, dtype=np.float64).reshape(-1, 6)
         speed = np.asarray(tcp_speed_base, dtype=np.float64).reshape(-1, 6)
         if not (len(stamp_ns) == len(pose) == len(speed)):
-            raise ValueError(f"stamp_ns {stamp_ns.shape}, tcp_pose_base {pose.shape}, tcp_speed_base {speed.shape}: need m, (m, 6), (m, 6)")
+            raise ValueError(
+                f"stamp_ns {stamp_ns.shape}, tcp_pose_base {pose.shape}, tcp_speed_base {speed.shape}: need m, (m, 6), (m, 6)"
+            )
         newest = self._stamp_ns[-1] if len(self._stamp_ns) else np.iinfo(np.int64).min
         keep = stamp_ns > np.maximum.accumulate(np.concatenate([[newest], stamp_ns[:-1]]))
         keep &= np.isfinite(pose).all(axis=1) & np.isfinite(speed).all(axis=1)
         self.rejected += int(np.count_nonzero(~keep))
         if not keep.any():
             return 0
-        self._stamp_ns = np.concatenate([self._stamp_ns, stamp_ns[keep]])[-self.capacity:]
-        self._position = np.concatenate([self._position, pose[keep, :3]])[-self.capacity:]
-        self._quaternion = np.concatenate([self._quaternion, Rotation.from_rotvec(pose[keep, 3:]).as_quat()])[-self.capacity:]
-        self._twist = np.concatenate([self._twist, speed[keep]])[-self.capacity:]
+        self._stamp_ns = np.concatenate([self._stamp_ns, stamp_ns[keep]])[-self.capacity :]
+        self._position = np.concatenate([self._position, pose[keep, :3]])[-self.capacity :]
+        self._quaternion = np.concatenate([self._quaternion, Rotation.from_rotvec(pose[keep, 3:]).as_quat()])[
+            -self.capacity :
+        ]
+        self._twist = np.concatenate([self._twist, speed[keep]])[-self.capacity :]
         return int(np.count_nonzero(keep))
 
     def interpolate(self, query_ns: np.ndarray) -> PoseSamples:
@@ -388,7 +420,9 @@ class PoseInterpolator:
         n, m = len(query_ns), len(self._stamp_ns)
         if m == 0:
             nan3 = np.full((n, 3), np.nan)
-            return PoseSamples(nan3, Rotation.identity(n), nan3.copy(), nan3.copy(), np.zeros(n, bool), np.zeros(n, bool))
+            return PoseSamples(
+                nan3, Rotation.identity(n), nan3.copy(), nan3.copy(), np.zeros(n, bool), np.zeros(n, bool)
+            )
         t = (self._stamp_ns - self._stamp_ns[0]).astype(np.float64)
         q = (query_ns - self._stamp_ns[0]).astype(np.float64)
         # bracketing states i, i+1 (clipped; out-of-span rows are handled below)
@@ -400,7 +434,10 @@ class PoseInterpolator:
         twist = self._twist[i] + frac[:, None] * (self._twist[j] - self._twist[i])
         # slerp R_i exp(frac log(R_i^-1 R_j)), as a body-frame increment on a base state
         base = i.copy()
-        increment = frac[:, None] * (Rotation.from_quat(self._quaternion[i]).inv() * Rotation.from_quat(self._quaternion[j])).as_rotvec()
+        increment = (
+            frac[:, None]
+            * (Rotation.from_quat(self._quaternion[i]).inv() * Rotation.from_quat(self._quaternion[j])).as_rotvec()
+        )
         valid = (q >= 0) & (q <= t[-1]) & (dt <= self._max_gap_ns)
 
         ahead = q - t[-1]

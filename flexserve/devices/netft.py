@@ -50,7 +50,7 @@ from flexserve.devices.rdt import (
 
 _NS_PER_S = 1_000_000_000
 _MAX_DATAGRAM = 65536  # larger than any UDP payload: a datagram is never truncated by the read
-_DRAIN_LIMIT = 512  # datagrams per lock hold, so read_block never waits long
+_DRAIN_LIMIT = 512  # datagrams per wake-up before the silence / backoff bookkeeping runs again
 
 
 class NetFTCalibrationError(RuntimeError):
@@ -317,9 +317,14 @@ class NetFTClient:
             sock.bind((cfg.bind_host, cfg.bind_port))
             sock.connect((cfg.host, cfg.port))
             sock.setblocking(False)
-        except OSError:
+        except OSError as exc:
             sock.close()
-            raise
+            raise OSError(
+                exc.errno,
+                f"NetFTClientConfig.bind_host/bind_port {cfg.bind_host}:{cfg.bind_port} -> sensor "
+                f"{cfg.host}:{cfg.port}: {exc.strerror or exc} (a sensor off loopback needs bind_host "
+                f"'0.0.0.0' or the interface address)",
+            ) from exc
         self._sock = sock
         self._started_ns = time.monotonic_ns()
         self._send_start(self._started_ns)
@@ -458,17 +463,20 @@ class NetFTClient:
                 next_mark_ns = now + _NS_PER_S // 10
 
     def _drain(self, sock: socket.socket, intake: RecordIntake, scratch: bytearray, view: memoryview) -> None:
-        """Read every datagram waiting (non-blocking) into the intake under one lock hold."""
+        """Read every datagram waiting (non-blocking); the lock is held per datagram, not across reads."""
         staged = 0
-        with self._cond:
-            for _ in range(_DRAIN_LIMIT):
-                try:
-                    n = sock.recv_into(scratch)
-                except BlockingIOError:
-                    break
-                except OSError:  # ICMP port unreachable while the sensor is down, etc.
-                    self._link.receive_errors += 1
-                    break
-                staged += intake.accept(view[:n], time.monotonic_ns())
-            if staged:
-                self._cond.notify_all()
+        cond = self._cond
+        for _ in range(_DRAIN_LIMIT):
+            try:
+                n = sock.recv_into(scratch)
+            except BlockingIOError:
+                break
+            except OSError:  # ICMP port unreachable while the sensor is down, etc.
+                self._link.receive_errors += 1
+                break
+            received_ns = time.monotonic_ns()
+            with cond:
+                staged += intake.accept(view[:n], received_ns)
+        if staged:
+            with cond:
+                cond.notify_all()

@@ -96,10 +96,10 @@ def contact_force(
     Scalar arithmetic on purpose: the plant calls this once or twice per sensor sample, where numpy's
     per-call overhead on 3-vectors would dominate.
     """
-    x, y, z = (float(c) for c in tip_position_m)
-    vx, vy, vz = (float(c) for c in tip_velocity_m_s)
+    x, y, z = np.asarray(tip_position_m, dtype=float).tolist()
+    vx, vy, vz = np.asarray(tip_velocity_m_s, dtype=float).tolist()
     n = np.asarray(surface.normal(x, y), dtype=float).reshape(3)
-    nx, ny, nz = float(n[0]), float(n[1]), float(n[2])
+    nx, ny, nz = n.tolist()
     delta = (float(surface.height(x, y)) - z) * nz
     point = np.array([x + delta * nx, y + delta * ny, z + delta * nz])
     normal_speed = nx * vx + ny * vy + nz * vz
@@ -108,7 +108,7 @@ def contact_force(
         return ContactState(np.zeros(3), delta, False, n, point, _NO_JACOBIAN, _NO_JACOBIAN)
 
     v_t = np.array([vx - normal_speed * nx, vy - normal_speed * ny, vz - normal_speed * nz])
-    slip = math.sqrt(float(v_t @ v_t))
+    slip = math.sqrt(float(v_t @ v_t))  # |v_t|
     v_s = params.slip_speed_m_s
     ratio = slip / v_s
     if ratio < 1e-4:  # series of phi = tanh(s/v_s)/s and phi'(s)/s at s = 0

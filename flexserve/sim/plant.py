@@ -52,6 +52,8 @@ class PlantConfig:
     beam's buckling load. ft_range: calibrated ranges for the 105 % rule; gage_limit_fraction: a
     single axis beyond this multiple of its range saturates the gages. newton_iterations: contact
     solves per sample (1 = linearly implicit; 2 polishes the friction nonlinearity).
+    axial_resolution_N: the beam's discretisation is cached per p rounded to this (0.05 N changes
+    K(p) by 0.2 % of the buckling margin; each new bin costs one matrix exponential).
     """
 
     sample_rate_hz: float = 7812.0
@@ -67,6 +69,7 @@ class PlantConfig:
     out_of_range_fraction: float = 1.05
     gage_limit_fraction: float = 1.5
     newton_iterations: int = 2
+    axial_resolution_N: float = 0.05
 
     def __post_init__(self) -> None:
         if not self.sample_rate_hz > 0:
@@ -79,6 +82,8 @@ class PlantConfig:
             raise ValueError(f"PlantConfig.ft_range = {self.ft_range!r}: six ranges > 0 (Fx Fy Fz Tx Ty Tz)")
         if not 0 < self.out_of_range_fraction <= self.gage_limit_fraction:
             raise ValueError("PlantConfig: need 0 < out_of_range_fraction <= gage_limit_fraction")
+        if not self.axial_resolution_N > 0:
+            raise ValueError(f"PlantConfig.axial_resolution_N = {self.axial_resolution_N!r}: must be > 0")
         if self.newton_iterations not in (1, 2, 3):
             raise ValueError(f"PlantConfig.newton_iterations = {self.newton_iterations!r}: must be 1, 2 or 3")
 
@@ -155,7 +160,7 @@ class Plant:
         if isinstance(scenario, str):
             scenario = make_scenario(scenario, mount=cfg.mount, beam=cfg.beam, contact=cfg.contact)
         self.scenario = scenario
-        self.beam = BeamPlant(cfg.beam, cfg.sample_rate_hz)
+        self.beam = BeamPlant(cfg.beam, cfg.sample_rate_hz, p_resolution_N=cfg.axial_resolution_N)
         self.model = self.beam.model
         self.sensor = ForceTorqueSensor(cfg.noise)
         self.max_axial_force_N = cfg.max_axial_fraction * self.model.buckling_load_N()
@@ -165,6 +170,8 @@ class Plant:
         self._R_tcp_nozzle = cfg.mount.R_tcp_nozzle
         self._r_tcp_nozzle = cfg.mount.r_tcp_nozzle_m
         self._R_tcp_sensor = cfg.mount.R_tcp_sensor
+        self._steps: dict[int, tuple[np.ndarray, ...]] = {}
+        self._newton_tolerance_N = 1e-3  # Newton converges quadratically: the next correction is ~1e-6 N
 
     @property
     def time_s(self) -> float:
@@ -187,43 +194,54 @@ class Plant:
         # base velocity of the nozzle root, world: v_tcp + omega x (R_tcp r_tcp_nozzle)
         root_velocity = motion.velocity_m_s + np.cross(motion.angular_velocity_rad_s, lever_root)
         root = motion.position_m + lever_root
+        wx, wy, wz = motion.angular_velocity_rad_s.T
+        zero = np.zeros(n)
+        omega_skew = np.stack([np.stack([zero, -wz, wy], -1), np.stack([wz, zero, -wx], -1), np.stack([-wy, wx, zero], -1)], 1)
 
-        tip_force_nozzle = np.zeros((n, 3))
-        clipped = np.zeros(n, dtype=bool)
         penetration = np.full(n, np.nan)
         normal = np.full((n, 3), np.nan)
         point = np.full((n, 3), np.nan)
         in_contact = np.zeros(n, dtype=bool)
-        q = np.empty((n, 2, n_dof))
-        qdot = np.empty((n, 2, n_dof))
-        reaction = np.empty((n, 2, 2))
-        # The BeamPlant's exact FOH step, x_{k+1} = Phi x_k + (Gamma0 - Gamma1) u_k + Gamma1 u_{k+1}, is
-        # split here into the free response and the new force's part, so the contact can be solved
-        # for u_{k+1} in between; the discretisation (and its cache) is the BeamPlant's.
-        x, u_prev = self.beam.x, self.beam.u
-        for i in range(n):
-            phi, gamma0, gamma1, c, d = self.beam._discretisation(self._p)
-            x_free = x @ phi.T + u_prev[:, None] * (gamma0 - gamma1)
-            external = np.zeros(3) if prescribed is None else prescribed[i]
-            if surface is None:
-                force_nozzle = external
-            else:
+        external = np.zeros((n, 3)) if prescribed is None else np.asarray(prescribed, dtype=float)
+        if surface is None:
+            # no contact: the forces are known for the whole block, the BeamPlant steps it directly
+            p = -external[:, 0]
+            clipped = p > self.max_axial_force_N
+            p = np.minimum(p, self.max_axial_force_N)
+            held_p = np.concatenate([[self._p], p[:-1]])  # p held over each interval, as in contact
+            tip_force_nozzle = np.column_stack([-p, external[:, 1:]])
+            out = self.beam.step_block(tip_force_nozzle[:, 1:], held_p)
+            q, qdot, reaction = out.q, out.qdot, out.root_reaction
+            self._p = float(p[-1])
+        else:
+            tip_force_nozzle = np.zeros((n, 3))
+            clipped = np.zeros(n, dtype=bool)
+            q = np.empty((n, 2, n_dof))
+            qdot = np.empty((n, 2, n_dof))
+            reaction = np.empty((n, 2, 2))
+            # The BeamPlant's exact FOH step, x_{k+1} = Phi x_k + (Gamma0 - Gamma1) u_k + Gamma1 u_{k+1},
+            # split into the free response and the new force's part so that the contact can be solved
+            # for u_{k+1} in between; the discretisation (and its cache) is the BeamPlant's.
+            x, u_prev = self.beam.x, self.beam.u
+            for i in range(n):
+                phi_t, free_input, gamma1, c_t, d = self._discretisation(self._p)
+                x_free = x @ phi_t + u_prev[:, None] * free_input
                 force_nozzle, state = self._solve_contact(
-                    x_free, gamma1, u_prev, R_wn[i], root[i], root_velocity[i], motion.angular_velocity_rad_s[i], external, surface
+                    x_free, gamma1, u_prev, R_wn[i], root[i], root_velocity[i], omega_skew[i], external[i], surface
                 )
                 penetration[i], normal[i], in_contact[i] = state.penetration_m, state.normal_world, state.in_contact
                 if state.in_contact:
                     point[i] = state.point_world_m
-            p = -force_nozzle[0]
-            if p > self.max_axial_force_N:
-                p, clipped[i] = self.max_axial_force_N, True
-            tip_force_nozzle[i] = (-p, force_nozzle[1], force_nozzle[2])
-            u_prev = force_nozzle[1:].copy()
-            x = x_free + u_prev[:, None] * gamma1
-            q[i], qdot[i] = x[:, :n_dof], x[:, n_dof:]
-            reaction[i] = x @ c.T + u_prev[:, None] * d  # Q_m, eq. 17
-            self._p = p
-        self.beam.x, self.beam.u = x, u_prev
+                p_i = -force_nozzle[0]
+                if p_i > self.max_axial_force_N:
+                    p_i, clipped[i] = self.max_axial_force_N, True
+                tip_force_nozzle[i] = (-p_i, force_nozzle[1], force_nozzle[2])
+                u_prev = force_nozzle[1:].copy()
+                x = x_free + u_prev[:, None] * gamma1
+                q[i], qdot[i] = x[:, :n_dof], x[:, n_dof:]
+                reaction[i] = x @ c_t + u_prev[:, None] * d  # Q_m, eq. 17
+                self._p = p_i
+            self.beam.x, self.beam.u = x, u_prev
         self.samples += n
         self.axial_clip_count += int(clipped.sum())
 
@@ -253,6 +271,15 @@ class Plant:
             status=status_bits(wrench_true, cfg),
         )
 
+    def _discretisation(self, p_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Phi^T, Gamma0 - Gamma1, Gamma1, C^T, D) of the BeamPlant's FOH step for the bin of p."""
+        key = int(round(p_N / self.config.axial_resolution_N))
+        cached = self._steps.get(key)
+        if cached is None:
+            phi, gamma0, gamma1, c, d = self.beam._discretisation(p_N)
+            cached = self._steps[key] = (phi.T.copy(), gamma0 - gamma1, gamma1, c.T.copy(), d)
+        return cached
+
     def _solve_contact(
         self,
         x_free: np.ndarray,
@@ -261,7 +288,7 @@ class Plant:
         R_wn: np.ndarray,
         root: np.ndarray,
         root_velocity: np.ndarray,
-        omega: np.ndarray,
+        omega_skew: np.ndarray,
         external: np.ndarray,
         surface: HeightField,
     ) -> tuple[np.ndarray, ContactState]:
@@ -274,28 +301,39 @@ class Plant:
         """
         n_dof = self.model.n_dof
         q, qd = x_free[:, :n_dof], x_free[:, n_dof:]
-        qU = q @ self.model.K_geo  # U_L = K_geo (eq. 26)
-        e_free = np.array([self.model.length_m - 0.5 * (qU[0] @ q[0] + qU[1] @ q[1]), q[0, -2], q[1, -2]])
-        ed_free = np.array([-(qU[0] @ qd[0] + qU[1] @ qd[1]), qd[0, -2], qd[1, -2]])
-        g_w, g_v = gamma1[n_dof - 2], gamma1[2 * n_dof - 2]
+        gamma_q, gamma_qd = gamma1[:n_dof], gamma1[n_dof:]
+        qU = q @ self.model.K_geo  # U_L = K_geo (eq. 26), both planes at once
+        e_free = np.array([self.model.length_m - 0.5 * np.sum(qU * q), q[0, -2], q[1, -2]])
+        ed_free = np.array([-np.sum(qU * qd), qd[0, -2], qd[1, -2]])
+        # per plane j, q_j = q_free_j + Gamma1_q u_j and qdot_j = qdot_free_j + Gamma1_qd u_j, so the
+        # nozzle-frame tip offset and rate (eq. 25) are affine in u to first order:
+        # d e_x / d u_j = -q_j^T U Gamma1_q, d ė_x / d u_j = -(q_j^T U Gamma1_qd + qdot_j^T U Gamma1_q)
+        de_du = np.zeros((3, 2))
+        de_du[0] = -(qU @ gamma_q)
+        de_du[1, 0] = de_du[2, 1] = gamma_q[-2]
+        ded_du = np.zeros((3, 2))
+        ded_du[0] = -(qU @ gamma_qd + qd @ (self.model.K_geo @ gamma_q))
+        ded_du[1, 0] = ded_du[2, 1] = gamma_qd[-2]
+        # world tip offset and velocity: o = o0 + T_w u, v = v0 + T_v u
+        offset0 = R_wn @ e_free
+        velocity0 = root_velocity + omega_skew @ offset0 + R_wn @ ed_free
         transverse = R_wn[:, 1:]
-        wx, wy, wz = omega
+        t_w = R_wn @ de_du
+        t_v = R_wn @ ded_du + omega_skew @ t_w
+        tip0 = root + offset0
         u = u_guess.copy()
         for _ in range(self.config.newton_iterations):
-            ox, oy, oz = R_wn @ (e_free + np.array([0.0, g_w * u[0], g_w * u[1]]))
-            velocity = root_velocity + np.array([wy * oz - wz * oy, wz * ox - wx * oz, wx * oy - wy * ox])
-            velocity += R_wn @ (ed_free + np.array([0.0, g_v * u[0], g_v * u[1]]))
-            state = contact_force(root + (ox, oy, oz), velocity, surface, self.config.contact)
-            force_nozzle = R_wn.T @ state.force_world_N + external
+            state = contact_force(tip0 + t_w @ u, velocity0 + t_v @ u, surface, self.config.contact)
+            force_nozzle = state.force_world_N @ R_wn + external
             if not state.in_contact:
                 return force_nozzle, state
-            d_force_du = (state.d_force_d_position * g_w + state.d_force_d_velocity * g_v) @ transverse
-            (a, b), (c, d) = transverse.T @ d_force_du - _EYE2
+            d_force_du = state.d_force_d_position @ t_w + state.d_force_d_velocity @ t_v
+            (a, b), (c, d) = (transverse.T @ d_force_du - _EYE2).tolist()
             r0, r1 = force_nozzle[1] - u[0], force_nozzle[2] - u[1]
             det = a * d - b * c
             du = np.array([-(d * r0 - b * r1) / det, -(a * r1 - c * r0) / det])  # J du = -residual
             axial = force_nozzle[0] + R_wn[:, 0] @ d_force_du @ du
             u = u + du
-            if abs(du[0]) + abs(du[1]) < 1e-7:
+            if abs(du[0]) + abs(du[1]) < self._newton_tolerance_N:
                 break
         return np.array([axial, u[0], u[1]]), state

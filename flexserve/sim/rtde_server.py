@@ -59,6 +59,12 @@ from flexserve.devices.rtde_protocol import (
 log = logging.getLogger(__name__)
 
 PROTECTIVE_STOP = 3  # safety_mode value (protocols.md §2.4)
+_SELECT_RESOLUTION_S = 0.001  # epoll timeouts are whole milliseconds
+
+
+def _active(after_s: float | None, duration_s: float, elapsed_s: float) -> bool:
+    """Whether a fault window [after, after + duration) contains `elapsed_s`."""
+    return after_s is not None and after_s <= elapsed_s < after_s + duration_s
 
 
 class RobotStateSource(Protocol):
@@ -361,23 +367,14 @@ class SimulatedURController:
             except OSError:
                 pass
 
-    def _fault_phase(self, now: float) -> tuple[RTDEFaults, bool, bool, bool]:
-        """(faults, stalled, protective stop active, close due now)."""
+    def _fault_state(self, now: float) -> tuple[RTDEFaults, float, bool]:
+        """(faults, when they were applied, whether the abrupt close is due now)."""
         with self._lock:
-            faults, elapsed = self._faults, now - self._faults_applied_at
-            close_now = faults.close_after_s is not None and elapsed >= faults.close_after_s and not self._close_done
-            if close_now:
-                self._close_done = True
-
-        def active(after: float | None, duration: float) -> bool:
-            return after is not None and after <= elapsed < after + duration
-
-        return (
-            faults,
-            active(faults.stall_after_s, faults.stall_duration_s),
-            active(faults.protective_stop_after_s, faults.protective_stop_duration_s),
-            close_now,
-        )
+            faults, applied_at = self._faults, self._faults_applied_at
+            close_now = faults.close_after_s is not None and now - applied_at >= faults.close_after_s
+            close_now = close_now and not self._close_done
+            self._close_done = self._close_done or close_now
+        return faults, applied_at, close_now
 
     def _run(self) -> None:
         selector = self._selector
@@ -387,11 +384,12 @@ class SimulatedURController:
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
-                faults, stalled, protective_stop, close_now = self._fault_phase(now)
+                faults, applied_at, close_now = self._fault_state(now)
                 if close_now:
                     for connection in list(self._connections.values()):
                         self._drop(connection, "fault: abrupt close")
-                self._run_due_cycles(now, stalled, protective_stop)
+                self._run_due_cycles(now, faults, applied_at)
+                stalled = _active(faults.stall_after_s, faults.stall_duration_s, now - applied_at)
                 for connection in list(self._connections.values()):
                     events = 0 if stalled else selectors.EVENT_READ
                     if connection.queue and not stalled:
@@ -400,7 +398,12 @@ class SimulatedURController:
                 timeout = self._t0 + self._cycle * CONTROL_PERIOD_S - time.monotonic()
                 if not any(c.streaming for c in self._connections.values()):
                     timeout = 0.05
-                for key, mask in selector.select(max(timeout, 0.0)):
+                elif timeout < _SELECT_RESOLUTION_S:
+                    time.sleep(max(timeout, 0.0))  # sub-millisecond precision for the cycle edge
+                    timeout = 0.0
+                else:
+                    timeout -= _SELECT_RESOLUTION_S  # epoll rounds up to whole ms: wake early
+                for key, mask in selector.select(timeout):
                     self._dispatch(key.fileobj, mask, faults)
         except Exception:  # a bug here must not leave clients hanging on a silent socket
             log.exception("sim-rtde-server loop failed")
@@ -471,13 +474,17 @@ class SimulatedURController:
 
     # -- cycles --------------------------------------------------------------------------------
 
-    def _run_due_cycles(self, now: float, stalled: bool, protective_stop: bool) -> None:
-        """Run every 500 Hz cycle whose time has come (catching up at most max_catch_up_cycles)."""
+    def _run_due_cycles(self, now: float, faults: RTDEFaults, applied_at: float) -> None:
+        """Run every 500 Hz cycle whose time has come (catching up at most max_catch_up_cycles).
+
+        Fault windows are judged on each cycle's own time, so a late loop that catches up still
+        stalls and protective-stops exactly the cycles inside the window.
+        """
         due = int((now - self._t0) / CONTROL_PERIOD_S)
         if due < self._cycle:
             return
         streaming = [c for c in self._connections.values() if c.streaming]
-        if not streaming or stalled:
+        if not streaming:
             self._cycle = due + 1  # the controller clock runs on; nothing to send
             return
         backlog = due - self._cycle + 1
@@ -486,22 +493,29 @@ class SimulatedURController:
                 self._counts["cycles_skipped"] += backlog - 1
             self._cycle = due
         for cycle in range(self._cycle, due + 1):
+            since_faults = self._t0 + cycle * CONTROL_PERIOD_S - applied_at
+            if _active(faults.stall_after_s, faults.stall_duration_s, since_faults):
+                continue
             due_clients = [c for c in streaming if c.next_cycle <= cycle]
-            if due_clients:
-                try:
-                    state = self._cycle_state(cycle, protective_stop)
-                except Exception:  # a plant bug must not silence the controller for every client
-                    log.exception("robot state source failed")
-                    with self._lock:
-                        self._counts["source_errors"] += 1
-                    continue
-                for connection in due_clients:
-                    # emit on the cycles closest to the requested period; never burst after a gap
-                    connection.next_cycle += connection.period_cycles
-                    if connection.next_cycle <= cycle:
-                        connection.next_cycle = cycle + connection.period_cycles
-                    self._queue_data(connection, state)
+            if not due_clients:
+                continue
+            protective_stop = _active(faults.protective_stop_after_s, faults.protective_stop_duration_s, since_faults)
+            try:
+                state = self._cycle_state(cycle, protective_stop)
+            except Exception:  # a plant bug must not silence the controller for every client
+                log.exception("robot state source failed")
+                with self._lock:
+                    self._counts["source_errors"] += 1
+                continue
+            for connection in due_clients:
+                # emit on the cycles closest to the requested period; never burst after a gap
+                connection.next_cycle += connection.period_cycles
+                if connection.next_cycle <= cycle:
+                    connection.next_cycle = cycle + connection.period_cycles
+                self._queue_data(connection, state)
         self._cycle = due + 1
+        if _active(faults.stall_after_s, faults.stall_duration_s, now - applied_at):
+            return
         for connection in streaming:
             if connection.queue and connection.sock in self._connections:
                 self._flush(connection)

@@ -12,10 +12,19 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from flexserve.bus import keys
 from flexserve.bus.client import Bus, zenoh_config
-from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, Status, WrenchBatch, decode
+from flexserve.bus.schema import (
+    CommandReply,
+    ConfigSnapshot,
+    Estimate,
+    Gains,
+    Status,
+    WrenchBatch,
+    decode,
+)
 
 WAIT_S = 3.0
 
@@ -51,8 +60,35 @@ def buses():
 
 def wrench_batch(n: int, first: int) -> WrenchBatch:
     seq = np.arange(first, first + n)
-    return WrenchBatch(robot_id="ur5e", stamp_ns=time.time_ns(), host_receive_ns=seq * 128_000, sample_stamp_ns=seq * 128_000,
-                       wrench_sensor=np.outer(seq, np.ones(6)), rdt_sequence=seq, ft_sequence=seq, status=np.zeros(n))
+    return WrenchBatch(
+        robot_id="ur5e",
+        stamp_ns=time.time_ns(),
+        host_receive_ns=seq * 128_000,
+        sample_stamp_ns=seq * 128_000,
+        wrench_sensor=np.outer(seq, np.ones(6)),
+        rdt_sequence=seq,
+        ft_sequence=seq,
+        status=np.zeros(n),
+    )
+
+
+def test_keys_are_single_chunks_under_the_robot_prefix():
+    robot = keys.RobotKeys("ur5e-1")
+    assert (robot.wrench_raw, robot.estimate, robot.alive) == (
+        "flexserve/ur5e-1/wrench/raw",
+        "flexserve/ur5e-1/estimate",
+        "flexserve/ur5e-1/alive",
+    )
+    assert robot.command("gains") == "flexserve/ur5e-1/cmd/gains" and robot.config == "flexserve/ur5e-1/config"
+    assert zenoh.KeyExpr(keys.ALIVE_WILDCARD).intersects(zenoh.KeyExpr(robot.alive))
+    assert not zenoh.KeyExpr(keys.ALIVE_WILDCARD).intersects(zenoh.KeyExpr(robot.status))
+    assert zenoh.KeyExpr(keys.robot_wildcard("ur5e-1")).includes(zenoh.KeyExpr(robot.command("tare")))
+    assert keys.robot_id_from_key(robot.reference_normal) == "ur5e-1"
+    for bad in ("", "a/b", "ur*", "$x", "-lead", "x" * 65, 5):
+        with pytest.raises(ValueError, match="robot_id"):
+            keys.RobotKeys(bad)
+    with pytest.raises(ValueError, match="not under"):
+        keys.robot_id_from_key("other/ur5e/alive")
 
 
 def test_config_fills_only_unset_trap_keys():
@@ -60,7 +96,9 @@ def test_config_fills_only_unset_trap_keys():
     assert json.loads(config.get_json("mode")) == "peer"
     assert json.loads(config.get_json("listen/endpoints")) == []
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
-    explicit = zenoh_config('{mode: "client", listen: {endpoints: ["tcp/127.0.0.1:7448"]}, scouting: {multicast: {enabled: true}}}')
+    explicit = zenoh_config(
+        '{mode: "client", listen: {endpoints: ["tcp/127.0.0.1:7448"]}, scouting: {multicast: {enabled: true}}}'
+    )
     assert json.loads(explicit.get_json("mode")) == "client"
     assert json.loads(explicit.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7448"]
     assert json.loads(explicit.get_json("scouting/multicast/enabled")) is True
@@ -72,6 +110,7 @@ def test_publish_subscribe_fifo_and_newest_wins(buses):
     daemon, viewer = buses
     recorder = viewer.subscribe("ur5e", WrenchBatch)
     newest = viewer.subscribe("ur5e", WrenchBatch, newest_only=True)
+    newest_three = viewer.subscribe("ur5e", WrenchBatch, newest_only=True, capacity=3)
     other_robot = viewer.subscribe("ur3", WrenchBatch)
     publisher = daemon.publisher("ur5e", WrenchBatch)
     assert wait_until(lambda: publisher.matching)
@@ -86,6 +125,7 @@ def test_publish_subscribe_fifo_and_newest_wins(buses):
     assert received == sent
     assert newest.recv(timeout_s=WAIT_S) == sent[-1]
     assert newest.try_recv() is None
+    assert newest_three.drain() == sent[-3:]
     assert other_robot.try_recv() is None and recorder.malformed == 0
     with pytest.raises(ValueError, match="robot_id 'ur5e'"):
         publisher.put(dataclasses.replace(sent[0], robot_id="ur3"))
@@ -129,7 +169,9 @@ def test_command_queryables(buses):
 
     daemon.serve("ur5e", keys.CMD_RESET, reset)
     daemon.serve("ur5e", keys.CMD_GAINS, gains)
-    daemon.serve("ur5e", keys.CONFIG, lambda _: ConfigSnapshot(robot_id="ur5e", stamp_ns=time.time_ns(), config={"rate_hz": 500}))
+    daemon.serve(
+        "ur5e", keys.CONFIG, lambda _: ConfigSnapshot(robot_id="ur5e", stamp_ns=time.time_ns(), config={"rate_hz": 500})
+    )
     assert wait_until(lambda: _answers(viewer))
     reply = viewer.command("ur5e", "reset", timeout_s=WAIT_S)
     assert reply.ok and reply.message == "normal estimator reset"
@@ -138,12 +180,23 @@ def test_command_queryables(buses):
     good = Gains(robot_id="ur5e", stamp_ns=time.time_ns(), gamma1=25.0, gamma2=25.0, beta=5.0)
     assert viewer.command("ur5e", "gains", good, timeout_s=WAIT_S).message == "beta = 5.0"
     assert gains_seen == [good]
-    bad = viewer.session.get(keys.RobotKeys("ur5e").command("gains"), payload=b'{"message_type": "Gains", "schema_version": "1.0", '
-                             b'"robot_id": "ur5e", "stamp_ns": 1, "gamma1": 1, "gamma2": 1, "beta": -2}', timeout=WAIT_S)
+    bad = viewer.session.get(
+        keys.RobotKeys("ur5e").command("gains"),
+        payload=b'{"message_type": "Gains", "schema_version": "1.0", '
+        b'"robot_id": "ur5e", "stamp_ns": 1, "gamma1": 1, "gamma2": 1, "beta": -2}',
+        timeout=WAIT_S,
+    )
     refused = decode(next(iter(bad)).ok.payload.to_bytes(), CommandReply)
     assert not refused.ok and "Gains.beta" in refused.message and len(gains_seen) == 1
 
     assert viewer.get_config("ur5e", timeout_s=WAIT_S).config == {"rate_hz": 500}
+    daemon.serve("ur5e", keys.CMD_TARE, lambda _: 1 / 0)  # a bug in a handler still gets an answer
+    daemon.serve("bench-2", keys.CONFIG, lambda _: {}["missing"])
+    assert wait_until(lambda: _answers(viewer, "tare"))
+    failed = viewer.command("ur5e", "tare", timeout_s=WAIT_S)
+    assert not failed.ok and failed.message.startswith("ZeroDivisionError")
+    with pytest.raises(RuntimeError, match="flexserve/bench-2/config: refused: KeyError"):
+        viewer.get_config("bench-2", timeout_s=WAIT_S)
     started = time.monotonic()
     with pytest.raises(TimeoutError, match="flexserve/ur3/cmd/tare"):
         viewer.command("ur3", "tare", timeout_s=0.3)
@@ -152,9 +205,10 @@ def test_command_queryables(buses):
         viewer.command("ur5e", "explode")
 
 
-def _answers(bus: Bus) -> bool:
+def _answers(bus: Bus, command: str = "reset") -> bool:
     try:
-        return bus.command("ur5e", "reset", timeout_s=0.3).ok
+        bus.command("ur5e", command, timeout_s=0.3)
+        return True
     except TimeoutError:
         return False
 
@@ -184,5 +238,5 @@ with Bus({{"listen": {{"endpoints": ["tcp/127.0.0.1:{free_port()}"]}}}}) as bus:
     bus.declare_alive("ur5e")
 print("done")
 """
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30, check=False)
     assert result.returncode == 0 and result.stdout.strip() == "done", result.stderr

@@ -62,95 +62,99 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-def start(*argv: str) -> subprocess.Popen[str]:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(
-        [sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
-    )
+class Child:
+    """A Python subprocess whose stdout is read line by line with a deadline, ended by :meth:`stop`."""
 
+    def __init__(self, *argv: str) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        self._pending = bytearray()  # read from the raw fd past the last returned line
 
-def session(mode: str, listen: list[str], connect: list[str], role: str, payload: str = "") -> subprocess.Popen[str]:
-    return start("-c", SESSION, mode, json.dumps(listen), json.dumps(connect), KEY, role, payload)
+    def line_with(self, needle: str, timeout_s: float = TIMEOUT_S) -> str:
+        """The first stdout line containing ``needle`` (earlier lines are dropped); fails on timeout/exit.
 
-
-def read_line_with(proc: subprocess.Popen[str], needle: str, timeout_s: float) -> str:
-    """The first stdout line containing ``needle``; fails (with stderr) on timeout or exit."""
-    deadline = time.monotonic() + timeout_s
-    with selectors.DefaultSelector() as selector:
-        selector.register(proc.stdout, selectors.EVENT_READ)
-        while (remaining := deadline - time.monotonic()) > 0:
-            if selector.select(remaining):
-                line = proc.stdout.readline()
-                if needle in line:
-                    return line
-                if not line:
+        Reads the raw fd: a buffered readline could swallow lines the selector no longer reports.
+        """
+        deadline = time.monotonic() + timeout_s
+        fd = self.proc.stdout.fileno()
+        with selectors.DefaultSelector() as selector:
+            selector.register(fd, selectors.EVENT_READ)
+            while True:
+                while b"\n" in self._pending:
+                    line, _, rest = bytes(self._pending).partition(b"\n")
+                    self._pending[:] = rest
+                    if needle in line.decode():
+                        return line.decode()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not selector.select(remaining):
                     break
-    if proc.poll() is None:
-        proc.kill()
-    _, stderr = proc.communicate(timeout=5.0)
-    pytest.fail(f"no {needle!r} from {proc.args[:3]} within {timeout_s} s; stderr: {stderr[-2000:]}")
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    break
+                self._pending += chunk
+        self.stop()
+        pytest.fail(f"no {needle!r} from {self.proc.args[1:3]} within {timeout_s} s; stderr: {self.stderr[-2000:]}")
+
+    def wait(self, timeout_s: float = TIMEOUT_S) -> int:
+        return self.proc.wait(timeout_s)
+
+    def stop(self) -> int:
+        """SIGTERM, SIGKILL after 5 s; collects stderr; the exit code. Idempotent."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        if not self.proc.stderr.closed:
+            _, stderr = self.proc.communicate(timeout=5.0)
+            self.stderr = stderr.decode(errors="replace")
+        return self.proc.returncode
+
+    stderr = ""
 
 
-def stop(proc: subprocess.Popen[str]) -> int:
-    """SIGTERM, then SIGKILL after 5 s; the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
-    for stream in (proc.stdout, proc.stderr):
-        if not stream.closed:
-            stream.close()
-    return proc.returncode
+def session(mode: str, listen: list[str], connect: list[str], role: str, payload: str = "") -> Child:
+    return Child("-c", SESSION, mode, json.dumps(listen), json.dumps(connect), KEY, role, payload)
 
 
 @pytest.mark.parametrize("layout", ["publisher_connects", "router_connects"])
 def test_message_crosses_router(layout: str) -> None:
-    router_port, daemon_port = free_port(), free_port()
-    router_ep, daemon_ep = f"tcp/127.0.0.1:{router_port}", f"tcp/127.0.0.1:{daemon_port}"
+    router_ep, daemon_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     payload = f"hello via router ({layout}, {time.time_ns()})"
     router_args = ["-m", "flexserve.bus.router", "--listen", router_ep]
     if layout == "router_connects":
         router_args += ["--connect", daemon_ep]
-    procs: list[subprocess.Popen[str]] = []
+    children: list[Child] = []
     try:
-        router = start(*router_args)
-        procs.append(router)
-        assert router_ep in read_line_with(router, "listening on", TIMEOUT_S)
+        router = Child(*router_args)
+        children.append(router)
+        assert router_ep in router.line_with("listening on")
         subscriber = session("client", [], [router_ep], "sub")
-        procs.append(subscriber)
+        children.append(subscriber)
         if layout == "publisher_connects":
-            publisher = session("peer", [], [router_ep], "pub", payload)
+            children.append(session("peer", [], [router_ep], "pub", payload))
         else:
-            publisher = session("peer", [daemon_ep], [], "pub", payload)
-        procs.append(publisher)
-        read_line_with(subscriber, "ready", TIMEOUT_S)
-        assert read_line_with(subscriber, "got ", TIMEOUT_S).strip() == f"got {payload}"
-        assert subscriber.wait(TIMEOUT_S) == 0
-        procs.remove(subscriber)
-        stop(subscriber)
-        stop(publisher)
-        procs.remove(publisher)
-        assert stop(router) == 0, "router did not shut down cleanly on SIGTERM"
-        procs.remove(router)
+            children.append(session("peer", [daemon_ep], [], "pub", payload))
+        subscriber.line_with("ready")
+        assert subscriber.line_with("got ").strip() == f"got {payload}"
+        assert subscriber.wait() == 0
+        assert router.stop() == 0, f"router did not stop cleanly on SIGTERM: {router.stderr}"
     finally:
-        for proc in procs:
-            stop(proc)
+        for child in children:
+            child.stop()
 
 
 def test_router_refuses_a_busy_port() -> None:
     with socket.socket() as blocker:
         blocker.bind(("127.0.0.1", 0))
         blocker.listen(1)
-        port = blocker.getsockname()[1]
-        router = start("-m", "flexserve.bus.router", "--listen", f"tcp/127.0.0.1:{port}")
+        router = Child("-m", "flexserve.bus.router", "--listen", f"tcp/127.0.0.1:{blocker.getsockname()[1]}")
         try:
-            assert router.wait(TIMEOUT_S) == 1
-            assert "cannot start" in router.stderr.read()
+            assert router.wait() == 1
         finally:
-            stop(router)
+            router.stop()
+        assert "cannot start" in router.stderr
 
 
 def test_default_config_is_loopback_router_without_scouting() -> None:

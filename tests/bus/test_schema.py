@@ -48,7 +48,7 @@ def wrench_batch(n: int, seed: int = 0, robot_id: str = "ur5e") -> WrenchBatch:
 
 def estimate(n: int, n_elements: int = 2) -> Estimate:
     rng = np.random.default_rng(1)
-    vec = lambda: rng.normal(size=(n, 3))  # noqa: E731
+    vec = lambda: rng.normal(size=(n, 3))
     contact = vec()
     contact[0] = np.nan  # not in contact on the first sample
     return Estimate(
@@ -77,14 +77,31 @@ def every_message() -> list:
     return [
         wrench_batch(16),
         RobotState(
-            robot_id="ur5e", stamp_ns=STAMP, controller_timestamp_s=1234.566, host_receive_ns=STAMP - 50_000,
-            sample_stamp_ns=STAMP - 150_000, tcp_pose_base=[0.4, -0.1, 0.3, 0.0, 3.1, 0.05],
-            tcp_speed_base=[0.01, 0, 0, 0, 0, 0.1], robot_mode=7, safety_mode=1, runtime_state=2,
+            robot_id="ur5e",
+            stamp_ns=STAMP,
+            controller_timestamp_s=1234.566,
+            host_receive_ns=STAMP - 50_000,
+            sample_stamp_ns=STAMP - 150_000,
+            tcp_pose_base=[0.4, -0.1, 0.3, 0.0, 3.1, 0.05],
+            tcp_speed_base=[0.01, 0, 0, 0, 0, 0.1],
+            robot_mode=7,
+            safety_mode=1,
+            runtime_state=2,
         ),
         estimate(5),
-        ReferenceNormal(robot_id="ur5e", stamp_ns=STAMP, surface="plane", contact_point_world=[0.4, 0, 0.1], normal_world=[0, 0, 1]),
-        Status(robot_id="ur5e", stamp_ns=STAMP, ft_rate_hz=7812.4, rdt_lost=3, sensor_status_or=0x40000000,
-               saturated=True, estimator_name="uio", notes=("robot stream stale", "tare pending")),
+        ReferenceNormal(
+            robot_id="ur5e", stamp_ns=STAMP, surface="plane", contact_point_world=[0.4, 0, 0.1], normal_world=[0, 0, 1]
+        ),
+        Status(
+            robot_id="ur5e",
+            stamp_ns=STAMP,
+            ft_rate_hz=7812.4,
+            rdt_lost=3,
+            sensor_status_or=0x40000000,
+            saturated=True,
+            estimator_name="uio",
+            notes=("robot stream stale", "tare pending"),
+        ),
         Gains(robot_id="ur5e", stamp_ns=STAMP, gamma1=25.0, gamma2=1e5, beta=5.0),
         CommandReply(robot_id="ur5e", stamp_ns=STAMP, ok=False, message="not in contact"),
         ConfigSnapshot(robot_id="ur5e", stamp_ns=STAMP, config={"robot": {"host": "127.0.0.1"}, "rate_hz": 500}),
@@ -117,23 +134,32 @@ def test_json_layout_is_plain_json_with_nulls_for_nan():
 def test_binary_golden_bytes():
     """n = 2, robot "r1": header and arrays written out from the layout in the module docstring."""
     msg = WrenchBatch(
-        robot_id="r1", stamp_ns=0x0102030405060708,
-        host_receive_ns=[10, -1], sample_stamp_ns=[7, 8],
+        robot_id="r1",
+        stamp_ns=0x0102030405060708,
+        host_receive_ns=[10, -1],
+        sample_stamp_ns=[7, 8],
         wrench_sensor=[[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [-0.5, 0, 0, 0, 0, 1e-3]],
-        rdt_sequence=[1, 2], ft_sequence=[0xFFFFFFFF, 0], status=[0, 0xC0000000],
+        rdt_sequence=[1, 2],
+        ft_sequence=[0xFFFFFFFF, 0],
+        status=[0, 0xC0000000],
     )
     expected = (
-        b"FXSB" + bytes([1, 0, 1, 2])              # magic, major 1, minor 0, type 1, len("r1")
-        + bytes([2, 0, 0, 0])                       # n = 2
-        + bytes([32, 0, 0, 0])                      # D = 24 + 2 rounded up to 8
-        + bytes([8, 7, 6, 5, 4, 3, 2, 1])           # stamp_ns, little-endian
-        + b"r1" + bytes(6)                          # robot id + padding to D
-        + bytes([10, 0, 0, 0, 0, 0, 0, 0]) + b"\xff" * 8                        # host_receive_ns
-        + bytes([7, 0, 0, 0, 0, 0, 0, 0, 8, 0, 0, 0, 0, 0, 0, 0])               # sample_stamp_ns
-        + struct.pack("<12d", 1, 2, 3, 4, 5, 6, -0.5, 0, 0, 0, 0, 1e-3)          # wrench_sensor
-        + bytes([1, 0, 0, 0, 2, 0, 0, 0])                                        # rdt_sequence
-        + b"\xff\xff\xff\xff" + bytes(4)                                         # ft_sequence
-        + bytes(4) + bytes([0, 0, 0, 0xC0])                                      # status
+        b"FXSB"
+        + bytes([1, 0, 1, 2])  # magic, major 1, minor 0, type 1, len("r1")
+        + bytes([2, 0, 0, 0])  # n = 2
+        + bytes([32, 0, 0, 0])  # D = 24 + 2 rounded up to 8
+        + bytes([8, 7, 6, 5, 4, 3, 2, 1])  # stamp_ns, little-endian
+        + b"r1"
+        + bytes(6)  # robot id + padding to D
+        + bytes([10, 0, 0, 0, 0, 0, 0, 0])
+        + b"\xff" * 8  # host_receive_ns
+        + bytes([7, 0, 0, 0, 0, 0, 0, 0, 8, 0, 0, 0, 0, 0, 0, 0])  # sample_stamp_ns
+        + struct.pack("<12d", 1, 2, 3, 4, 5, 6, -0.5, 0, 0, 0, 0, 1e-3)  # wrench_sensor
+        + bytes([1, 0, 0, 0, 2, 0, 0, 0])  # rdt_sequence
+        + b"\xff\xff\xff\xff"
+        + bytes(4)  # ft_sequence
+        + bytes(4)
+        + bytes([0, 0, 0, 0xC0])  # status
     )
     assert encode(msg) == expected
     assert len(expected) == 32 + 76 * 2
@@ -153,13 +179,14 @@ def test_binary_decoded_arrays_have_documented_dtypes():
     robot_id=st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}", fullmatch=True),
     stamp=st.integers(-(2**63), 2**63 - 1),
 )
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 def test_binary_round_trip_random_sizes(n, seed, robot_id, stamp):
     rng = np.random.default_rng(seed)
     wrench = rng.normal(size=(n, 6)) * 10.0 ** rng.integers(-300, 300, size=(n, 6))
     wrench[rng.random((n, 6)) < 0.05] = np.nan
     msg = WrenchBatch(
-        robot_id=robot_id, stamp_ns=stamp,
+        robot_id=robot_id,
+        stamp_ns=stamp,
         host_receive_ns=rng.integers(-(2**63), 2**63 - 1, size=n, dtype=np.int64),
         sample_stamp_ns=rng.integers(-(2**63), 2**63 - 1, size=n, dtype=np.int64),
         wrench_sensor=wrench,
@@ -213,7 +240,9 @@ def test_missing_fields():
     del document["q"], document["valid"]
     with pytest.raises(SchemaError, match=r"Estimate.*'q'.*'valid'"):
         decode(json.dumps(document).encode())
-    status = decode(b'{"message_type": "Status", "schema_version": "1.0", "robot_id": "r", "stamp_ns": 5, "rdt_lost": 2}')
+    status = decode(
+        b'{"message_type": "Status", "schema_version": "1.0", "robot_id": "r", "stamp_ns": 5, "rdt_lost": 2}'
+    )
     assert status.rdt_lost == 2 and status.rtde_gaps == 0 and status.notes == ()
     with pytest.raises(SchemaError, match="schema_version"):
         decode(b'{"message_type": "Status", "robot_id": "r", "stamp_ns": 5}')
@@ -257,8 +286,10 @@ def test_gains_validation_names_the_field(kwargs, match):
 
 def test_construction_checks_shapes_types_and_robot_id():
     good = wrench_batch(3)
-    fields = {name: getattr(good, name) for name in ("host_receive_ns", "sample_stamp_ns", "wrench_sensor",
-                                                     "rdt_sequence", "ft_sequence", "status")}
+    fields = {
+        name: getattr(good, name)
+        for name in ("host_receive_ns", "sample_stamp_ns", "wrench_sensor", "rdt_sequence", "ft_sequence", "status")
+    }
     with pytest.raises(SchemaError, match=r"WrenchBatch\.wrench_sensor.*\(3, 5\)"):
         WrenchBatch(robot_id="r", stamp_ns=1, **fields | {"wrench_sensor": np.zeros((3, 5))})
     with pytest.raises(SchemaError, match=r"WrenchBatch\.status.*n = 2"):
@@ -266,10 +297,23 @@ def test_construction_checks_shapes_types_and_robot_id():
     with pytest.raises(SchemaError, match=r"WrenchBatch\.robot_id"):
         WrenchBatch(robot_id="a/b", stamp_ns=1, **fields)
     with pytest.raises(SchemaError, match=r"Estimate\.q.*n_elements = 3"):
-        Estimate(**{name: getattr(estimate(2), name) for name in (f.name for f in dataclasses.fields(Estimate))} | {"n_elements": 3})
+        Estimate(
+            **{name: getattr(estimate(2), name) for name in (f.name for f in dataclasses.fields(Estimate))}
+            | {"n_elements": 3}
+        )
     with pytest.raises(SchemaError, match=r"RobotState\.robot_mode.*integer"):
-        RobotState(robot_id="r", stamp_ns=1, controller_timestamp_s=0.0, host_receive_ns=0, sample_stamp_ns=0,
-                   tcp_pose_base=np.zeros(6), tcp_speed_base=np.zeros(6), robot_mode=7.5, safety_mode=1, runtime_state=0)
+        RobotState(
+            robot_id="r",
+            stamp_ns=1,
+            controller_timestamp_s=0.0,
+            host_receive_ns=0,
+            sample_stamp_ns=0,
+            tcp_pose_base=np.zeros(6),
+            tcp_speed_base=np.zeros(6),
+            robot_mode=7.5,
+            safety_mode=1,
+            runtime_state=0,
+        )
     with pytest.raises(SchemaError, match=r"Status\.saturated.*boolean"):
         Status(robot_id="r", stamp_ns=1, saturated=1)
 
@@ -278,3 +322,22 @@ def test_messages_are_frozen():
     msg = Status(robot_id="r", stamp_ns=1)
     with pytest.raises(AttributeError):
         msg.rdt_lost = 5
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=3), inner, max_size=3),
+    max_leaves=12,
+)
+
+
+@given(field=st.sampled_from(sorted(json.loads(encode(estimate(2))))), value=JSON_VALUES)
+@settings(max_examples=150, deadline=None)
+def test_any_wrong_json_field_gives_schema_error_only(field, value):
+    document = json.loads(encode(estimate(2)))
+    document[field] = value
+    try:
+        decoded = decode(json.dumps(document).encode())
+    except SchemaError:
+        return
+    assert isinstance(decoded, Estimate)

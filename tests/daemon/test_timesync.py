@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from flexserve.daemon.timesync import ClockConfig, ControllerClock, PoseInterpolator, RdtClock
+from flexserve.daemon.timesync import (
+    ClockConfig,
+    ControllerClock,
+    PoseInterpolator,
+    RdtClock,
+)
 
 T0_NS = 1_765_612_800_000_000_000  # host epoch time of the first sample
 
@@ -84,6 +89,32 @@ def test_rdt_clock_bridges_silence_and_restarts_on_sensor_reset():
     assert clock.offset_ns == pytest.approx(T0_NS + 18e9, abs=20e3)  # counter 0 of the new epoch
 
 
+def test_rdt_clock_learns_a_rate_far_from_the_prior():
+    """An older manual gives 7000 Hz for the internal counter: the fit must not depend on the 7812 Hz prior."""
+    rng = np.random.default_rng(6)
+    seq, arrival_ns, t_true = rdt_stream(rng, 4.0, 7000.0, seq0=42)
+    clock = RdtClock(nominal_rate_hz=7812.0)
+    stamps = feed(clock, seq, arrival_ns, block=16)
+    error_s = (stamps - T0_NS) * 1e-9 - t_true
+    assert clock.resets == 0 and clock.fitted
+    assert abs(clock.rate_hz / 7000.0 - 1) < 1e-5
+    assert np.abs(error_s[t_true > 1.0]).max() < 10e-6
+    assert np.all(stamps <= arrival_ns)
+
+
+def test_rdt_sequence_restart_after_a_short_stream_is_a_reset():
+    """rdt_sequence restarts at 1 with each request: even 0.3 s in, that is a new epoch, not a late burst."""
+    rng = np.random.default_rng(7)
+    seq_a, arrival_a, t_a = rdt_stream(rng, 0.3, 1000.0, seq0=1, burst_s=0.0)
+    seq_b, arrival_b, t_b = rdt_stream(rng, 0.3, 1000.0, seq0=1, burst_s=0.0)
+    arrival_b += 400_000_000  # re-requested 0.1 s after the last record of the first stream
+    clock = RdtClock(nominal_rate_hz=1000.0)
+    stamps = feed(clock, np.concatenate([seq_a, seq_b]), np.concatenate([arrival_a, arrival_b]), block=4)
+    assert clock.resets == 1
+    error_s = (stamps - T0_NS) * 1e-9 - np.concatenate([t_a, t_b + 0.4])
+    assert np.abs(error_s).max() < 0.5e-3  # the first delays of each epoch, never the 0.3 s rewind
+
+
 def test_rdt_clock_duplicates_and_reordering_keep_times():
     clock = RdtClock(nominal_rate_hz=1000.0)
     seq = np.array([10, 11, 13, 12, 13, 14], dtype=np.uint32)  # 12 late, 13 duplicated
@@ -126,8 +157,13 @@ def test_controller_clock_skew_bursts_and_reboot():
 
 @pytest.mark.parametrize(
     "kwargs, name",
-    [({"nominal_rate_hz": 0.0}, "nominal_rate_hz"), ({"bin_s": -1.0}, "bin_s"), ({"window_s": 0.05}, "window_s"),
-     ({"counter_bits": 16}, "counter_bits"), ({"jitter_samples": 0}, "jitter_samples")],
+    [
+        ({"nominal_rate_hz": 0.0}, "nominal_rate_hz"),
+        ({"bin_s": -1.0}, "bin_s"),
+        ({"window_s": 0.05}, "window_s"),
+        ({"counter_bits": 16}, "counter_bits"),
+        ({"jitter_samples": 0}, "jitter_samples"),
+    ],
 )
 def test_clock_config_errors_name_the_field(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -158,7 +194,7 @@ def analytic_motion(t_s):
 
 def robot_states(seconds=1.0, seed=0):
     rng = np.random.default_rng(seed)
-    jittered_s = np.arange(0, seconds, 0.002) + rng.uniform(-50e-6, 50e-6, int(round(seconds / 0.002)))
+    jittered_s = np.arange(0, seconds, 0.002) + rng.uniform(-50e-6, 50e-6, round(seconds / 0.002))
     stamps = T0_NS + np.round(jittered_s * 1e9).astype(np.int64)
     t_s = (stamps - T0_NS) * 1e-9
     pose, speed = analytic_motion(t_s)
@@ -197,7 +233,7 @@ def test_slerp_matches_scipy_for_arbitrary_rotations():
 
 
 def test_short_extrapolation_uses_the_twist_and_stale_queries_are_flagged():
-    t_s, stamps, pose, speed = robot_states(seconds=0.2)
+    _, stamps, pose, speed = robot_states(seconds=0.2)
     interpolator = PoseInterpolator(max_gap_s=0.02, max_extrapolation_s=0.006)
     interpolator.add(stamps, pose, speed)
     newest = stamps[-1]

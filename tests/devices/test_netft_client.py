@@ -114,13 +114,17 @@ def test_each_datagram_fault_is_counted_exactly(faults, client_counter, server_c
         got = collect(ft, 0.3)
         dev.set_faults(Axia80Faults())  # a clean tail makes every earlier gap visible
         tail = collect(ft, 0.1)
-        stats, health = dev.stats(), ft.health()
-    injected = getattr(stats, server_counter)
+        stats = dev.stats()
+        injected = getattr(stats, server_counter)
+        # bounded wait: on a loaded machine the reader may still be working through its socket buffer
+        wait_for(lambda: getattr(ft.health(), client_counter) >= injected, 2.0)
+        tail_rest = ft.read_block()
+        health = ft.health()
     assert injected > 10
     assert getattr(health, client_counter) == injected
     others = {"lost", "duplicate", "out_of_order", "malformed"} - {client_counter}
     assert all(getattr(health, name) == 0 for name in others), health
-    rdt = np.concatenate([got["rdt_sequence"], tail["rdt_sequence"]]).astype(np.int64)
+    rdt = np.concatenate([got["rdt_sequence"], tail["rdt_sequence"], tail_rest.rdt_sequence]).astype(np.int64)
     assert np.all(np.diff(rdt) >= 1)  # delivered strictly in order: late and duplicate records are not handed out
     assert int(rdt[-1]) - len(rdt) == health.lost + health.out_of_order  # late ones are not handed out
 
@@ -141,7 +145,9 @@ def test_stalled_ft_sequence_is_counted():
         collect(ft, 0.1)
         dev.set_faults(Axia80Faults())
         collect(ft, 0.05)
-        stalled, health = dev.stats().ft_stalled_records, ft.health()
+        stalled = dev.stats().ft_stalled_records
+        wait_for(lambda: ft.health().ft_stalls >= stalled, 2.0)
+        health = ft.health()
     assert stalled > 50 and health.ft_stalls == stalled
 
 

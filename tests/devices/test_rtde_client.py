@@ -20,14 +20,20 @@ from flexserve.devices.rtde_protocol import (
 )
 from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController, StaticRobotSource
 
+# Catch up on every late cycle (never skip) so timestamp steps stay exact on a loaded machine.
+CATCH_UP = 10_000
 POSE = (0.52, 0.11, 0.27, 2.9, -0.3, 0.05)
 FORCE = (1.0, -2.0, 3.5, 0.1, 0.2, -0.3)
 
 
 @pytest.fixture
-def server() -> Iterator[SimulatedURController]:
-    source = StaticRobotSource(POSE, values={"actual_TCP_force": FORCE, "runtime_state": 4})
-    with SimulatedURController(source, SimulatedURConfig(port=0)) as srv:
+def source() -> StaticRobotSource:
+    return StaticRobotSource(POSE, values={"actual_TCP_force": FORCE, "runtime_state": 4})
+
+
+@pytest.fixture
+def server(source) -> Iterator[SimulatedURController]:
+    with SimulatedURController(source, SimulatedURConfig(port=0, max_catch_up_cycles=CATCH_UP)) as srv:
         yield srv
 
 
@@ -163,13 +169,13 @@ def test_reconnects_with_backoff_until_a_controller_appears():
     with RTDEClient(config) as client:
         assert _wait(lambda: client.status().disconnects >= 3, 2.0)  # refused, refused, ...
         assert not client.wait_streaming(0.01)
-        with SimulatedURController(StaticRobotSource(POSE), SimulatedURConfig(port=port)):
+        with SimulatedURController(StaticRobotSource(POSE), SimulatedURConfig(port=port, max_catch_up_cycles=CATCH_UP)):
             assert client.wait_streaming(2.0)
             assert client.wait_for_samples(1.0)
             np.testing.assert_array_equal(client.latest().tcp_pose[0], POSE)
 
 
-def test_input_recipe_writes_registers_and_in_use_is_retried(server):
+def test_input_recipe_writes_registers_and_in_use_is_retried(server, source):
     inputs = ("input_double_register_24", "input_int_register_24")
     owner = RTDEClient(_config(server, input_variables=inputs, variables=("timestamp", *inputs)))
     rival = RTDEClient(_config(server, input_variables=inputs[1:], backoff_initial_s=0.05, backoff_max_s=0.05))
@@ -180,7 +186,7 @@ def test_input_recipe_writes_registers_and_in_use_is_retried(server):
             assert owner.send_inputs({"input_double_register_24": -1.25, "input_int_register_24": 42})
             assert _wait(lambda: list(owner.latest().values["input_int_register_24"]) == [42], 1.0)
             assert owner.latest().values["input_double_register_24"][0] == -1.25
-            assert server._source.inputs == {"input_double_register_24": -1.25, "input_int_register_24": 42}
+            assert source.inputs == {"input_double_register_24": -1.25, "input_int_register_24": 42}
             assert _wait(lambda: "RTDEInputInUse" in str(rival.status().last_error), 1.0)
             assert rival.status().state != "streaming"
             with pytest.raises(ValueError, match="input_int_register_24"):
@@ -188,7 +194,7 @@ def test_input_recipe_writes_registers_and_in_use_is_retried(server):
             owner.close()
             assert rival.wait_streaming(2.0)  # the register was released with the owner's connection
             assert rival.send_inputs({"input_int_register_24": 7})
-            assert _wait(lambda: server._source.inputs["input_int_register_24"] == 7, 1.0)
+            assert _wait(lambda: source.inputs["input_int_register_24"] == 7, 1.0)
     finally:
         rival.close()
     assert owner.status().inputs_sent == 1 and not owner.send_inputs({"input_double_register_24": 1.0})
@@ -309,3 +315,15 @@ def test_bad_packages_are_counted_never_raised_and_garbage_forces_a_reconnect():
     assert status.disconnects == 1 and "bad package header" in status.last_error
     np.testing.assert_allclose(rows.timestamp_s[:4], [1.000, 1.006, 1.014, 1.012])
     np.testing.assert_array_equal(rows.tcp_pose[0], POSE)
+
+
+def test_defaults_and_config_errors_name_the_key():
+    config = RTDEClientConfig()
+    assert (config.host, config.port, config.frequency_hz) == ("127.0.0.1", 30004, 500.0)
+    assert RTDEClientConfig(variables=("actual_q",)).recipe_variables == ("timestamp", "actual_q")
+    with pytest.raises(ValueError, match="silence_timeout_s"):
+        RTDEClientConfig(frequency_hz=1.0, silence_timeout_s=1.5)
+    with pytest.raises(ValueError, match="variables"):
+        RTDEClientConfig(variables=("actual_q", "actual_q"))
+    with pytest.raises(ValueError, match="reply_timeout_s"):
+        RTDEClientConfig(reply_timeout_s=0.0)

@@ -73,7 +73,7 @@ elif mode == "rate":
     seen, t_end = set(), time.monotonic() + 3.0
     while time.monotonic() < t_end:
         seen.add(r.getTimestamp())
-        time.sleep(0.0005)
+        time.sleep(0.0005)  # each sample stays visible for 2 ms
     emit(connected=r.isConnected(), timestamps=sorted(seen), pose=r.getActualTCPPose(), qd=r.getActualQd(),
          robot_mode=r.getRobotMode(), runtime_state=r.getRuntimeState(), target=r.getTargetTCPPose())
     r.disconnect()
@@ -176,16 +176,19 @@ def test_default_recipe_every_value_lands_in_the_right_field():
 
 
 def test_flexserve_recipe_at_500_hz_gives_480_distinct_timestamps_per_second():
-    with controller("127.0.0.32"):
+    with controller("127.0.0.32") as srv:
         child = Child("rate", "127.0.0.32", ",".join(FLEXSERVE_OUTPUTS))
         try:
             got = child.result(12.0)
         finally:
             child.finish()
+        stats = srv.stats()
     timestamps = np.array(got["timestamps"])
     timestamps = timestamps[timestamps > 0.0]  # 0.0 = before the first package
     assert got["connected"]
-    assert 480 * 3 <= len(timestamps) <= 505 * 3
+    # On a starved machine this fails; the server's counters then say which side fell behind.
+    diagnosis = f"sent={stats.data_packages_sent} cycles_skipped={stats.cycles_skipped}"
+    assert 480 * 3 <= len(timestamps) <= 505 * 3, diagnosis
     cycles = np.diff(timestamps) / 0.002
     np.testing.assert_allclose(cycles, np.round(cycles), atol=1e-6)  # whole controller cycles
     assert got["pose"] == list(POSE) and got["target"] == list(POSE)

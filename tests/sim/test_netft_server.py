@@ -4,12 +4,14 @@ import socket
 import struct
 import threading
 import time
+import urllib.error
 import urllib.request
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 
+from flexserve.devices.rdt import Calibration
 from flexserve.sim.netft_server import (
     Axia80Faults,
     ConstantWrenchSource,
@@ -45,8 +47,12 @@ def peer():
     sock.close()
 
 
-def receive(sock, until_quiet_s=0.1, limit_s=3.0):
-    """Every datagram until none arrives for until_quiet_s (or limit_s passes): [(bytes, address, t_ns)]."""
+def receive(sock, until_quiet_s=0.1, limit_s=3.0, device=None, requests=0):
+    """Every datagram until none arrives for until_quiet_s (or limit_s passes): [(bytes, address, t_ns)].
+
+    With ``device``: also keep waiting while it has seen fewer than ``requests`` requests or still
+    streams, so a stall of this shared machine cannot end a count-limited read early.
+    """
     out = []
     deadline = time.monotonic() + limit_s
     sock.settimeout(until_quiet_s)
@@ -54,6 +60,8 @@ def receive(sock, until_quiet_s=0.1, limit_s=3.0):
         try:
             data, address = sock.recvfrom(4096)
         except TimeoutError:
+            if device is not None and (device.stats().requests < requests or device.stats().streaming):
+                continue
             break
         out.append((data, address, time.monotonic_ns()))
     return out
@@ -66,7 +74,7 @@ def records_of(datagrams):
 def test_one_record_from_the_bound_port_with_the_counts_sent(peer):
     with device() as dev:
         peer.sendto(start_request(1), dev.address)
-        got = receive(peer)
+        got = receive(peer, device=dev, requests=1)
         bound = dev.address
     assert len(got) == 1
     data, address, _ = got[0]
@@ -78,9 +86,9 @@ def test_one_record_from_the_bound_port_with_the_counts_sent(peer):
 def test_count_n_exactly_then_new_request_restarts_rdt_but_not_ft(peer):
     with device() as dev:
         peer.sendto(start_request(10), dev.address)
-        first = records_of(receive(peer))
+        first = records_of(receive(peer, device=dev, requests=1))
         peer.sendto(start_request(5), dev.address)
-        second = records_of(receive(peer))
+        second = records_of(receive(peer, device=dev, requests=2))
         assert not dev.stats().streaming
     assert [r[0] for r in first] == list(range(1, 11))
     assert [r[0] for r in second] == list(range(1, 6))
@@ -92,7 +100,7 @@ def test_count_n_exactly_then_new_request_restarts_rdt_but_not_ft(peer):
 def test_ft_sequence_steps_at_the_internal_rate(peer):
     with device(rate_hz=1000.0, internal_rate_hz=7812.0) as dev:
         peer.sendto(start_request(50), dev.address)
-        ft = np.array([r[1] for r in records_of(receive(peer))])
+        ft = np.array([r[1] for r in records_of(receive(peer, device=dev, requests=1))])
     assert len(ft) == 50
     assert set(np.diff(ft).tolist()) <= {7, 8}
     assert abs((ft[-1] - ft[0]) / 49 - 7.812) < 0.03
@@ -124,9 +132,9 @@ def test_newest_command_owns_the_stream_and_any_stop_stops_it(peer):
 def test_buffered_and_single_block_packing(peer):
     with device(buffer_size=10) as dev:
         peer.sendto(start_request(25, command=3), dev.address)
-        buffered = receive(peer)
+        buffered = receive(peer, device=dev, requests=1)
         peer.sendto(start_request(4, command=1), dev.address)
-        single = receive(peer)
+        single = receive(peer, device=dev, requests=2)
     assert [len(d) for d, _, _ in buffered] == [360, 360, 180]  # the rest goes out when the count is reached
     assert [r[0] for r in records_of(buffered)] == list(range(1, 26))
     assert [len(d) for d, _, _ in single] == [36] * 4  # 0x0001 ignores the buffer size
@@ -137,7 +145,7 @@ def test_software_bias_subtracts_the_current_reading(peer):
         time.sleep(0.01)  # at least one sample taken
         peer.sendto(BIAS, dev.address)
         peer.sendto(start_request(3), dev.address)
-        got = records_of(receive(peer))
+        got = records_of(receive(peer, device=dev, requests=2))
         assert dev.requests_log()[0].command == 0x42
     assert [list(r[3:]) for r in got] == [[0] * 6] * 3
 
@@ -160,16 +168,14 @@ def test_status_bits_from_the_source_and_forced_by_faults(peer):
     source = ConstantWrenchSource(WRENCH, status=0x40000000)
     with device(source, faults=Axia80Faults(status_bits=0x80000000)) as dev:
         peer.sendto(start_request(5), dev.address)
-        got = records_of(receive(peer))
+        got = records_of(receive(peer, device=dev, requests=1))
     assert [r[2] for r in got] == [0xC0000000] * 5
 
 
 def test_quantisation_with_another_calibration(peer):
-    from flexserve.devices.rdt import Calibration
-
     with device(calibration=Calibration(1000.0, 2000.0, "lbf", "lbf-in")) as dev:
         peer.sendto(start_request(1), dev.address)
-        (rec,) = records_of(receive(peer))
+        (rec,) = records_of(receive(peer, device=dev, requests=1))
     expected = [round(1.5 / 4.4482216152605 * 1000), round(-2.5 / 4.4482216152605 * 1000),
                 round(3.25 / 4.4482216152605 * 1000), round(0.125 / 0.1129848290276167 * 2000),
                 round(-0.0625 / 0.1129848290276167 * 2000), round(0.001 / 0.1129848290276167 * 2000)]
@@ -182,21 +188,40 @@ def test_sinusoid_source_samples_are_the_closed_form(peer):
     with device(source) as dev:
         time.sleep(0.02)
         peer.sendto(start_request(200), dev.address)
-        got = np.array(records_of(receive(peer)))
+        got = np.array(records_of(receive(peer, device=dev, requests=1)))
     k = got[:, 1].astype(np.int64)  # ft_sequence = sample index (internal rate == output rate, ft0 = 0)
     np.testing.assert_allclose(got[:, 3:] * 1e-6, reference.wrench_at(k), rtol=0, atol=0.5e-6 + 1e-12)
 
 
+SO_TIMESTAMPNS = 35  # Linux: the kernel stamps each datagram on arrival (not exposed by the socket module)
+
+
 def test_pacing_average_rate_within_half_a_percent(peer):
+    # Kernel arrival stamps say when the device sent (loopback), not when this test got to read.
+    peer.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    n = 7812  # 1 s at 7812 Hz
     with device(rate_hz=7812.0) as dev:
-        peer.sendto(START_INFINITE, dev.address)
-        got = receive(peer, until_quiet_s=0.2, limit_s=1.2)
-        peer.sendto(STOP, dev.address)
-    times = np.array([t for _, _, t in got])
-    rdt = np.array([r[0] for r in records_of(got)])
-    assert np.all(np.diff(rdt) == 1)  # no loss on loopback
-    rate = (len(times) - 1) / ((times[-1] - times[0]) * 1e-9)
-    assert abs(rate / 7812.0 - 1) < 0.005, rate
+        peer.sendto(start_request(n), dev.address)
+        peer.settimeout(5.0)
+        stamps, rdt, ft = [], [], []
+        while len(rdt) < n:
+            data, ancillary, _, _ = peer.recvmsg(64, socket.CMSG_SPACE(16))
+            ((_, _, stamp),) = ancillary
+            seconds, nanoseconds = struct.unpack("qq", stamp[:16])
+            stamps.append(seconds + nanoseconds * 1e-9)
+            rdt.append(RECORD.unpack(data)[0])
+            ft.append(RECORD.unpack(data)[1])
+    assert rdt == list(range(1, n + 1))  # no loss on loopback
+    # ft_sequence is the sample index, so lag_i = t_i - ft_i / 7812 is how late sample i went out. A
+    # scheduler stall on this shared machine only makes samples late; a wrong average rate tilts the
+    # least-late envelope. Compare the least-late sample of the first and of the last third.
+    t = np.array(stamps)
+    lag = t - np.array(ft) / 7812.0
+    third = n // 3
+    early, late = np.argmin(lag[:third]), 2 * third + np.argmin(lag[2 * third :])
+    rate_ratio = 1.0 - (lag[late] - lag[early]) / (t[late] - t[early])
+    assert abs(rate_ratio - 1.0) < 0.005, rate_ratio
+    assert (t[-1] - t[0]) > 0.99 * (n - 1) / 7812.0  # and no faster than real time overall
 
 
 def test_web_pages_carry_cpf_cpt_and_rdt_settings():
@@ -221,7 +246,7 @@ def test_web_pages_carry_cpf_cpt_and_rdt_settings():
 def faulty_run(peer, faults, count=600):
     with device(faults=faults) as dev:
         peer.sendto(start_request(count), dev.address)
-        got = receive(peer)
+        got = receive(peer, device=dev, requests=1)
         return got, dev.stats()
 
 

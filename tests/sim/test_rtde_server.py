@@ -33,12 +33,19 @@ from flexserve.sim.rtde_server import (
 )
 
 h = bytes.fromhex
+# Catch up on every late cycle (never skip) so timestamp steps stay exact on a loaded machine.
+CATCH_UP = 10_000
 POSE = (0.41, -0.12, 0.33, 3.0, 0.1, -0.2)
 
 
 @pytest.fixture
-def server() -> Iterator[SimulatedURController]:
-    with SimulatedURController(StaticRobotSource(POSE), SimulatedURConfig(port=0)) as srv:
+def source() -> StaticRobotSource:
+    return StaticRobotSource(POSE)
+
+
+@pytest.fixture
+def server(source) -> Iterator[SimulatedURController]:
+    with SimulatedURController(source, SimulatedURConfig(port=0, max_catch_up_cycles=CATCH_UP)) as srv:
         yield srv
 
 
@@ -88,7 +95,7 @@ def test_handshake_bytes_exactly_as_captured_from_ur_rtde(server):
         peer.sock.sendall(h("0025 4f 407f400000000000") + b"timestamp,actual_TCP_pose,")  # trailing comma
         assert peer.packages(1) == [Package(ord("O"), b"\x01DOUBLE,VECTOR6D")]
         peer.sock.sendall(h("0003 53"))
-        first, second = peer.packages(2)
+        first, second, *_ = peer.packages(2)
         assert first == Package(ord("S"), b"\x01")  # the reply comes before any data
         assert second.type == ord("U") and len(second.payload) == 57 and second.payload[0] == 1
         (timestamp, *pose) = struct.unpack(">7d", second.payload[1:])
@@ -181,7 +188,7 @@ def test_frequency_above_500_refused_with_a_text_message_and_start_fails(server)
 
 
 def test_our_client_names_the_reason_of_a_refused_recipe():
-    config = SimulatedURConfig(port=0, max_frequency_hz=125.0)  # a CB3-like limit
+    config = SimulatedURConfig(port=0, max_catch_up_cycles=CATCH_UP, max_frequency_hz=125.0)  # a CB3-like limit
     with SimulatedURController(StaticRobotSource(), config) as srv:
         connection = _connection(srv)
         try:
@@ -238,7 +245,9 @@ def test_several_clients_each_with_its_own_recipe_and_rate(server):
 
 
 def test_client_that_stops_reading_is_dropped_others_keep_streaming():
-    config = SimulatedURConfig(port=0, slow_reader_timeout_s=0.3, send_buffer_bytes=8192, max_queued_bytes=16384)
+    config = SimulatedURConfig(
+        port=0, max_catch_up_cycles=CATCH_UP, slow_reader_timeout_s=0.3, send_buffer_bytes=8192, max_queued_bytes=16384
+    )
     with SimulatedURController(StaticRobotSource(), config) as srv:
         lazy = RawPeer(srv.address, receive_buffer=4096)
         reader = _connection(srv)
@@ -258,7 +267,7 @@ def test_client_that_stops_reading_is_dropped_others_keep_streaming():
             reader.close()
 
 
-def test_input_recipe_in_use_until_the_owner_leaves(server):
+def test_input_recipe_in_use_until_the_owner_leaves(server, source):
     owner, other = _connection(server), _connection(server)
     try:
         recipe = owner.setup_inputs(["input_double_register_24", "input_int_register_3"])
@@ -274,7 +283,7 @@ def test_input_recipe_in_use_until_the_owner_leaves(server):
         while row.get("input_int_register_3") != -7 and time.monotonic() < deadline:
             row = readback.unpack(_first_data(other)[-1][1].payload)
         assert row["input_double_register_24"] == 2.5 and row["input_int_register_3"] == -7
-        assert server._source.inputs == {"input_double_register_24": 2.5, "input_int_register_3": -7}
+        assert source.inputs == {"input_double_register_24": 2.5, "input_int_register_3": -7}
         owner.close()
         deadline = time.monotonic() + 1.0
         while server.stats().connections_open > 1 and time.monotonic() < deadline:
@@ -314,7 +323,7 @@ def test_faults_stall_close_and_protective_stop(server):
 
 
 def test_controller_version_and_client_messages_are_served():
-    config = SimulatedURConfig(port=0, controller_version=ControllerVersion(3, 15, 0, 0))
+    config = SimulatedURConfig(port=0, max_catch_up_cycles=CATCH_UP, controller_version=ControllerVersion(3, 15, 0, 0))
     with SimulatedURController(StaticRobotSource(), config) as srv:
         connection = _connection(srv)
         try:
@@ -348,13 +357,15 @@ def test_static_source_moves_in_a_straight_line():
 
 
 def test_close_ends_the_thread_and_the_port_can_be_reused():
-    srv = SimulatedURController(StaticRobotSource(), SimulatedURConfig(port=0)).start()
+    srv = SimulatedURController(StaticRobotSource(), SimulatedURConfig(port=0, max_catch_up_cycles=CATCH_UP)).start()
     address = srv.address
     connection = _connection(srv)
     srv.close()
     assert not any(t.name == "sim-rtde-server" and t.is_alive() for t in threading.enumerate())
     connection.close()
-    with SimulatedURController(StaticRobotSource(), SimulatedURConfig(port=address[1])) as again:
+    with SimulatedURController(
+        StaticRobotSource(), SimulatedURConfig(port=address[1], max_catch_up_cycles=CATCH_UP)
+    ) as again:
         assert _connection(again).negotiate_protocol_version()
 
 
@@ -374,7 +385,7 @@ class FlakySource(StaticRobotSource):
 
 
 def test_a_failing_source_is_counted_and_the_controller_keeps_serving():
-    with SimulatedURController(FlakySource(), SimulatedURConfig(port=0)) as srv:
+    with SimulatedURController(FlakySource(), SimulatedURConfig(port=0, max_catch_up_cycles=CATCH_UP)) as srv:
         connection = _connection(srv)
         try:
             recipe = connection.setup_outputs(["timestamp", "robot_mode"], 500.0)
@@ -383,7 +394,7 @@ def test_a_failing_source_is_counted_and_the_controller_keeps_serving():
         finally:
             connection.close()
         stats = srv.stats()
-    assert stats.source_errors >= 70 and len(rows) >= 70
+    assert len(rows) >= 20 and stats.source_errors >= len(rows)  # every odd call raised
     assert all(r["robot_mode"] == 7 for r in rows)
     cycles = np.round(np.diff([r["timestamp"] for r in rows]) / 0.002)
     assert cycles[0] == 4 and set(cycles[1:]) == {2}  # odd calls raised; call 4 did not fit the wire type

@@ -20,15 +20,18 @@ def free_port() -> int:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
 
-#: value of the GUI input whose row carries the label (Viser rows: <label> ... <input> in one flex row)
-_READ_FIELD_JS = """(label) => {
+#: values of the GUI inputs whose rows carry the labels (Viser rows: <label> ... <input> in one flex
+#: row), read in one synchronous evaluation so that they come from the same rendered tick
+_READ_FIELDS_JS = """(labels) => {
+  const values = {};
   for (const element of document.querySelectorAll('label')) {
-    if (element.innerText.trim() !== label) continue;
+    const label = element.innerText.trim();
+    if (!labels.includes(label) || label in values) continue;
     const row = element.closest('.mantine-Flex-root');
     const input = row && row.querySelector('input');
-    if (input) return input.value;
+    if (input) values[label] = input.value;
   }
-  return null;
+  return values;
 }"""
 
 
@@ -40,6 +43,11 @@ def launch_chromium(playwright, user_data_dir: Path, width: int = 1280, height: 
     )
 
 
+def read_fields(page, labels: list[str]) -> dict[str, str]:
+    """The texts shown in the GUI fields with these labels, from one rendered state (missing: absent)."""
+    return page.evaluate(_READ_FIELDS_JS, labels)
+
+
 def read_field(page, label: str) -> str | None:
     """The text shown in the GUI field labelled ``label`` (None if there is no such field)."""
-    return page.evaluate(_READ_FIELD_JS, label)
+    return read_fields(page, [label]).get(label)

@@ -69,6 +69,7 @@ class SyntheticDaemon:
         self.last_gains: Gains | None = None
         self.published_estimates = 0
         self._normal_start_s = time.monotonic()
+        self.start_ns = time.time_ns()  # sample times are start_ns + t, t the motion's time [s]
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.bus = Bus({"listen": {"endpoints": [listen_endpoint]}})
@@ -140,8 +141,8 @@ class SyntheticDaemon:
 
     def _run(self) -> None:
         rates = self.rates
-        start = time.monotonic()
-        start_ns = time.time_ns()
+        start = time.monotonic() - (time.time_ns() - self.start_ns) / 1e9
+        start_ns = self.start_ns
         due = {"estimate": 0.0, "robot": 0.0, "wrench": 0.0, "status": 0.0}
         period = {"estimate": 1 / rates.estimate_hz, "robot": 1 / rates.robot_hz,
                   "wrench": 1 / rates.wrench_hz, "status": 1 / rates.status_hz}

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from browser_support import ARTIFACTS, CHROMIUM, free_port, launch_chromium, read_field
+from browser_support import ARTIFACTS, CHROMIUM, free_port, launch_chromium, read_field, read_fields
 from synthetic_daemon import FRICTION, INITIAL_NORMAL_TILT_RAD, NORMAL_LOAD_N, SyntheticDaemon, SyntheticRates
 
 from flexserve.model import BeamModel
@@ -91,25 +91,34 @@ def test_webgl_canvas_shows_the_nozzle_and_arrows(rig) -> None:
     assert nozzle > 200 and red > 50 and blue > 50 and green > 50, (nozzle, red, blue, green)
 
 
+def _shown_stamp_ns(text: str) -> int:
+    """Epoch ns of a GUI clock text HH:MM:SS.mmm (UTC, today)."""
+    shown = datetime.datetime.strptime(text, "%H:%M:%S.%f").time()
+    today = datetime.datetime.now(datetime.timezone.utc).date()
+    return int(datetime.datetime.combine(today, shown, tzinfo=datetime.timezone.utc).timestamp() * 1e9)
+
+
 def test_gui_shows_live_values_that_follow_the_published_physics(rig) -> None:
-    page = rig["page"]
-    first = read_field(page, "Sample time")
+    page, daemon = rig["page"], rig["daemon"]
+    labels = ["Sample time", "State", "|F| [N]", "Tip force [N]", "Axial force p [N]", "Tip deflection [mm]", "Contact"]
+    first = read_fields(page, labels)
     time.sleep(0.5)
-    second = read_field(page, "Sample time")
-    assert first != second, "the sample time readout did not change in 0.5 s"
-    shown = datetime.datetime.strptime(second, "%H:%M:%S.%f").time()
-    now = datetime.datetime.now(datetime.timezone.utc)
-    lag_s = (now - datetime.datetime.combine(now.date(), shown, tzinfo=datetime.timezone.utc)).total_seconds()
-    assert 0.0 <= lag_s < 2.0, f"sample time {second} is {lag_s:.3f} s behind now"
-    assert read_field(page, "State").startswith("live (daemon alive")
-    # |f_c| = N sqrt(1 + mu^2); transverse = mu N; p = N; tip deflection = compliance(p) * mu N
-    force = float(read_field(page, "|F| [N]"))
-    assert math.isclose(force, NORMAL_LOAD_N * math.hypot(1.0, FRICTION), abs_tol=2e-3)
-    assert math.isclose(float(read_field(page, "Tip force [N]")), FRICTION * NORMAL_LOAD_N, abs_tol=2e-3)
-    assert math.isclose(float(read_field(page, "Axial force p [N]")), NORMAL_LOAD_N, abs_tol=2e-3)
-    deflection_mm = 1e3 * BeamModel().tip_compliance(NORMAL_LOAD_N) * FRICTION * NORMAL_LOAD_N
-    assert math.isclose(float(read_field(page, "Tip deflection [mm]")), deflection_mm, rel_tol=2e-3)
-    assert read_field(page, "Contact") == "in contact"
+    shown = read_fields(page, labels)
+    assert first["Sample time"] != shown["Sample time"], "the sample time readout did not change in 0.5 s"
+    assert first["Tip force [N]"] != shown["Tip force [N]"], "the tip-force readout did not change in 0.5 s"
+    stamp_ns = _shown_stamp_ns(shown["Sample time"])
+    lag_s = (time.time_ns() - stamp_ns) / 1e9
+    assert 0.0 <= lag_s < 2.0, f"sample time {shown['Sample time']} is {lag_s:.3f} s behind now"
+    assert shown["State"].startswith("live (daemon alive")
+    assert shown["Contact"] == "in contact"
+    # the published physics at the shown sample time (ms resolution: ~1 mN of motion)
+    truth = daemon.tool_state((stamp_ns - daemon.start_ns) / 1e9)
+    force = truth["force_nozzle"]
+    assert math.isclose(float(shown["|F| [N]"]), NORMAL_LOAD_N * math.hypot(1.0, FRICTION), abs_tol=2e-3)
+    assert math.isclose(float(shown["Tip force [N]"]), math.hypot(force[1], force[2]), abs_tol=3e-3)
+    assert math.isclose(float(shown["Axial force p [N]"]), -force[0], abs_tol=3e-3)
+    deflection_mm = 1e3 * BeamModel().tip_compliance(-force[0]) * math.hypot(force[1], force[2])
+    assert math.isclose(float(shown["Tip deflection [mm]"]), deflection_mm, rel_tol=5e-3)
     # the daemon's config queryable set the gain inputs (synthetic_daemon.CONFIG)
     assert [read_field(page, label) for label in ("γ1", "γ2", "β [1/s]")] == ["30", "20", "4"]
     assert rig["viewer"].stats.wrench_samples_lost == 0
@@ -155,9 +164,11 @@ def test_pause_freezes_the_scene(rig) -> None:
 def test_robot_picker_lists_daemons_by_liveliness_and_switches(rig) -> None:
     page, viewer = rig["page"], rig["viewer"]
     wait_until(lambda: OTHER_ROBOT in viewer.panels.robot.options, 6.0, "the second daemon in the picker")
-    viewer.panels.robot.value = OTHER_ROBOT  # what choosing it in the dropdown does (on_update)
-    wait_until(lambda: viewer.robot_id == OTHER_ROBOT, 3.0, "the viewer to switch robots")
-    wait_until(lambda: read_field(page, "Robot") == OTHER_ROBOT, 3.0, "the dropdown to show it")
-    wait_until(lambda: (read_field(page, "State") or "").startswith("live"), 5.0, "live data of the second daemon")
-    viewer.panels.robot.value = ROBOT
-    wait_until(lambda: viewer.robot_id == ROBOT, 3.0, "the viewer to switch back")
+    picker = page.locator('div.mantine-Flex-root:has(label:text-is("Robot")) input').first
+    for robot in (OTHER_ROBOT, ROBOT):
+        picker.click()
+        page.get_by_role("option", name=robot, exact=True).click()
+        wait_until(lambda: viewer.robot_id == robot, 3.0, f"the viewer to switch to {robot}")
+        wait_until(lambda: read_field(page, "Robot") == robot, 3.0, "the dropdown to show it")
+        wait_until(lambda: (read_field(page, "State") or "").startswith("live (daemon alive"), 5.0, f"live data of {robot}")
+    assert rig["other"].published_estimates > 0

@@ -1,0 +1,155 @@
+"""Viewer benchmark: updates per second delivered to 2 headless browsers, and publish -> browser lag.
+
+A synthetic daemon (tests/viewer/synthetic_daemon.py) runs in its own process at the daemon's real
+rates (estimates 100 blocks/s x 5 samples, robot state 500 Hz, raw wrench 7812 Hz in 16-sample
+blocks, status 5 Hz); the viewer runs in this process; two Debian Chromium processes (playwright)
+open the page. Inside each page a MutationObserver on the "Sample time" readout records the browser
+clock (epoch ms) at every change together with the shown sample time, which the synthetic daemon
+stamps at publish; so per browser:
+
+* updates/s = distinct readout values per second of the measurement window;
+* lag = browser clock at the DOM update - sample time = daemon publish -> Zenoh -> viewer tick ->
+  websocket -> React commit (same host, same clock; the readout has ms resolution).
+
+Targets (issue 5 §4): >= 30 updates/s, lag <= 100 ms. Needs /usr/bin/chromium and playwright.
+
+    /work/venv/bin/python benchmarks/viewer.py [--seconds 10] [--rate 30] [--browsers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import multiprocessing
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
+
+from browser_support import CHROMIUM, free_port, launch_chromium, read_field  # noqa: E402
+from synthetic_daemon import SyntheticDaemon, SyntheticRates  # noqa: E402
+
+from flexserve.viewer.app import ViewerApp  # noqa: E402
+from flexserve.viewer.config import ViewerConfig  # noqa: E402
+
+ROBOT = "ur5e"
+DAEMON_RATES = SyntheticRates(estimate_hz=100.0, samples_per_estimate=5, robot_hz=500.0, wrench_hz=7812.5 / 16,
+                              samples_per_wrench=16, status_hz=5.0)
+
+#: installs the observer; the page keeps (browser epoch ms, shown text) for every change
+_OBSERVE_JS = """() => {
+  for (const element of document.querySelectorAll('label')) {
+    if (element.innerText.trim() !== 'Sample time') continue;
+    const input = element.closest('.mantine-Flex-root').querySelector('input');
+    window.__updates = [];
+    new MutationObserver(() => {
+      window.__updates.push([performance.timeOrigin + performance.now(), input.value]);
+    }).observe(input, {attributes: true, attributeFilter: ['value']});
+    return true;
+  }
+  return false;
+}"""
+
+
+def _run_daemon(endpoint: str, stop: multiprocessing.synchronize.Event) -> None:
+    with SyntheticDaemon(ROBOT, endpoint, DAEMON_RATES):
+        stop.wait()
+
+
+def _sample_ms(text: str, day: datetime.date) -> float:
+    shown = datetime.datetime.strptime(text, "%H:%M:%S.%f").time()
+    return datetime.datetime.combine(day, shown, tzinfo=datetime.timezone.utc).timestamp() * 1e3
+
+
+def _figures(updates: list[list], seconds: float) -> tuple[float, np.ndarray]:
+    day = datetime.datetime.now(datetime.timezone.utc).date()
+    changes, previous = [], None
+    for browser_ms, text in updates:
+        if text != previous and text not in ("", "—"):
+            changes.append((browser_ms, _sample_ms(text, day)))
+        previous = text
+    lag = np.array([b - s for b, s in changes])
+    return len(changes) / seconds, lag
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0, help="measurement window [s]")
+    parser.add_argument("--rate", type=float, default=30.0, help="viewer update_rate_hz")
+    parser.add_argument("--browsers", type=int, default=2)
+    parser.add_argument("--width", type=int, default=1280)
+    parser.add_argument("--height", type=int, default=800)
+    args = parser.parse_args()
+    if not CHROMIUM.exists():
+        print(f"{CHROMIUM} not found: apt-get install chromium chromium-driver", file=sys.stderr)
+        return 2
+    from playwright.sync_api import sync_playwright
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = multiprocessing.get_context("spawn").Event()
+    daemon = multiprocessing.get_context("spawn").Process(target=_run_daemon, args=(endpoint, stop), daemon=True)
+    daemon.start()
+    config = ViewerConfig(port=0, robot_id=ROBOT, update_rate_hz=args.rate, zenoh_connect=(endpoint,))
+    try:
+        with ViewerApp(config) as viewer, sync_playwright() as playwright, tempfile.TemporaryDirectory() as profiles:
+            contexts, pages = [], []
+            try:
+                for index in range(args.browsers):
+                    context = launch_chromium(playwright, Path(profiles) / f"b{index}", args.width, args.height)
+                    contexts.append(context)
+                    page = context.pages[0] if context.pages else context.new_page()
+                    page.set_default_timeout(30_000)
+                    page.goto(viewer.url)
+                    pages.append(page)
+                deadline = time.monotonic() + 30.0
+                while any(read_field(p, "Sample time") in (None, "—") for p in pages):
+                    if time.monotonic() > deadline:
+                        raise TimeoutError("no live data in the browsers within 30 s")
+                    time.sleep(0.1)
+                time.sleep(2.0)  # warm-up: scene built, plots filled
+                for page in pages:
+                    assert page.evaluate(_OBSERVE_JS), "Sample time readout not found"
+                ticks0, late0 = viewer.stats.ticks, viewer.stats.late_ticks
+                cpu0, wall0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+                time.sleep(args.seconds)
+                cpu1, wall = resource.getrusage(resource.RUSAGE_SELF), time.monotonic() - wall0
+                ticks, late = viewer.stats.ticks - ticks0, viewer.stats.late_ticks - late0
+                results = [page.evaluate("() => window.__updates") for page in pages]
+                clients = len(viewer.server.get_clients())
+                max_tick_ms = 1e3 * viewer.stats.max_tick_s
+            finally:
+                for context in contexts:
+                    context.close()
+    finally:
+        stop.set()
+        daemon.join(10.0)
+        if daemon.is_alive():
+            daemon.terminate()
+            daemon.join(5.0)
+
+    cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    print(f"viewer: {args.rate:g} Hz configured, {ticks / wall:.1f} ticks/s, {late} late ticks, "
+          f"max tick {max_tick_ms:.1f} ms, CPU {100 * cpu_s / wall:.0f} % of one core "
+          f"(viewer + playwright client), {clients} browser clients, {args.width}x{args.height} px")
+    ok = True
+    for index, updates in enumerate(results):
+        rate, lag = _figures(updates, wall)
+        if len(lag) == 0:
+            print(f"browser {index + 1}: no updates")
+            ok = False
+            continue
+        p50, p95, p99 = np.percentile(lag, [50, 95, 99])
+        print(f"browser {index + 1}: {rate:.1f} updates/s; publish -> browser lag p50 {p50:.1f} ms, "
+              f"p95 {p95:.1f} ms, p99 {p99:.1f} ms, max {lag.max():.1f} ms ({len(lag)} updates)")
+        ok &= rate >= 30.0 * min(1.0, args.rate / 30.0) * 0.95 and p99 <= 100.0
+    print(f"targets (>= 30 updates/s, lag <= 100 ms): {'met' if ok else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,326 @@
+"""The estimator daemon: devices → time alignment → estimation pipeline → Zenoh, plus status and commands.
+
+One thread does all the work (the pipeline is not thread-safe and needs none): it takes whatever
+F/T records have arrived as one block (a few ms), aligns the robot state to their times, runs the
+pipeline and publishes. The device clients read their sockets in their own threads; Zenoh's
+queryable callbacks only hand commands to this loop and wait for its answer.
+
+Quality of service, per key (all on loopback peer-to-peer or through a router):
+* ``wrench/raw`` (~490 batches/s, binary): CongestionControl.DROP, Priority.DATA_LOW — a slow
+  recorder or network must never block the estimator; drops there show up as sequence gaps.
+* ``estimate`` (one batch per block): DROP, Priority.INTERACTIVE_HIGH, express (no batching delay).
+* ``robot/state``, ``reference/normal``: DROP, Priority.DATA.
+* ``status`` (5 Hz): DROP, Priority.DATA_HIGH. Nothing the daemon publishes can stall it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from flexserve.bus.client import Bus, MessagePublisher
+from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, ReferenceNormal, RobotState, Status, WrenchBatch, decode
+from flexserve.daemon import messages
+from flexserve.daemon.config import DaemonConfig
+from flexserve.daemon.pipeline import EstimationPipeline, RobotBlock, SensorBlock
+from flexserve.daemon.timesync import ControllerClock, PoseInterpolator, RdtClock
+from flexserve.devices.netft import NetFTClient, WrenchBlock
+from flexserve.devices.rdt import SATURATION_BITS
+from flexserve.devices.rtde import RTDEClient
+
+COMMAND_TIMEOUT_S = 1.5
+READ_TIMEOUT_S = 0.01  # longest wait for F/T records before housekeeping runs anyway
+SENSOR_RETRY_S = 1.0
+
+
+@dataclass
+class Command:
+    """A queryable call handed to the daemon loop; ``reply`` is set before ``done``."""
+
+    name: str
+    payload: bytes | None
+    done: threading.Event = field(default_factory=threading.Event)
+    reply: CommandReply | None = None
+
+
+@dataclass
+class _TareInProgress:
+    remaining_s: float
+    command: Command | None
+    wrench: list[np.ndarray] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+
+
+class PeriodStats:
+    """What the status message reports about the last status period (reset after each)."""
+
+    def __init__(self) -> None:
+        self.ft_samples = 0
+        self.robot_samples = 0
+        self.estimates = 0
+        self.valid_estimates = 0
+        self.status_or = 0
+        self.saturated = False
+        self.latency_s: list[float] = []
+
+
+class Daemon:
+    """``flexserve run``: build it from a validated :class:`DaemonConfig`, then :meth:`run` until ``stop`` is set."""
+
+    def __init__(self, config: DaemonConfig) -> None:
+        self.config = config
+        self.robot_id = config.robot.id
+        self.pipeline = EstimationPipeline(config.pipeline_config())
+        self.surface = config.reference.build()
+        self.rdt_clock = RdtClock(config.estimation.sensor_rate_hz)
+        self.controller_clock = ControllerClock()
+        self.poses = PoseInterpolator(max_extrapolation_s=config.estimation.robot_stale_after_s)
+        self.commands: queue.Queue[Command] = queue.Queue()
+        self.started_mono = time.monotonic()
+        self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
+        self.period = PeriodStats()
+        self.notes: deque[str] = deque(maxlen=8)
+        self.ft: NetFTClient | None = None
+        self.rtde = RTDEClient(config.robot_controller)
+        self._tare = _TareInProgress(config.estimation.tare_at_start_s, None) if config.estimation.tare_at_start_s > 0 else None
+        self._next_status = 0.0
+        self._next_sensor_try = 0.0
+        self._ft_stale = True
+        self._robot_stale = True
+        self.published_estimates = 0  # total, for tests and benchmarks
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def prepare(self) -> None:
+        """Slow start-up work before the devices stream (the UIO's designs over the configured p range)."""
+        e = self.config.estimation
+        if "uio" in e.estimators:
+            for p in np.arange(-1.0, e.uio_p_max_N + 1e-9, e.uio_p_grid_step_N):
+                self.pipeline.prepare_uio(float(p))
+
+    def run(self, stop: threading.Event, bus: Bus | None = None, ready: threading.Event | None = None) -> None:
+        """Serve until ``stop`` is set; opens its own Zenoh session unless ``bus`` is given."""
+        own_bus = bus is None
+        bus = bus if bus is not None else Bus(self.config.zenoh_config_path())
+        try:
+            self._declare(bus)
+            self.rtde.start()
+            if ready is not None:
+                ready.set()
+            while not stop.is_set():
+                self._step()
+        finally:
+            if self.ft is not None:
+                self.ft.close()  # sends the RDT stop command
+            self.rtde.close()
+            if own_bus:
+                bus.close()
+
+    def _declare(self, bus: Bus) -> None:
+        rid = self.robot_id
+        drop = zenoh.CongestionControl.DROP
+        self.pub_wrench = bus.publisher(rid, WrenchBatch, congestion_control=drop, priority=zenoh.Priority.DATA_LOW)
+        self.pub_estimate = bus.publisher(rid, Estimate, congestion_control=drop, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+        self.pub_robot = bus.publisher(rid, RobotState, congestion_control=drop, priority=zenoh.Priority.DATA)
+        self.pub_reference = bus.publisher(rid, ReferenceNormal, congestion_control=drop, priority=zenoh.Priority.DATA)
+        self.pub_status = bus.publisher(rid, Status, congestion_control=drop, priority=zenoh.Priority.DATA_HIGH)
+        for name in ("tare", "reset", "gains"):
+            bus.serve(rid, f"cmd/{name}", lambda payload, name=name: self._submit(name, payload))
+        bus.serve(rid, "config", lambda _payload: ConfigSnapshot(robot_id=rid, stamp_ns=time.time_ns(), config=self.config_dict()))
+        bus.declare_alive(rid)
+
+    def config_dict(self) -> dict:
+        """The effective configuration as plain JSON-able data."""
+        return json.loads(json.dumps(dataclasses.asdict(self.config), default=lambda o: getattr(o, "name", str(o))))
+
+    # --- commands (called on zenoh's threads) ------------------------------------------------------
+    def _submit(self, name: str, payload: bytes | None) -> CommandReply:
+        command = Command(name, payload)
+        self.commands.put(command)
+        if not command.done.wait(COMMAND_TIMEOUT_S):
+            return self._reply(False, f"{name}: the daemon did not answer within {COMMAND_TIMEOUT_S} s")
+        assert command.reply is not None
+        return command.reply
+
+    def _reply(self, ok: bool, text: str) -> CommandReply:
+        return CommandReply(robot_id=self.robot_id, stamp_ns=time.time_ns(), ok=ok, message=text)
+
+    def _handle_commands(self) -> None:
+        while True:
+            try:
+                command = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._handle(command)
+            except Exception as error:  # noqa: BLE001 - a bad command is answered, never fatal
+                self._finish(command, False, f"{command.name}: {error}")
+
+    def _handle(self, command: Command) -> None:
+        if command.name == "reset":
+            self.pipeline.reset_normal()
+            self.notes.append("normal estimator reset")
+            self._finish(command, True, "normal estimator reset; it restarts from the tool axis")
+        elif command.name == "gains":
+            gains = decode(command.payload or b"", Gains)
+            new = dataclasses.replace(self.pipeline.normal_estimator.config, gamma1=gains.gamma1, gamma2=gains.gamma2, beta_per_s=gains.beta)
+            self.pipeline.set_normal_gains(new)
+            self.notes.append(f"gains set: gamma1={gains.gamma1:g} gamma2={gains.gamma2:g} beta={gains.beta:g}")
+            self._finish(command, True, f"gamma1={gains.gamma1:g}, gamma2={gains.gamma2:g}, beta={gains.beta:g} 1/s")
+        elif command.name == "tare":
+            if self._tare is not None and self._tare.command is not None:
+                self._finish(command, False, "tare: already in progress")
+            else:
+                self._tare = _TareInProgress(min(0.2, COMMAND_TIMEOUT_S / 2), command)  # answered when done
+        else:
+            self._finish(command, False, f"unknown command {command.name!r}")
+
+    def _finish(self, command: Command, ok: bool, text: str) -> None:
+        command.reply = self._reply(ok, text)
+        command.done.set()
+
+    # --- the loop ---------------------------------------------------------------------------------
+    def _wall(self, mono_ns: np.ndarray) -> np.ndarray:
+        return np.asarray(mono_ns, dtype=np.int64) + self.wall_offset_ns
+
+    def _step(self) -> None:
+        self._handle_commands()
+        self._read_robot()
+        block = self._read_sensor()
+        if block is not None and len(block):
+            self._process(block)
+        if time.monotonic() >= self._next_status:
+            self._publish_status()
+
+    def _read_sensor(self) -> WrenchBlock | None:
+        if self.ft is None:
+            if time.monotonic() < self._next_sensor_try:
+                time.sleep(READ_TIMEOUT_S)
+                return None
+            self._next_sensor_try = time.monotonic() + SENSOR_RETRY_S
+            client = NetFTClient(self.config.ft_sensor)
+            try:
+                client.start()
+            except Exception as error:  # noqa: BLE001 - unreachable sensor: retry, say why on status
+                self.notes.append(f"F/T sensor not started: {error}")
+                return None
+            self.ft = client
+        return self.ft.read_block(READ_TIMEOUT_S)
+
+    def _read_robot(self) -> None:
+        block = self.rtde.drain()
+        if not len(block):
+            return
+        receive_ns = self._wall(block.host_monotonic_ns)
+        sample_ns = self.controller_clock.update(block.timestamp_s, receive_ns)
+        self.poses.add(sample_ns, block.tcp_pose, block.tcp_speed)
+        self.period.robot_samples += len(block)
+        stamp = time.time_ns()
+        for message in messages.robot_states(self.robot_id, stamp, block, receive_ns, sample_ns):
+            self.pub_robot.put(message)
+
+    def _process(self, block: WrenchBlock) -> None:
+        receive_ns = self._wall(block.receive_time_ns)
+        sample_ns = self.rdt_clock.update(block.ft_sequence, receive_ns)
+        if self.config.publish.raw_wrench:
+            self.pub_wrench.put(messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
+        self.period.ft_samples += len(block)
+        self.period.status_or |= int(np.bitwise_or.reduce(block.status))
+        self.period.saturated |= bool(np.any(block.status & SATURATION_BITS))
+        poses = self.poses.interpolate(sample_ns)
+        self._robot_stale = not bool(poses.valid.all())
+        robot = RobotBlock(poses.tcp_pose_base, np.hstack([poses.linear_velocity_base, poses.angular_velocity_base]), ~poses.valid)
+        sensor = SensorBlock(sample_ns * 1e-9, np.asarray(block.wrench_sensor), np.asarray(block.status))
+        if self._tare is not None:
+            self._collect_tare(sensor, robot)
+            return
+        out = self.pipeline.process(sensor, robot)
+        if out.n_samples == 0:
+            return
+        stamp = time.time_ns()
+        window_ns = np.rint(out.time_s * 1e9).astype(np.int64)
+        nearest = np.clip(np.searchsorted(sample_ns, window_ns), 0, len(block) - 1)
+        for message in messages.estimates(self.robot_id, stamp, out, window_ns, block.ft_sequence[nearest],
+                                          self.pipeline.models, self.config.mount):
+            self.pub_estimate.put(message)
+        self.published_estimates += out.n_samples
+        latest = out.n_samples - 1
+        if self.surface is not None and out.in_contact[latest]:
+            self.pub_reference.put(messages.reference_normal(self.robot_id, stamp, self.surface, self.config.reference.surface,
+                                                             out.contact.point_m[latest]))
+        self.period.estimates += out.n_samples
+        self.period.valid_estimates += int(out.valid.sum())
+        self.period.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
+
+    def _collect_tare(self, sensor: SensorBlock, robot: RobotBlock) -> None:
+        tare = self._tare
+        assert tare is not None
+        clean = (sensor.status & SATURATION_BITS) == 0
+        tare.wrench.append(sensor.wrench_sensor[clean])
+        tare.poses.append(robot.tcp_pose[clean])
+        tare.remaining_s -= len(sensor.time_s) / self.config.estimation.sensor_rate_hz
+        if tare.remaining_s > 0:
+            return
+        wrench, pose = np.concatenate(tare.wrench), np.concatenate(tare.poses)
+        self._tare = None
+        if len(wrench) < 2 or not np.isfinite(pose).all():
+            text = "tare: no usable samples (sensor saturated or robot pose unknown)"
+            self.notes.append(text)
+            if tare.command is not None:
+                self._finish(tare.command, False, text)
+            return
+        n = len(wrench)
+        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
+        text = f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N"
+        self.notes.append(text)
+        if tare.command is not None:
+            self._finish(tare.command, True, text)
+
+    # --- status -------------------------------------------------------------------------------------
+    def _publish_status(self) -> None:
+        period_s = 1.0 / self.config.publish.status_rate_hz
+        self._next_status = time.monotonic() + period_s
+        p, e = self.period, self.config.estimation
+        ft_health = self.ft.health() if self.ft is not None else None
+        rtde = self.rtde.status()
+        self._ft_stale = ft_health is None or not ft_health.connected
+        latency = np.array(p.latency_s) if p.latency_s else np.array([np.nan])
+        notes = list(self.notes)
+        if rtde.not_found:
+            notes.append("robot controller lacks variables: " + ", ".join(rtde.not_found))
+        if rtde.last_error:
+            notes.append(f"robot controller: {rtde.last_error}")
+        if self._tare is not None:
+            notes.append("taring: keep the tool free of contact")
+        status = Status(
+            robot_id=self.robot_id, stamp_ns=time.time_ns(), uptime_s=time.monotonic() - self.started_mono,
+            ft_rate_hz=p.ft_samples / period_s, ft_rate_fit_hz=self.rdt_clock.rate_hz, rtde_rate_hz=p.robot_samples / period_s,
+            estimate_rate_hz=p.estimates / period_s,
+            rdt_lost=ft_health.lost if ft_health else 0, rdt_out_of_order=ft_health.out_of_order if ft_health else 0,
+            rdt_duplicate=ft_health.duplicate if ft_health else 0, rdt_malformed=ft_health.malformed if ft_health else 0,
+            rdt_clock_resets=self.rdt_clock.resets, rtde_gaps=rtde.timestamp_gaps, rtde_reconnects=rtde.reconnects,
+            rtde_clock_resets=self.controller_clock.resets,
+            sensor_status_last=ft_health.last_status if ft_health else 0, sensor_status_or=p.status_or,
+            saturated=p.saturated, ft_stale=self._ft_stale, robot_stale=self._robot_stale or rtde.state != "streaming",
+            ft_time_offset_s=_seconds(self.rdt_clock.offset_ns), ft_jitter_p50_s=self.rdt_clock.jitter_ns(50) * 1e-9,
+            ft_jitter_p99_s=self.rdt_clock.jitter_ns(99) * 1e-9, rtde_time_offset_s=_seconds(self.controller_clock.offset_ns),
+            rtde_jitter_p50_s=self.controller_clock.jitter_ns(50) * 1e-9, rtde_jitter_p99_s=self.controller_clock.jitter_ns(99) * 1e-9,
+            latency_p50_s=float(np.median(latency)), latency_p99_s=float(np.percentile(latency, 99)),
+            estimator_name=e.estimators[0], estimator_force_noise_std_N=self.pipeline.predicted_force_noise_N(),
+            estimator_valid_fraction=p.valid_estimates / p.estimates if p.estimates else float("nan"),
+            notes=tuple(notes),
+        )
+        self.pub_status.put(status)
+        self.period = PeriodStats()
+        self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
+
+
+def _seconds(ns: int | None) -> float:
+    return float("nan") if ns is None else ns * 1e-9

@@ -1,0 +1,378 @@
+"""The simulated rig: one physics plant in real time feeding the simulated Axia80 and UR controller.
+
+A plant thread produces blocks of ~2 ms of samples, paced on the monotonic clock by absolute sample
+times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift), one block ahead of real
+time. The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
+next n readings in order, from a bounded queue: a bounded wait if the plant is behind; if the
+server falls behind, the oldest samples are dropped and counted) and the
+:class:`~flexserve.sim.rtde_server.RobotStateSource` of the RTDE server (the TCP state of the plant
+sample nearest to *now*, so pose and wrench agree in time). Input registers written over RTDE are
+kept; the ``twist`` scenario reads its commanded twist from them.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults, SimulatedAxia80, SimulatedAxia80Config
+from flexserve.sim.plant import Plant, PlantBlock, PlantConfig
+from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController
+from flexserve.sim.scenarios import CommandedTwist
+from flexserve.sim.sensor import SensorNoise
+
+log = logging.getLogger(__name__)
+
+NOISE_LEVELS = ("axia80", "datasheet", "none")
+ROBOT_MODE_RUNNING = 7
+SAFETY_MODE_NORMAL = 1
+#: A UR5e pose with the tool pointing down (base, shoulder, elbow, wrist 1-3) [rad].
+NOMINAL_JOINTS_RAD = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+
+
+def sensor_noise(level: str, seed: int) -> SensorNoise:
+    """The F/T noise preset by name: Axia80 figures, the M20 datasheet resolution, or none at all."""
+    if level == "axia80":
+        return SensorNoise(seed=seed)
+    if level == "datasheet":
+        return SensorNoise.datasheet_m20(seed=seed)
+    if level == "none":
+        return replace(SensorNoise.noise_free(), seed=seed)
+    raise ValueError(f"noise = {level!r}: choose one of {NOISE_LEVELS}")
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Where the simulated devices listen and how the plant runs. Ports 0 = any free port (tests).
+
+    http_port None: no calibration web page. twist_register_offset: the ``twist`` scenario reads
+    (vx, vy, vz, wx, wy, wz) [m/s, rad/s, base frame] from input_double_register_{offset..offset+5}.
+    """
+
+    scenario: str = "membrane"
+    host: str = "127.0.0.1"
+    ft_port: int = 49152
+    http_port: int | None = 8081
+    rtde_port: int = 30004
+    ft_rate_hz: float = MAX_RDT_RATE_HZ
+    seed: int = 0
+    noise: str = "axia80"
+    block_s: float = 0.002
+    queue_s: float = 0.25
+    wait_s: float = 0.05
+    history_s: float = 2.0
+    twist_register_offset: int = 24
+    axia80_faults: Axia80Faults = field(default_factory=Axia80Faults)
+    rtde_faults: RTDEFaults = field(default_factory=RTDEFaults)
+    plant: PlantConfig | None = None  # None: PlantConfig() at ft_rate_hz with the named noise
+
+    def __post_init__(self) -> None:
+        if not 0 < self.ft_rate_hz <= MAX_RDT_RATE_HZ:
+            raise ValueError(f"RigConfig.ft_rate_hz = {self.ft_rate_hz!r}: must be in (0, {MAX_RDT_RATE_HZ}]")
+        if self.noise not in NOISE_LEVELS:
+            raise ValueError(f"RigConfig.noise = {self.noise!r}: choose one of {NOISE_LEVELS}")
+        for name in ("block_s", "queue_s", "wait_s", "history_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"RigConfig.{name} = {getattr(self, name)!r}: must be > 0")
+        if not 0 <= self.twist_register_offset <= 42:
+            raise ValueError(f"RigConfig.twist_register_offset = {self.twist_register_offset!r}: must be 0..42")
+
+    def plant_config(self) -> PlantConfig:
+        if self.plant is not None:
+            return replace(self.plant, sample_rate_hz=self.ft_rate_hz)
+        return PlantConfig(sample_rate_hz=self.ft_rate_hz, noise=sensor_noise(self.noise, self.seed))
+
+
+@dataclass(frozen=True)
+class RigStats:
+    """Counters of the rig (samples are sensor samples)."""
+
+    produced: int  # samples the plant made
+    delivered: int  # samples handed to the NetFT server
+    dropped: int  # oldest samples dropped because the server fell behind
+    skipped_at_start: int  # stale samples skipped when the server first asked (aligns it to now)
+    padded: int  # samples repeated because the plant was late beyond the bounded wait
+    late_blocks: int  # blocks produced after their due time by more than one block
+    axial_clips: int  # samples whose axial force was clipped below buckling
+    bad_inputs: int  # input-register twists refused (non-finite)
+    plant_time_s: float
+
+
+class _SampleQueue:
+    """Bounded FIFO of (wrench (m, 6), status (m,)) chunks with the index of each chunk's first sample."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._chunks: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque()
+        self.size = 0
+
+    def push(self, first_index: int, wrench: np.ndarray, status: np.ndarray) -> int:
+        """Append; returns how many of the oldest samples were dropped to stay within capacity."""
+        self._chunks.append((first_index, wrench, status))
+        self.size += len(status)
+        return self.drop_until(self._chunks[0][0] + max(0, self.size - self.capacity))
+
+    def drop_until(self, index: int) -> int:
+        """Drop every sample with an index below ``index``; returns how many."""
+        dropped = 0
+        while self._chunks and self._chunks[0][0] < index:
+            first, wrench, status = self._chunks.popleft()
+            cut = min(index - first, len(status))
+            if cut < len(status):
+                self._chunks.appendleft((first + cut, wrench[cut:], status[cut:]))
+            dropped += cut
+            self.size -= cut
+        return dropped
+
+    def pop(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Up to n of the oldest samples."""
+        wrenches, statuses = [], []
+        while n > 0 and self._chunks:
+            first, wrench, status = self._chunks.popleft()
+            take = min(n, len(status))
+            if take < len(status):
+                self._chunks.appendleft((first + take, wrench[take:], status[take:]))
+            wrenches.append(wrench[:take])
+            statuses.append(status[:take])
+            n -= take
+            self.size -= take
+        if not wrenches:
+            return np.empty((0, 6)), np.empty(0, dtype=np.uint32)
+        return np.concatenate(wrenches), np.concatenate(statuses)
+
+
+class SimulatedRig:
+    """Plant thread + simulated Axia80 + simulated UR controller. ``with SimulatedRig(config) as rig:``."""
+
+    def __init__(self, config: RigConfig | None = None, plant: Plant | None = None) -> None:
+        self.config = config if config is not None else RigConfig()
+        self.plant = plant if plant is not None else Plant(self.config.scenario, self.config.plant_config())
+        rate = self.plant.config.sample_rate_hz
+        if not math.isclose(rate, self.config.ft_rate_hz):
+            raise ValueError(f"SimulatedRig: plant rate {rate} Hz differs from RigConfig.ft_rate_hz {self.config.ft_rate_hz}")
+        self._rate = rate
+        self._block = max(1, round(rate * self.config.block_s))
+        self._cond = threading.Condition()
+        self._queue = _SampleQueue(max(self._block, round(rate * self.config.queue_s)))
+        self._history: collections.deque[PlantBlock] = collections.deque(
+            maxlen=max(2, math.ceil(self.config.history_s * rate / self._block))
+        )
+        self._inputs: dict[str, Any] = {}
+        self._counts = collections.Counter[str]()
+        self._served_once = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._failure: BaseException | None = None
+        self._t0 = 0.0
+        self.ft_server: SimulatedAxia80 | None = None
+        self.rtde_server: SimulatedURController | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+    def start(self, servers: bool = True) -> SimulatedRig:
+        """Start the plant thread and (unless ``servers`` is False) both simulated devices."""
+        if self._thread is not None:
+            raise RuntimeError("SimulatedRig already started")
+        self._t0 = time.monotonic()
+        self._produce()  # the first block exists before anyone can ask
+        self._thread = threading.Thread(target=self._run, name="sim-plant", daemon=True)
+        self._thread.start()
+        if servers:
+            try:
+                self._start_servers()
+            except BaseException:
+                self.close()
+                raise
+        return self
+
+    def _start_servers(self) -> None:
+        cfg = self.config
+        ft_config = SimulatedAxia80Config(
+            host=cfg.host,
+            port=cfg.ft_port,
+            http_port=cfg.http_port,
+            rate_hz=cfg.ft_rate_hz,
+            internal_rate_hz=max(cfg.ft_rate_hz, MAX_RDT_RATE_HZ),
+            faults=cfg.axia80_faults,
+        )
+        self.ft_server = SimulatedAxia80(self, ft_config).start()
+        self.rtde_server = SimulatedURController(self, SimulatedURConfig(host=cfg.host, port=cfg.rtde_port), cfg.rtde_faults).start()
+
+    def close(self) -> None:
+        """Stop the servers (they call into the rig), then the plant thread. Idempotent."""
+        for name in ("rtde_server", "ft_server"):
+            server = getattr(self, name)
+            if server is not None:
+                setattr(self, name, None)
+                server.close()
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._failure is not None:
+            failure, self._failure = self._failure, None
+            raise RuntimeError("simulated rig: the plant thread failed") from failure
+
+    def __enter__(self) -> SimulatedRig:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- where the devices are ---------------------------------------------------------------------
+    @property
+    def ft_address(self) -> tuple[str, int]:
+        if self.ft_server is None:
+            raise RuntimeError("SimulatedRig: devices not started")
+        return self.ft_server.address
+
+    @property
+    def http_port(self) -> int | None:
+        return None if self.ft_server is None else self.ft_server.http_port
+
+    @property
+    def rtde_address(self) -> tuple[str, int]:
+        if self.rtde_server is None:
+            raise RuntimeError("SimulatedRig: devices not started")
+        return self.rtde_server.address
+
+    @property
+    def block_samples(self) -> int:
+        return self._block
+
+    def stats(self) -> RigStats:
+        with self._cond:
+            c = self._counts
+            return RigStats(
+                produced=self.plant.samples,
+                delivered=c["delivered"],
+                dropped=c["dropped"],
+                skipped_at_start=c["skipped_at_start"],
+                padded=c["padded"],
+                late_blocks=c["late_blocks"],
+                axial_clips=self.plant.axial_clip_count,
+                bad_inputs=c["bad_inputs"],
+                plant_time_s=self.plant.time_s,
+            )
+
+    def truth(self) -> PlantBlock:
+        """The plant's truth over the last ``history_s`` (for tests and the viewer's reference)."""
+        with self._cond:
+            return PlantBlock.concatenate(list(self._history))
+
+    def plant_time_now_s(self) -> float:
+        """The plant time that corresponds to the present moment."""
+        return time.monotonic() - self._t0
+
+    # -- the plant thread --------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                # block [s+1, s+B] is made when sample s is due: one block ahead of real time
+                delay = self._t0 + self.plant.samples / self._rate - time.monotonic()
+                if delay > 0:
+                    self._stop.wait(delay)
+                    continue
+                if -delay > self._block / self._rate:
+                    with self._cond:
+                        self._counts["late_blocks"] += 1
+                self._produce()
+        except BaseException as error:  # surfaced by close()
+            log.exception("simulated rig: plant thread failed")
+            self._failure = error
+
+    def _produce(self) -> None:
+        if isinstance(self.plant.scenario, CommandedTwist):
+            self._apply_twist_command(self.plant.scenario)
+        first = self.plant.samples + 1
+        block = self.plant.step(self._block)
+        with self._cond:
+            self._counts["dropped"] += self._queue.push(first, block.wrench_sensor, block.status)
+            self._history.append(block)
+            self._cond.notify_all()
+
+    def _apply_twist_command(self, scenario: CommandedTwist) -> None:
+        names = [f"input_double_register_{self.config.twist_register_offset + i}" for i in range(6)]
+        with self._cond:
+            if not any(name in self._inputs for name in names):
+                return
+            values = [float(self._inputs.get(name, 0.0)) for name in names]
+        try:
+            scenario.command(values[:3], values[3:])
+        except ValueError as error:
+            with self._cond:
+                self._counts["bad_inputs"] += 1
+            log.warning("twist scenario: %s", error)
+
+    # -- WrenchSource (the NetFT server's thread) ----------------------------------------------------
+    def next_wrenches(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next n readings (n, 6) [N, N m] and status words (n,), in sample order.
+
+        The first call skips samples older than now (the server starts after the plant). If the
+        plant is late, waits at most ``wait_s``; what is still missing repeats the newest reading
+        (counted as padded).
+        """
+        deadline = time.monotonic() + self.config.wait_s
+        with self._cond:
+            if not self._served_once:
+                self._served_once = True
+                now_index = math.floor(self.plant_time_now_s() * self._rate)
+                self._counts["skipped_at_start"] += self._queue.drop_until(now_index - n + 1)
+            while self._queue.size < n and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._cond.wait(remaining):
+                    break
+            wrench, status = self._queue.pop(n)
+            self._counts["delivered"] += len(status)
+            missing = n - len(status)
+            if missing:
+                self._counts["padded"] += missing
+                last = self._history[-1]
+                wrench = np.concatenate([wrench, np.tile(last.wrench_sensor[-1], (missing, 1))])
+                status = np.concatenate([status, np.full(missing, last.status[-1], dtype=np.uint32)])
+        return wrench, status
+
+    # -- RobotStateSource (the RTDE server's thread) -------------------------------------------------
+    def robot_state(self) -> Mapping[str, Any]:
+        """The TCP state of the plant sample nearest to now, by RTDE output name."""
+        index = round(self.plant_time_now_s() * self._rate)
+        with self._cond:
+            block = self._history[-1]
+            for candidate in reversed(self._history):
+                block = candidate
+                if candidate.time_s[0] * self._rate <= index + 0.5:
+                    break
+        i = int(np.clip(index - round(block.time_s[0] * self._rate), 0, len(block) - 1))
+        # external wrench on the tool about the TCP, base axes (UR's sign convention unverified)
+        force = block.tip_force_world_N[i]
+        tcp_force = np.concatenate([force, np.cross(block.tip_world_m[i] - block.tcp_position_m[i], force)])
+        joints = np.array(NOMINAL_JOINTS_RAD)
+        joints[0] = math.atan2(block.tcp_position_m[i, 1], block.tcp_position_m[i, 0])
+        return {
+            "actual_TCP_pose": np.concatenate([block.tcp_position_m[i], block.tcp_rotvec[i]]),
+            "actual_TCP_speed": np.concatenate([block.tcp_velocity_m_s[i], block.tcp_angular_velocity_rad_s[i]]),
+            "actual_TCP_force": tcp_force,
+            "actual_q": joints,
+            "actual_qd": np.zeros(6),
+            "robot_mode": ROBOT_MODE_RUNNING,
+            "safety_mode": SAFETY_MODE_NORMAL,
+        }
+
+    def apply_inputs(self, values: Mapping[str, Any]) -> None:
+        with self._cond:
+            self._inputs.update(values)
+
+    @property
+    def inputs(self) -> dict[str, Any]:
+        """Latest value of every input register written so far."""
+        with self._cond:
+            return dict(self._inputs)
