@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import multiprocessing
+import os
 import resource
 import sys
 import tempfile
@@ -84,6 +85,8 @@ def main() -> int:
     parser.add_argument("--browsers", type=int, default=2)
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=800)
+    parser.add_argument("--hide-canvas", action="store_true",
+                        help="hide the 3D canvas (no WebGL rendering): delivery to the GUI without software rendering")
     args = parser.parse_args()
     if not CHROMIUM.exists():
         print(f"{CHROMIUM} not found: apt-get install chromium chromium-driver", file=sys.stderr)
@@ -105,6 +108,8 @@ def main() -> int:
                     page = context.pages[0] if context.pages else context.new_page()
                     page.set_default_timeout(30_000)
                     page.goto(viewer.url)
+                    if args.hide_canvas:
+                        page.add_style_tag(content="canvas { display: none !important; }")
                     pages.append(page)
                 deadline = time.monotonic() + 30.0
                 while any(read_field(p, "Sample time") in (None, "—") for p in pages):
@@ -135,7 +140,8 @@ def main() -> int:
     cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     print(f"viewer: {args.rate:g} Hz configured, {ticks / wall:.1f} ticks/s, {late} late ticks, "
           f"max tick {max_tick_ms:.1f} ms, CPU {100 * cpu_s / wall:.0f} % of one core "
-          f"(viewer + playwright client), {clients} browser clients, {args.width}x{args.height} px")
+          f"(viewer + playwright client), {clients} browser clients, {args.width}x{args.height} px"
+          f"{', 3D canvas hidden' if args.hide_canvas else ''}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ok = True
     for index, updates in enumerate(results):
         rate, lag = _figures(updates, wall)

@@ -50,11 +50,11 @@ def fig6(path: Path, clean: "TipForceResult", noisy: "TipForceResult") -> Path:
 def fig9(path: Path, membrane) -> Path:
     """Angular error of the normal estimate along the membrane path."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(membrane.time_s, membrane.angular_error_deg, "C3")
     f = membrane.figures
-    ax.set_title(f"Fig. 9 rerun: normal angular error on the L-shaped membrane "
-                 f"(mean {f['mean_deg']:.2f}°, std {f['std_deg']:.2f}°, max {f['max_deg']:.2f}°)")
+    ax.set_title(f"Fig. 9 rerun: normal angular error on the L-shaped membrane\n"
+                 f"mean {f['mean_deg']:.2f}°, std {f['std_deg']:.2f}°, max {f['max_deg']:.2f}° (paper: 8.02°, 3.22°, < 15°)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("angular error [deg]")
     ax.grid(alpha=0.3)

@@ -39,6 +39,7 @@ from flexserve.devices.rtde import RTDEClient
 COMMAND_TIMEOUT_S = 1.5
 READ_TIMEOUT_S = 0.01  # longest wait for F/T records before housekeeping runs anyway
 SENSOR_RETRY_S = 1.0
+TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare
 
 
 @dataclass
@@ -178,7 +179,7 @@ class Daemon:
             if self._tare is not None and self._tare.command is not None:
                 self._finish(command, False, "tare: already in progress")
             else:
-                self._tare = _TareInProgress(min(0.2, COMMAND_TIMEOUT_S / 2), command)  # answered when done
+                self._tare = _TareInProgress(TARE_WINDOW_S, command)  # answered when done
         else:
             self._finish(command, False, f"unknown command {command.name!r}")
 
@@ -269,13 +270,14 @@ class Daemon:
         if tare.remaining_s > 0:
             return
         wrench, pose = np.concatenate(tare.wrench), np.concatenate(tare.poses)
-        self._tare = None
-        if len(wrench) < 2 or not np.isfinite(pose).all():
-            text = "tare: no usable samples (sensor saturated or robot pose unknown)"
+        usable = np.isfinite(pose).all(axis=1)
+        wrench, pose = wrench[usable], pose[usable]
+        if len(wrench) < 2:
+            text = "tare: no usable samples (sensor saturated or robot pose unknown); trying again"
             self.notes.append(text)
-            if tare.command is not None:
-                self._finish(tare.command, False, text)
+            self._tare = _TareInProgress(TARE_WINDOW_S, tare.command)
             return
+        self._tare = None
         n = len(wrench)
         self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
         text = f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N"

@@ -151,10 +151,10 @@ class NetFTHealth:
     duplicate: int  # records behind the stream not known to be missing (not delivered)
     malformed: int  # datagrams whose length is not 36 * k, 1 <= k <= 40
     overflow: int  # records discarded because max_pending_records were waiting
-    ft_stalls: int  # delivered records whose ft_sequence did not advance
-    saturated: int  # delivered records with F/T or gage out of range (bits 30 / 27)
-    status_nonzero: int  # delivered records with any status bit set
-    last_status: int  # status word of the newest delivered record
+    ft_stalls: int  # in-order records whose ft_sequence did not advance
+    saturated: int  # in-order records with F/T or gage out of range (bits 30 / 27)
+    status_nonzero: int  # in-order records with any status bit set
+    last_status: int  # status word of the newest in-order record
     streams: int  # streams begun (rdt_sequence restarted) since start
     start_commands_sent: int
     send_errors: int
@@ -167,8 +167,8 @@ class NetFTHealth:
 class RecordIntake:
     """Validates datagrams, does the sequence accounting and stages records (not thread-safe).
 
-    The reader thread owns the only instance of a client, under the client's lock; it is separate from
-    the socket so its rules can be tested and fuzzed without one.
+    Each client has one, fed by its reader thread under the client's lock. It is kept apart from the
+    socket so its rules can be tested and fuzzed without one.
     """
 
     def __init__(self, calibration: Calibration, capacity: int, reorder_window: int = 1024) -> None:
@@ -177,7 +177,8 @@ class RecordIntake:
         self._raw = bytearray(capacity * RECORD_SIZE)
         self._receive_ns = np.empty(capacity, dtype=np.int64)
         self._pending = 0
-        self._new_stream_until_ns = 0
+        self._new_stream_grace_ns = 0
+        self._new_stream_until_ns: int | None = None
         self._last_ft: int | None = None
         self.tracker = RdtSequenceTracker(reorder_window)
         self.last_record_ns: int | None = None
@@ -195,10 +196,13 @@ class RecordIntake:
     def pending(self) -> int:
         return self._pending
 
-    def expect_new_stream(self, until_ns: int) -> None:
-        """A start command was sent: until ``until_ns`` a backwards rdt_sequence begins a new stream."""
+    def expect_new_stream(self, grace_ns: int) -> None:
+        """A start command was sent: a backwards rdt_sequence begins a new stream, until ``grace_ns``
+        after the first record that follows (however long the sensor takes to answer). Records of the
+        old stream still in flight arrive within that grace; a stream that simply continues closes it."""
         self.tracker.expect_new_stream()
-        self._new_stream_until_ns = until_ns
+        self._new_stream_grace_ns = grace_ns
+        self._new_stream_until_ns = None
 
     def accept(self, datagram: bytes | bytearray | memoryview, receive_time_ns: int) -> int:
         """Account for one datagram; returns the number of records staged. Never raises on content."""
@@ -209,8 +213,11 @@ class RecordIntake:
             self.malformed += 1
             return 0
         tracker = self.tracker
-        if tracker.new_stream_expected and receive_time_ns > self._new_stream_until_ns:
-            tracker.new_stream_expected = False
+        if tracker.new_stream_expected:
+            if self._new_stream_until_ns is None:
+                self._new_stream_until_ns = receive_time_ns + self._new_stream_grace_ns
+            elif receive_time_ns > self._new_stream_until_ns:
+                tracker.new_stream_expected = False
         self.last_record_ns = receive_time_ns
         staged = 0
         for offset in range(0, length, RECORD_SIZE):
@@ -327,7 +334,7 @@ class NetFTClient:
             ) from exc
         self._sock = sock
         self._started_ns = time.monotonic_ns()
-        self._send_start(self._started_ns)
+        self._send_start()
         self._thread = threading.Thread(target=self._read_loop, name=f"netft-reader-{cfg.host}", daemon=True)
         self._thread.start()
         return self
@@ -426,10 +433,10 @@ class NetFTClient:
         except OSError:
             self._link.send_errors += 1
 
-    def _send_start(self, now_ns: int) -> None:
+    def _send_start(self) -> None:
         assert self._intake is not None
         with self._cond:
-            self._intake.expect_new_stream(now_ns + int(self.config.silence_timeout_s * _NS_PER_S))
+            self._intake.expect_new_stream(int(self.config.silence_timeout_s * _NS_PER_S))
         self._send(self.config.start_command)
         self._link.start_commands_sent += 1
 
@@ -454,7 +461,7 @@ class NetFTClient:
                 backoff_ns = silence_ns
                 next_start_ns = last + silence_ns
             elif now >= next_start_ns:
-                self._send_start(now)
+                self._send_start()
                 next_start_ns = now + backoff_ns
                 backoff_ns = min(2 * backoff_ns, int(cfg.max_backoff_s * _NS_PER_S))
             if now >= next_mark_ns:

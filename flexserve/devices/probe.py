@@ -30,8 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-from flexserve.devices.netft import NetFTCalibrationError, NetFTClient, NetFTClientConfig, fetch_settings
-from flexserve.devices.rdt import SEQUENCE_MODULUS, Calibration, NetFTSettings, RdtStatus, status_names
+from flexserve.devices.netft import (
+    NetFTCalibrationError,
+    NetFTClient,
+    NetFTClientConfig,
+    fetch_settings,
+)
+from flexserve.devices.rdt import (
+    SEQUENCE_MODULUS,
+    Calibration,
+    NetFTSettings,
+    RdtStatus,
+    status_names,
+)
 from flexserve.devices.rtde import RTDEClientConfig, RTDEConnection
 from flexserve.devices.rtde_protocol import (
     PROTOCOL_VERSION,
@@ -225,7 +236,7 @@ def _sensor_silent(m: SensorMeasurement) -> Finding:
             Severity.PROBLEM, "firewall",
             f"the sensor's web server answers (tcp/{http_port}) but no RDT datagram arrived from udp/{port} "
             f"in {m.listen_s:.1f} s",
-            f"a firewall on this PC drops UDP from {host}: allow it (e.g. `sudo ufw allow from {host} proto udp` "
+            f"a firewall on this PC drops UDP from {host}: allow it (e.g. `sudo ufw allow from {host} to any proto udp` "
             f"or an nftables accept for udp sport {port}); also check that RDT is enabled on the sensor",
         )
     if m.http is Reachability.REFUSED:
@@ -724,12 +735,13 @@ def sensor_lines(m: SensorMeasurement) -> list[str]:
     lines = [f"F/T sensor {t.host} (RDT udp/{t.rdt_port}, web tcp/{t.http_port})"]
     if m.settings is not None:
         s, cal = m.settings, m.settings.calibration
+        rate = f"{s.rdt_rate_hz:g} Hz" if s.rdt_rate_hz else "rate not reported"
+        buffer = f", buffer {s.rdt_buffer_size}" if s.rdt_buffer_size else ""
         lines += [
             f"  product      {s.product_name or '(not reported)'}",
-            f"  calibration  {cal.counts_per_force:.10g} counts/{cal.force_unit}, "
-            f"{cal.counts_per_torque:.10g} counts/{cal.torque_unit}",
-            f"  RDT setting  {'%g Hz' % s.rdt_rate_hz if s.rdt_rate_hz else 'rate not reported'}"
-            f"{', buffer %d' % s.rdt_buffer_size if s.rdt_buffer_size else ''}",
+            (f"  calibration  {cal.counts_per_force:.10g} counts/{cal.force_unit}, "
+             f"{cal.counts_per_torque:.10g} counts/{cal.torque_unit}"),
+            f"  RDT setting  {rate}{buffer}",
         ]
     else:
         lines.append(f"  web server   {m.http.value}")
@@ -810,7 +822,9 @@ def _targets(args: argparse.Namespace) -> tuple[SensorTarget, SensorExpectation,
     """
     ft, robot, ft_rate = NetFTClientConfig(), RTDEClientConfig(), SensorExpectation().rate_hz
     if args.config is not None:
-        from flexserve.daemon.config import load_config  # only when asked: the daemon pulls in the estimators
+        from flexserve.daemon.config import (
+            load_config,  # only when asked: the daemon pulls in the estimators
+        )
 
         daemon = load_config(args.config)
         ft, robot, ft_rate = daemon.ft_sensor, daemon.robot_controller, daemon.estimation.sensor_rate_hz

@@ -343,6 +343,11 @@ class SimulatedAxia80:
     def http_port(self) -> int | None:
         return None if self._http is None else self._http.server_address[1]
 
+    @property
+    def failure(self) -> BaseException | None:
+        """What stopped the device thread (e.g. a WrenchSource error), or None while it runs."""
+        return self._failure
+
     def set_faults(self, faults: Axia80Faults) -> None:
         """Replace the fault set while running (the random stream continues, it is not re-seeded)."""
         with self._lock:

@@ -182,6 +182,7 @@ class ToolScene:
         self._models: dict[int, BeamModel] = {}
         scene = server.scene
         scene.set_up_direction("+z")
+        scene.configure_default_lights(cast_shadow=False)  # nothing here needs shadows; they cost a pass per frame
         length = config.nozzle_length_m
         self.world = scene.add_frame("/world", axes_length=4 * length, axes_radius=length / 40)
         self.tcp = scene.add_frame("/world/tcp", axes_length=2 * length, axes_radius=length / 60)

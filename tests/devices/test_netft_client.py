@@ -213,13 +213,14 @@ def test_close_stops_the_stream():
 
 def test_set_bias_zeroes_later_readings():
     with device() as dev, client_for(dev) as ft:
-        assert len(ft.read_block(timeout_s=1.0)) > 0
+        before = ft.read_block(timeout_s=1.0)
         ft.set_bias()
         assert wait_for(lambda: any(r.command == 0x42 for r in dev.requests_log()), 1.0)
-        time.sleep(0.01)
-        ft.read_block()
-        block = ft.read_block(timeout_s=1.0)
-    assert len(block) > 0 and np.all(block.wrench_sensor == 0.0)
+        after = collect(ft, 0.1)["wrench_sensor"]
+    np.testing.assert_allclose(before.wrench_sensor, np.tile(WRENCH, (len(before), 1)), atol=1e-6)
+    zero = np.all(after == 0.0, axis=1)
+    first_zero = int(np.argmax(zero))
+    assert zero.any() and zero[first_zero:].all()  # from the bias on, every reading is the offset removed
 
 
 def test_buffered_mode_ten_records_per_datagram():
@@ -234,7 +235,7 @@ def test_buffered_mode_ten_records_per_datagram():
 
 def test_full_buffer_counts_overflow_and_keeps_the_oldest():
     with device() as dev, client_for(dev, max_pending_records=50) as ft:
-        time.sleep(0.1)
+        assert wait_for(lambda: ft.health().overflow > 100, 2.0)
         block = ft.read_block()
         health = ft.health()
     assert len(block) == 50
@@ -331,6 +332,21 @@ def test_garbage_datagrams_are_counted_and_the_reader_survives():
         fake.close()
     assert health.malformed == len(GARBAGE) and health.delivered == 1
     assert block.rdt_sequence.tolist() == [1] and block.wrench_sensor[0].tolist() == [1.0, 0, 0, 0, 0, -1e-6]
+
+
+def test_intake_new_stream_window_opens_at_the_first_record_after_a_start():
+    intake = RecordIntake(Calibration.axia80(), capacity=1000)
+    for seq in range(1, 101):
+        intake.accept(record(seq, ft=seq), receive_time_ns=seq)
+    intake.expect_new_stream(grace_ns=1_000)
+    intake.accept(record(1, ft=500), receive_time_ns=10_000_000)  # the sensor answered much later
+    assert intake.tracker.streams == 2 and intake.tracker.duplicate == 0
+    intake.expect_new_stream(grace_ns=1_000)  # re-sent, but the stream just continues ...
+    intake.accept(record(2, ft=501), receive_time_ns=20_000_000)
+    intake.accept(record(3, ft=502), receive_time_ns=20_002_000)  # ... past the grace: window closed
+    intake.accept(record(2, ft=501), receive_time_ns=20_003_000)
+    t = intake.tracker
+    assert (t.streams, t.duplicate, t.lost, intake.delivered) == (2, 1, 0, 103)
 
 
 datagrams = st.lists(

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flexserve.devices import probe
@@ -33,10 +34,26 @@ from flexserve.devices.probe import (
     measure_robot,
     measure_sensor,
 )
-from flexserve.devices.rdt import Calibration, NetFTSettings, RdtCommand, RdtStatus, pack_request
+from flexserve.devices.rdt import (
+    Calibration,
+    NetFTSettings,
+    RdtCommand,
+    RdtStatus,
+    pack_request,
+)
 from flexserve.devices.rtde_protocol import FLEXSERVE_OUTPUTS, ControllerVersion
-from flexserve.sim.netft_server import Axia80Faults, ConstantWrenchSource, SimulatedAxia80, SimulatedAxia80Config
-from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController, StaticRobotSource
+from flexserve.sim.netft_server import (
+    Axia80Faults,
+    ConstantWrenchSource,
+    SimulatedAxia80,
+    SimulatedAxia80Config,
+)
+from flexserve.sim.rtde_server import (
+    RTDEFaults,
+    SimulatedURConfig,
+    SimulatedURController,
+    StaticRobotSource,
+)
 
 LISTEN_S = 0.4
 SIM_RATE_HZ = 2000.0  # the simulated sensor's RDT rate in the I/O tests (light on 2 shared cores)
@@ -283,7 +300,7 @@ def test_robot_not_running_is_a_warning_with_the_mode_name() -> None:
 
 def test_rate_fit_is_unbiased_by_bursts() -> None:
     # 8 records per 1 ms tick, arriving together: 8000 records/s; (n - 1) / span would say 8007
-    arrival = (1e-3 * (1 + (__import__("numpy").arange(8000) // 8)))
+    arrival = 1e-3 * (1 + np.arange(8000) // 8)
     assert fit_rate_hz(arrival, range(8000)) == pytest.approx(8000.0, rel=1e-3)
     assert fit_rate_hz([0.1], [0]) is None
 

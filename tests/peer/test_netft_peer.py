@@ -51,13 +51,14 @@ elif scenario == "stream":
     sensor.sock.settimeout(timeout_s)
     out.update(first=first, count=n, window_s=t_end - t_first)
     sensor.stopStreaming()          # sleeps 0.1 s, then sends 0x0000
-    time.sleep(0.05)
-    sensor.sock.setblocking(False)
-    while True:                     # drain what was in flight before the stop
+    sensor.sock.settimeout(0.1)
+    drain_until = time.monotonic() + 2.0
+    while time.monotonic() < drain_until:   # what was sent before the stop, until 0.1 s of quiet
         try:
             sensor.sock.recv(1024)
-        except BlockingIOError:
+        except socket.timeout:
             break
+    sensor.sock.setblocking(False)
     time.sleep(0.2)
     late = 0
     while True:

@@ -29,7 +29,8 @@ from flexserve.viewer.config import SceneConfig, ViewerConfig
 pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install chromium chromium-driver)")
 
 ROBOT, OTHER_ROBOT = "ur5e", "ur5e-b"
-PANEL_LEFT_PX = 870  # the GUI panel covers the canvas right of this (1280 px wide viewport)
+VIEWPORT = (1024, 700)  # small enough to keep software (SwiftShader) rendering cheap
+PANEL_LEFT_PX = VIEWPORT[0] - 410  # the GUI panel covers the canvas right of this
 
 
 def wait_until(predicate: Callable[[], object], timeout_s: float, what: str) -> object:
@@ -51,7 +52,7 @@ def rig(tmp_path_factory) -> Iterator[dict]:
         config = ViewerConfig(port=0, robot_id=ROBOT, zenoh_connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports),
                               scene=replace(SceneConfig(), follow_camera=True, exaggeration=5.0))
         with ViewerApp(config) as viewer, sync_api.sync_playwright() as playwright:
-            context = launch_chromium(playwright, tmp_path_factory.mktemp("chromium-profile"))
+            context = launch_chromium(playwright, tmp_path_factory.mktemp("chromium-profile"), *VIEWPORT)
             try:
                 page = context.pages[0] if context.pages else context.new_page()
                 page.set_default_timeout(20_000)
@@ -66,7 +67,7 @@ def rig(tmp_path_factory) -> Iterator[dict]:
 def _screenshot(page, name: str) -> np.ndarray:
     ARTIFACTS.mkdir(exist_ok=True)
     path = ARTIFACTS / name
-    page.screenshot(path=str(path))
+    page.screenshot(path=str(path), caret="initial", timeout=20_000)
     return np.asarray(Image.open(path).convert("RGB")).astype(int)
 
 
@@ -76,19 +77,36 @@ def test_page_serves_on_the_actual_port_on_loopback(rig) -> None:
     assert rig["page"].title() != ""
 
 
+def _scene_pixels(image: np.ndarray) -> dict[str, float]:
+    """Fractions/counts of pixels in the canvas region (below the SwiftShader notice, left of the
+    GUI panel): anything not background, and the colours of the nozzle and the three arrows."""
+    scene = image[170:, :PANEL_LEFT_PX]
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    return {
+        "non_background": float(np.any(np.abs(scene - 255) > 30, axis=-1).mean()),
+        "nozzle": int(((r > 150) & (g > 70) & (g < 200) & (b < 90) & (r - g > 40)).sum()),  # (235, 150, 30), shaded
+        "estimated_normal": int(((r > 140) & (g < 80) & (b < 80)).sum()),  # (220, 30, 30)
+        "reference_normal": int(((b > 140) & (r < 90) & (g < 130)).sum()),  # (30, 80, 230)
+        "force": int(((g > 110) & (r < 90) & (b < 110)).sum()),  # (20, 160, 60)
+    }
+
+
+def _scene_drawn(pixels: dict[str, float]) -> bool:
+    return pixels["non_background"] > 0.01 and pixels["nozzle"] > 200 and min(
+        pixels["estimated_normal"], pixels["reference_normal"], pixels["force"]) > 50
+
+
 def test_webgl_canvas_shows_the_nozzle_and_arrows(rig) -> None:
     page = rig["page"]
-    time.sleep(1.0)  # the follow-the-tool camera has moved in
-    image = _screenshot(page, "viewer_scene.png")
-    scene = image[170:, :PANEL_LEFT_PX]  # below the SwiftShader notice, left of the GUI panel
-    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
-    non_background = np.any(np.abs(scene - 255) > 30, axis=-1).mean()
-    assert non_background > 0.01, f"canvas looks blank: {100 * non_background:.2f} % non-background pixels"
-    nozzle = ((r > 150) & (g > 70) & (g < 200) & (b < 90) & (r - g > 40)).sum()  # orange (235, 150, 30), shaded
-    red = ((r > 140) & (g < 80) & (b < 80)).sum()  # estimated normal (220, 30, 30)
-    blue = ((b > 140) & (r < 90) & (g < 130)).sum()  # reference normal (30, 80, 230) and world z axis
-    green = ((g > 110) & (r < 90) & (b < 110)).sum()  # contact-force arrow (20, 160, 60) and axes
-    assert nozzle > 200 and red > 50 and blue > 50 and green > 50, (nozzle, red, blue, green)
+    # the follow-the-tool camera moves in and the lighting settles: allow a few seconds
+    deadline = time.monotonic() + 10.0
+    while True:
+        pixels = _scene_pixels(_screenshot(page, "viewer_scene.png"))
+        if _scene_drawn(pixels) or time.monotonic() > deadline:
+            break
+        time.sleep(0.3)
+    assert pixels["non_background"] > 0.01, f"canvas looks blank: {pixels}"
+    assert _scene_drawn(pixels), f"nozzle or arrows missing from the canvas: {pixels}"
 
 
 def _shown_stamp_ns(text: str) -> int:

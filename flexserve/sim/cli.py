@@ -1,0 +1,135 @@
+"""``flexserve sim``: run the physics plant with the simulated Axia80 and UR controller until Ctrl-C.
+
+The lead's ``flexserve/cli.py`` wires :func:`add_arguments` and :func:`run` into the subcommand.
+Defaults: 127.0.0.1, RDT 49152/udp, calibration web page 8081/tcp (the real sensor uses 80, which
+needs privileges), RTDE 30004/tcp, 7812 Hz, Axia80-class noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from types import FrameType
+
+from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults
+from flexserve.sim.rig import NOISE_LEVELS, RigConfig, SimulatedRig
+from flexserve.sim.rtde_server import RTDEFaults
+from flexserve.sim.scenarios import SCENARIOS
+
+DEFAULT_HTTP_PORT = 8081
+
+
+def _port(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a port number 0..65535")
+    return value
+
+
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is not a probability in [0, 1]")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``flexserve sim``."""
+    parser.add_argument("--scenario", choices=sorted(SCENARIOS), default="membrane", help="scripted TCP motion (default membrane)")
+    parser.add_argument("--host", default="127.0.0.1", help="address both devices bind to (default 127.0.0.1)")
+    parser.add_argument("--ft-port", type=_port, default=49152, help="Axia80 RDT UDP port (default 49152)")
+    parser.add_argument("--http-port", type=_port, default=DEFAULT_HTTP_PORT, help=f"netftapi2.xml HTTP port (default {DEFAULT_HTTP_PORT})")
+    parser.add_argument("--no-http", action="store_true", help="do not serve the calibration web page")
+    parser.add_argument("--rtde-port", type=_port, default=30004, help="RTDE TCP port (default 30004)")
+    parser.add_argument("--ft-rate", type=float, default=MAX_RDT_RATE_HZ, metavar="HZ", help="F/T sample rate (default 7812)")
+    parser.add_argument("--seed", type=int, default=0, help="noise and fault seed (default 0)")
+    parser.add_argument("--noise", choices=NOISE_LEVELS, default="axia80", help="F/T noise level (default axia80)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    faults = parser.add_argument_group("fault injection")
+    faults.add_argument("--ft-drop", type=_probability, default=0.0, metavar="P", help="drop RDT datagrams with probability P")
+    faults.add_argument("--ft-duplicate", type=_probability, default=0.0, metavar="P", help="send RDT datagrams twice")
+    faults.add_argument("--ft-reorder", type=_probability, default=0.0, metavar="P", help="swap RDT datagrams with the next")
+    faults.add_argument("--ft-wrong-length", type=_probability, default=0.0, metavar="P", help="add a wrong-length datagram")
+    faults.add_argument("--ft-status-bits", type=lambda text: int(text, 0), default=0, metavar="BITS", help="OR into every status word (e.g. 0x40000000)")
+    faults.add_argument("--ft-stall-sequence", action="store_true", help="ft_sequence stops advancing")
+    faults.add_argument("--ft-silent", action="store_true", help="the sensor sends nothing and ignores commands")
+    faults.add_argument("--rtde-stall-after", type=float, default=None, metavar="S", help="RTDE goes quiet after S seconds")
+    faults.add_argument("--rtde-stall-for", type=float, default=float("inf"), metavar="S", help="... for S seconds (default forever)")
+    faults.add_argument("--rtde-close-after", type=float, default=None, metavar="S", help="close every RTDE connection after S seconds")
+    faults.add_argument("--rtde-protective-stop-after", type=float, default=None, metavar="S", help="safety_mode = 3 after S seconds")
+    faults.add_argument("--rtde-protective-stop-for", type=float, default=float("inf"), metavar="S", help="... for S seconds")
+    faults.add_argument("--rtde-not-found", action="append", default=[], metavar="NAME", help="answer NOT_FOUND for this output (repeatable)")
+
+
+def config_from_args(args: argparse.Namespace) -> RigConfig:
+    """The rig configuration the parsed options describe (errors name the option)."""
+    if not 0 < args.ft_rate <= MAX_RDT_RATE_HZ:
+        raise ValueError(f"--ft-rate {args.ft_rate}: must be in (0, {MAX_RDT_RATE_HZ}]")
+    return RigConfig(
+        scenario=args.scenario,
+        host=args.host,
+        ft_port=args.ft_port,
+        http_port=None if args.no_http else args.http_port,
+        rtde_port=args.rtde_port,
+        ft_rate_hz=args.ft_rate,
+        seed=args.seed,
+        noise=args.noise,
+        axia80_faults=Axia80Faults(
+            seed=args.seed,
+            drop_probability=args.ft_drop,
+            duplicate_probability=args.ft_duplicate,
+            reorder_probability=args.ft_reorder,
+            wrong_length_probability=args.ft_wrong_length,
+            status_bits=args.ft_status_bits,
+            stall_ft_sequence=args.ft_stall_sequence,
+            silent=args.ft_silent,
+        ),
+        rtde_faults=RTDEFaults(
+            stall_after_s=args.rtde_stall_after,
+            stall_duration_s=args.rtde_stall_for,
+            close_after_s=args.rtde_close_after,
+            protective_stop_after_s=args.rtde_protective_stop_after,
+            protective_stop_duration_s=args.rtde_protective_stop_for,
+            not_found=frozenset(args.rtde_not_found),
+        ),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the rig, print where the devices listen, run until Ctrl-C / SIGTERM (or --duration)."""
+    try:
+        config = config_from_args(args)
+    except ValueError as error:
+        print(f"flexserve sim: {error}")
+        return 2
+    stop = threading.Event()
+
+    def request_stop(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with SimulatedRig(config) as rig:
+            host, ft_port = rig.ft_address
+            rtde_host, rtde_port = rig.rtde_address
+            print(f"flexserve sim: scenario {config.scenario!r}, {config.ft_rate_hz:g} Hz, noise {config.noise}, seed {config.seed}")
+            print(f"  Axia80 RDT    udp://{host}:{ft_port}")
+            if rig.http_port is not None:
+                print(f"  Axia80 web    http://{host}:{rig.http_port}/netftapi2.xml")
+            print(f"  UR RTDE       tcp://{rtde_host}:{rtde_port}")
+            print("Ctrl-C to stop.", flush=True)
+            stop.wait(args.duration)
+            stats = rig.stats()
+        print(
+            f"flexserve sim: stopped after {stats.plant_time_s:.1f} s of plant time; "
+            f"{stats.delivered} F/T samples served, {stats.dropped} dropped, {stats.padded} padded, "
+            f"{stats.late_blocks} late blocks, {stats.axial_clips} axial clips"
+        )
+        return 0
+    except OSError as error:  # e.g. a port in use
+        print(f"flexserve sim: {error}")
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
