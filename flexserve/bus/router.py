@@ -127,7 +127,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         _serve(config, stop)
     except zenoh.ZError as error:  # e.g. the listen address is busy or not on this host
-        print(f"flexserve router: cannot start: {error}", file=sys.stderr)
+        listen = ", ".join(_get(config, "listen/endpoints"))
+        print(f"flexserve router: cannot start: {error}\n(is the port free and every address in {listen} "
+              "an address of this host? `ip -brief addr`; deploy/zenoh-router.json5 ships the "
+              "placeholder 192.0.2.10)", file=sys.stderr)
         return 1
     finally:
         for sig, handler in previous.items():

@@ -173,7 +173,7 @@ class SensorExpectation:
 
     rate_hz: float = 7812.0  # [estimation] sensor_rate_hz
     rate_tolerance: float = 0.05  # relative
-    stop_gap_s: float = 0.1  # no data for this long before the end: the stream stopped
+    stop_gap_s: float = 0.25  # no data for this long before the end: the stream stopped (not a load hiccup)
     pause_gap_s: float = 0.05  # a pause this long while data flowed is worth a warning
     loss_problem_fraction: float = 0.01  # lost records above this fraction is a problem, any loss a warning
 
@@ -493,7 +493,7 @@ class RobotTarget:
 @dataclass(frozen=True)
 class RobotExpectation:
     rate_tolerance: float = 0.1  # distinct timestamps/s against the requested frequency, relative
-    stop_gap_s: float = 0.1
+    stop_gap_s: float = 0.25
 
 
 @dataclass(frozen=True)

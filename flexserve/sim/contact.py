@@ -63,25 +63,23 @@ class ContactParameters:
 
 @dataclass(frozen=True)
 class ContactState:
-    """Contact at one tip state (world frame).
+    """Contact at tip states of leading shape S (world frame).
 
-    force_world_N (3,): force of the surface on the tip. penetration_m: delta (< 0 above the surface).
-    in_contact: the normal force is positive. normal_world (3,): true upward unit normal under the tip.
-    point_world_m (3,): contact point on the surface, tip + delta n (first order).
-    d_force_d_position / d_force_d_velocity (3, 3): dF/dr [N/m] and dF/dv [N s/m].
+    force_world_N (S, 3): force of the surface on the tip. penetration_m (S): delta (< 0 above the
+    surface). in_contact (S): the normal force is positive. normal_world (S, 3): true upward unit
+    normal under the tip. point_world_m (S, 3): contact point on the surface, tip + delta n (first
+    order). d_force_d_position / d_force_d_velocity (S, 3, 3): dF/dr [N/m] and dF/dv [N s/m].
     """
 
     force_world_N: np.ndarray
-    penetration_m: float
-    in_contact: bool
+    penetration_m: np.ndarray
+    in_contact: np.ndarray
     normal_world: np.ndarray
     point_world_m: np.ndarray
     d_force_d_position: np.ndarray
     d_force_d_velocity: np.ndarray
 
 
-_NO_JACOBIAN = np.zeros((3, 3))
-_NO_JACOBIAN.flags.writeable = False
 _EYE3 = np.eye(3)
 
 
@@ -91,42 +89,39 @@ def contact_force(
     surface: HeightField,
     params: ContactParameters = ContactParameters(),
 ) -> ContactState:
-    """Force of ``surface`` on a tip at ``tip_position_m`` (3,) moving at ``tip_velocity_m_s`` (3,), world.
-
-    Scalar arithmetic on purpose: the plant calls this once or twice per sensor sample, where numpy's
-    per-call overhead on 3-vectors would dominate.
-    """
-    x, y, z = np.asarray(tip_position_m, dtype=float).tolist()
-    vx, vy, vz = np.asarray(tip_velocity_m_s, dtype=float).tolist()
-    n = np.asarray(surface.normal(x, y), dtype=float).reshape(3)
-    nx, ny, nz = n.tolist()
-    delta = (float(surface.height(x, y)) - z) * nz
-    point = np.array([x + delta * nx, y + delta * ny, z + delta * nz])
-    normal_speed = nx * vx + ny * vy + nz * vz
+    """Force of ``surface`` on tips at ``tip_position_m`` moving at ``tip_velocity_m_s`` ((..., 3), world)."""
+    r = np.asarray(tip_position_m, dtype=float)
+    v = np.asarray(tip_velocity_m_s, dtype=float)
+    n = np.asarray(surface.normal(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape)
+    delta = (np.asarray(surface.height(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape[:-1]) - r[..., 2]) * n[..., 2]
+    normal_speed = np.sum(n * v, axis=-1)
     f_normal = params.stiffness_N_m * delta - params.damping_Ns_m * normal_speed
-    if not (delta > 0.0 and f_normal > 0.0):  # lift-off: no force, no stiffness
-        return ContactState(np.zeros(3), delta, False, n, point, _NO_JACOBIAN, _NO_JACOBIAN)
+    active = (delta > 0.0) & (f_normal > 0.0)  # otherwise lift-off: no force, no stiffness
+    f_normal = np.where(active, f_normal, 0.0)
 
-    v_t = np.array([vx - normal_speed * nx, vy - normal_speed * ny, vz - normal_speed * nz])
-    slip = math.sqrt(float(v_t @ v_t))  # |v_t|
+    v_t = v - normal_speed[..., None] * n
+    slip = np.sqrt(np.sum(v_t * v_t, axis=-1))
     v_s = params.slip_speed_m_s
     ratio = slip / v_s
-    if ratio < 1e-4:  # series of phi = tanh(s/v_s)/s and phi'(s)/s at s = 0
-        phi, dphi_over_s = (1.0 - ratio**2 / 3.0) / v_s, -2.0 / (3.0 * v_s**3)
-    else:
-        tanh = math.tanh(ratio)
-        phi = tanh / slip
-        dphi_over_s = (ratio * (1.0 - tanh * tanh) - tanh) / (ratio**3 * v_s**3)  # sech^2 = 1 - tanh^2
+    small = ratio < 1e-4
+    safe = np.where(small, 1.0, ratio)
+    tanh = np.tanh(safe)
+    # phi(s) = tanh(s / v_s) / s and phi'(s) / s, by their series near s = 0; sech^2 = 1 - tanh^2
+    phi = np.where(small, 1.0 - ratio**2 / 3.0, tanh / safe) / v_s
+    dphi_over_s = np.where(small, -2.0 / 3.0, (safe * (1.0 - tanh * tanh) - tanh) / safe**3) / v_s**3
     mu = params.friction_coefficient
-    force = f_normal * n - mu * f_normal * phi * v_t
+    lever = n - (mu * phi)[..., None] * v_t  # dF / d f_n
+    force = f_normal[..., None] * lever
 
-    # Jacobians, curvature dn/dr neglected: d f_n/dr = -k n, d f_n/dv = -c n; dF/d f_n = n - mu phi v_t
-    lever = n - mu * phi * v_t
-    lever_n = lever[:, None] * n
-    friction_rate = phi * (_EYE3 - n[:, None] * n) + dphi_over_s * (v_t[:, None] * v_t)
-    d_force_d_velocity = -params.damping_Ns_m * lever_n - mu * f_normal * friction_rate
-    d_force_d_position = -params.stiffness_N_m * lever_n
-    return ContactState(force, delta, True, n, point, d_force_d_position, d_force_d_velocity)
+    # Jacobians, surface curvature dn/dr neglected: d f_n/dr = -k n and d f_n/dv = -c n while active
+    on = active[..., None, None]
+    lever_n = lever[..., :, None] * n[..., None, :]
+    friction_rate = phi[..., None, None] * (_EYE3 - n[..., :, None] * n[..., None, :]) + dphi_over_s[..., None, None] * (
+        v_t[..., :, None] * v_t[..., None, :]
+    )
+    d_force_d_position = np.where(on, -params.stiffness_N_m * lever_n, 0.0)
+    d_force_d_velocity = np.where(on, -params.damping_Ns_m * lever_n - (mu * f_normal)[..., None, None] * friction_rate, 0.0)
+    return ContactState(force, delta, active, n, r + delta[..., None] * n, d_force_d_position, d_force_d_velocity)
 
 
 class TabulatedSurface:
@@ -164,7 +159,11 @@ class TabulatedSurface:
         if self._scalar_inside(x_m, y_m):
             return self._spline(x_m, y_m, grid=False)
         x, y = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float))
-        return np.where(self._inside(x, y), self._spline(x, y, grid=False), self.source.height(x, y))
+        inside = self._inside(x, y)
+        height = self._spline(x, y, grid=False)
+        if not np.all(inside):
+            height[~inside] = self.source.height(x[~inside], y[~inside])
+        return height
 
     def normal(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
         if self._scalar_inside(x_m, y_m):
@@ -174,7 +173,10 @@ class TabulatedSurface:
         dz_dx, dz_dy = self._slope_x(x, y, grid=False), self._slope_y(x, y, grid=False)
         normal = np.stack([-dz_dx, -dz_dy, np.ones_like(dz_dx)], axis=-1)
         normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
-        return np.where(self._inside(x, y)[..., None], normal, self.source.normal(x, y))
+        inside = self._inside(x, y)
+        if not np.all(inside):
+            normal[~inside] = self.source.normal(x[~inside], y[~inside])
+        return normal
 
     def height_above(self, points_m: np.ndarray) -> np.ndarray:
         points_m = np.asarray(points_m, dtype=float)

@@ -5,13 +5,14 @@ Per sensor sample (7812 Hz default) the plant
 1. takes the TCP pose and twist from the scenario (vectorised per block, robot base frame);
 2. places the tip: r_tip = p_tcp + R_tcp (r_tcp_nozzle + R_tcp_nozzle e_r), e_r from the fine
    :class:`~flexserve.sim.beam_plant.BeamPlant`'s q (``model.tip_position``, eq. 22/25);
-3. solves the contact force at the *new* sample implicitly: the beam step is affine in the new tip
-   force, x_{k+1} = x_free + Gamma1 u_{k+1} (first-order hold), so a Newton iteration on the transverse
-   force u = (f_y, f_z) with the contact Jacobians keeps the stiff friction (mu f_n / v_s) and the
-   penalty stable at the sensor rate without substeps;
+3. solves the contact forces of a whole block implicitly: with the axial force held over the block
+   the first-order-hold beam is linear, X = X_free + H U, so a Newton iteration on all transverse
+   tip forces U = (f_y, f_z) of the block at once, with the contact Jacobians, keeps the stiff
+   friction (mu f_n / v_s, hundreds of N s/m) and the penalty stable at the sensor rate without
+   substeps, and costs a few vectorised evaluations per block instead of Python work per sample;
 4. maps the world contact force into the nozzle frame: f_c = (-p, f_y, f_z); p (compression positive)
    is clipped below ``max_axial_fraction`` of the buckling load, flagged per sample;
-5. steps the beam (axial force held over the interval) and forms the sensor wrench
+5. steps the beam (axial force held over the block, from its last sample before) and forms the sensor wrench
    ``mount.root_to_wrench(Q_m, p)`` (the wrench the tool applies to the sensor) + the holder's weight
    (mass at its centre of mass in the sensor frame, gravity turned by the TCP orientation);
 6. sets the Axia80 status bits (F/T out of range by the 105 % rule on the calibrated ranges, gage
@@ -40,7 +41,6 @@ AXIA80_M20_RANGE = (500.0, 500.0, 900.0, 20.0, 20.0, 20.0)
 
 FT_OUT_OF_RANGE_STATUS = int(RdtStatus.FT_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0xC0000000
 GAGE_OUT_OF_RANGE_STATUS = int(RdtStatus.GAGE_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0x88000000
-_EYE2 = np.eye(2)
 
 
 @dataclass(frozen=True)
@@ -50,8 +50,9 @@ class PlantConfig:
     holder_mass_kg / holder_com_sensor_m: the rigid tool below the sensor (holder + nozzle) and its
     centre of mass in the sensor frame. max_axial_fraction: p is clipped at this fraction of the
     beam's buckling load. ft_range: calibrated ranges for the 105 % rule; gage_limit_fraction: a
-    single axis beyond this multiple of its range saturates the gages. newton_iterations: contact
-    solves per sample (1 = linearly implicit; 2 polishes the friction nonlinearity).
+    single axis beyond this multiple of its range saturates the gages. max_newton_iterations: of the
+    implicit contact solve per block; max_block_samples: longest block solved at once (its axial
+    force is held, see :meth:`Plant._solve_contact`).
     axial_resolution_N: the beam's discretisation is cached per p rounded to this (0.05 N changes
     K(p) by 0.2 % of the buckling margin; each new bin costs one matrix exponential).
     """
@@ -68,7 +69,8 @@ class PlantConfig:
     ft_range: tuple[float, float, float, float, float, float] = AXIA80_M20_RANGE
     out_of_range_fraction: float = 1.05
     gage_limit_fraction: float = 1.5
-    newton_iterations: int = 2
+    max_newton_iterations: int = 8
+    max_block_samples: int = 32
     axial_resolution_N: float = 0.05
 
     def __post_init__(self) -> None:
@@ -84,8 +86,8 @@ class PlantConfig:
             raise ValueError("PlantConfig: need 0 < out_of_range_fraction <= gage_limit_fraction")
         if not self.axial_resolution_N > 0:
             raise ValueError(f"PlantConfig.axial_resolution_N = {self.axial_resolution_N!r}: must be > 0")
-        if self.newton_iterations not in (1, 2, 3):
-            raise ValueError(f"PlantConfig.newton_iterations = {self.newton_iterations!r}: must be 1, 2 or 3")
+        if not (1 <= self.max_newton_iterations <= 50 and 1 <= self.max_block_samples <= 256):
+            raise ValueError("PlantConfig: max_newton_iterations must be in 1..50 and max_block_samples in 1..256")
 
 
 @dataclass(frozen=True)
@@ -171,7 +173,8 @@ class Plant:
         self._r_tcp_nozzle = cfg.mount.r_tcp_nozzle_m
         self._R_tcp_sensor = cfg.mount.R_tcp_sensor
         self._steps: dict[int, tuple[np.ndarray, ...]] = {}
-        self._newton_tolerance_N = 1e-3  # Newton converges quadratically: the next correction is ~1e-6 N
+        self._newton_tolerance_N = 1e-4  # Newton converges quadratically: the next correction is ~1e-8 N
+        self.unconverged_blocks = 0
 
     @property
     def time_s(self) -> float:
@@ -179,9 +182,12 @@ class Plant:
         return self.samples / self.config.sample_rate_hz
 
     def step(self, n: int) -> PlantBlock:
-        """Produce the next ``n`` samples."""
+        """Produce the next ``n`` samples (solved in chunks of at most ``max_block_samples``)."""
         if n < 1:
             raise ValueError(f"Plant.step: n = {n!r}, must be >= 1")
+        chunk = self.config.max_block_samples
+        if n > chunk:
+            return PlantBlock.concatenate([self.step(min(chunk, n - start)) for start in range(0, n, chunk)])
         cfg, model = self.config, self.model
         t = (self.samples + 1 + np.arange(n)) / cfg.sample_rate_hz
         motion = self.scenario.motion(t)
@@ -189,66 +195,38 @@ class Plant:
         R_wn = R_tcp @ self._R_tcp_nozzle
         lever_root = R_tcp @ self._r_tcp_nozzle  # TCP -> nozzle root, world
         prescribed = self.scenario.tip_force_nozzle_N(t)
-        surface = self.scenario.surface
-        n_dof = model.n_dof
-        # base velocity of the nozzle root, world: v_tcp + omega x (R_tcp r_tcp_nozzle)
-        root_velocity = motion.velocity_m_s + np.cross(motion.angular_velocity_rad_s, lever_root)
-        root = motion.position_m + lever_root
-        wx, wy, wz = motion.angular_velocity_rad_s.T
-        zero = np.zeros(n)
-        omega_skew = np.stack([np.stack([zero, -wz, wy], -1), np.stack([wz, zero, -wx], -1), np.stack([-wy, wx, zero], -1)], 1)
-
-        penetration = np.full(n, np.nan)
-        normal = np.full((n, 3), np.nan)
-        point = np.full((n, 3), np.nan)
-        in_contact = np.zeros(n, dtype=bool)
         external = np.zeros((n, 3)) if prescribed is None else np.asarray(prescribed, dtype=float)
+        surface = self.scenario.surface
+        contact: ContactState | None = None
         if surface is None:
             # no contact: the forces are known for the whole block, the BeamPlant steps it directly
-            p = -external[:, 0]
-            clipped = p > self.max_axial_force_N
-            p = np.minimum(p, self.max_axial_force_N)
-            held_p = np.concatenate([[self._p], p[:-1]])  # p held over each interval, as in contact
-            tip_force_nozzle = np.column_stack([-p, external[:, 1:]])
-            out = self.beam.step_block(tip_force_nozzle[:, 1:], held_p)
+            force_nozzle = external
+            out = self.beam.step_block(force_nozzle[:, 1:], np.full(n, self._p))
             q, qdot, reaction = out.q, out.qdot, out.root_reaction
-            self._p = float(p[-1])
         else:
-            tip_force_nozzle = np.zeros((n, 3))
-            clipped = np.zeros(n, dtype=bool)
-            q = np.empty((n, 2, n_dof))
-            qdot = np.empty((n, 2, n_dof))
-            reaction = np.empty((n, 2, 2))
-            # The BeamPlant's exact FOH step, x_{k+1} = Phi x_k + (Gamma0 - Gamma1) u_k + Gamma1 u_{k+1},
-            # split into the free response and the new force's part so that the contact can be solved
-            # for u_{k+1} in between; the discretisation (and its cache) is the BeamPlant's.
-            x, u_prev = self.beam.x, self.beam.u
-            for i in range(n):
-                phi_t, free_input, gamma1, c_t, d = self._discretisation(self._p)
-                x_free = x @ phi_t + u_prev[:, None] * free_input
-                force_nozzle, state = self._solve_contact(
-                    x_free, gamma1, u_prev, R_wn[i], root[i], root_velocity[i], omega_skew[i], external[i], surface
-                )
-                penetration[i], normal[i], in_contact[i] = state.penetration_m, state.normal_world, state.in_contact
-                if state.in_contact:
-                    point[i] = state.point_world_m
-                p_i = -force_nozzle[0]
-                if p_i > self.max_axial_force_N:
-                    p_i, clipped[i] = self.max_axial_force_N, True
-                tip_force_nozzle[i] = (-p_i, force_nozzle[1], force_nozzle[2])
-                u_prev = force_nozzle[1:].copy()
-                x = x_free + u_prev[:, None] * gamma1
-                q[i], qdot[i] = x[:, :n_dof], x[:, n_dof:]
-                reaction[i] = x @ c_t + u_prev[:, None] * d  # Q_m, eq. 17
-                self._p = p_i
-            self.beam.x, self.beam.u = x, u_prev
+            root = motion.position_m + lever_root
+            root_velocity = motion.velocity_m_s + np.cross(motion.angular_velocity_rad_s, lever_root)
+            force_nozzle, contact, q, qdot, reaction = self._solve_contact(
+                R_wn, root, root_velocity, motion.angular_velocity_rad_s, external, surface
+            )
+        p = -force_nozzle[:, 0]
+        clipped = p > self.max_axial_force_N
+        p = np.minimum(p, self.max_axial_force_N)
+        tip_force_nozzle = np.column_stack([-p, force_nozzle[:, 1:]])
+        self._p = float(p[-1])
         self.samples += n
         self.axial_clip_count += int(clipped.sum())
 
         e_r = model.tip_position(q[:, 0], q[:, 1])
         tip_world = motion.position_m + lever_root + np.einsum("nij,nj->ni", R_wn, e_r)
-        force_sensor, torque_sensor = cfg.mount.root_to_wrench(reaction, -tip_force_nozzle[:, 0])
+        force_sensor, torque_sensor = cfg.mount.root_to_wrench(reaction, p)
         wrench_true = np.concatenate([force_sensor, torque_sensor], axis=1) + holder_weight_wrench(R_tcp @ self._R_tcp_sensor, cfg)
+        if contact is None:
+            in_contact, penetration = np.zeros(n, dtype=bool), np.full(n, np.nan)
+            normal, point = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+        else:
+            in_contact, penetration, normal = contact.in_contact, contact.penetration_m, contact.normal_world
+            point = np.where(in_contact[:, None], contact.point_world_m, np.nan)
         return PlantBlock(
             time_s=t,
             tcp_position_m=motion.position_m,
@@ -271,69 +249,126 @@ class Plant:
             status=status_bits(wrench_true, cfg),
         )
 
-    def _discretisation(self, p_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(Phi^T, Gamma0 - Gamma1, Gamma1, C^T, D) of the BeamPlant's FOH step for the bin of p."""
+    def _lifted(self, p_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The BeamPlant's FOH step for the bin of p, lifted over a block.
+
+        Returns (Phi^T, Gamma0 - Gamma1, C^T, D, S) where S[m] (m = 0..max_block_samples-1) is the
+        response of x_k to u_{k-m}: S[0] = Gamma1, S[m] = Phi^m Gamma1 + Phi^(m-1) (Gamma0 - Gamma1).
+        """
         key = int(round(p_N / self.config.axial_resolution_N))
         cached = self._steps.get(key)
         if cached is None:
             phi, gamma0, gamma1, c, d = self.beam._discretisation(p_N)
-            cached = self._steps[key] = (phi.T.copy(), gamma0 - gamma1, gamma1, c.T.copy(), d)
+            gamma_a = gamma0 - gamma1
+            s = np.empty((self.config.max_block_samples, phi.shape[0]))
+            s[0], previous = gamma1, gamma1
+            for m in range(1, len(s)):
+                previous = phi @ previous + (gamma_a if m == 1 else 0.0)
+                s[m] = previous
+            cached = self._steps[key] = (phi.T.copy(), gamma_a, c.T.copy(), d, s)
         return cached
 
     def _solve_contact(
         self,
-        x_free: np.ndarray,
-        gamma1: np.ndarray,
-        u_guess: np.ndarray,
         R_wn: np.ndarray,
         root: np.ndarray,
         root_velocity: np.ndarray,
-        omega_skew: np.ndarray,
+        omega: np.ndarray,
         external: np.ndarray,
         surface: HeightField,
-    ) -> tuple[np.ndarray, ContactState]:
-        """Nozzle-frame tip force (-p, f_y, f_z) at the new sample and the contact state it was solved at.
+    ) -> tuple[np.ndarray, ContactState, np.ndarray, np.ndarray, np.ndarray]:
+        """Implicit contact over a block of B samples: Newton on all transverse tip forces U (2, B) at once.
 
-        Newton on u = (f_y, f_z): the new tip offset is e_free + (0, g_w u) and its rate
-        ė_free + (0, g_v u), with g_w, g_v the tip rows of the FOH input matrix Gamma1. The tip
-        kinematics of eqs. (25)-(26) are written out here (model.tip_position is their vectorised
-        form, used for the block's truth) because numpy's per-call cost dominates per sample.
+        Returns the nozzle-frame tip forces (B, 3) = (-p, f_y, f_z), the contact state at the
+        solution, and q, qdot (B, 2, 2N) and Q_m (B, 2, 2). See :class:`_ContactBlock`.
         """
-        n_dof = self.model.n_dof
-        q, qd = x_free[:, :n_dof], x_free[:, n_dof:]
-        gamma_q, gamma_qd = gamma1[:n_dof], gamma1[n_dof:]
-        qU = q @ self.model.K_geo  # U_L = K_geo (eq. 26), both planes at once
-        e_free = np.array([self.model.length_m - 0.5 * np.sum(qU * q), q[0, -2], q[1, -2]])
-        ed_free = np.array([-np.sum(qU * qd), qd[0, -2], qd[1, -2]])
-        # per plane j, q_j = q_free_j + Gamma1_q u_j and qdot_j = qdot_free_j + Gamma1_qd u_j, so the
-        # nozzle-frame tip offset and rate (eq. 25) are affine in u to first order:
-        # d e_x / d u_j = -q_j^T U Gamma1_q, d ė_x / d u_j = -(q_j^T U Gamma1_qd + qdot_j^T U Gamma1_q)
-        de_du = np.zeros((3, 2))
-        de_du[0] = -(qU @ gamma_q)
-        de_du[1, 0] = de_du[2, 1] = gamma_q[-2]
-        ded_du = np.zeros((3, 2))
-        ded_du[0] = -(qU @ gamma_qd + qd @ (self.model.K_geo @ gamma_q))
-        ded_du[1, 0] = ded_du[2, 1] = gamma_qd[-2]
-        # world tip offset and velocity: o = o0 + T_w u, v = v0 + T_v u
-        offset0 = R_wn @ e_free
-        velocity0 = root_velocity + omega_skew @ offset0 + R_wn @ ed_free
-        transverse = R_wn[:, 1:]
-        t_w = R_wn @ de_du
-        t_v = R_wn @ ded_du + omega_skew @ t_w
-        tip0 = root + offset0
-        u = u_guess.copy()
-        for _ in range(self.config.newton_iterations):
-            state = contact_force(tip0 + t_w @ u, velocity0 + t_v @ u, surface, self.config.contact)
-            force_nozzle = state.force_world_N @ R_wn + external
-            if not state.in_contact:
-                return force_nozzle, state
-            d_force_du = state.d_force_d_position @ t_w + state.d_force_d_velocity @ t_v
-            (a, b), (c, d) = (transverse.T @ d_force_du - _EYE2).tolist()
-            r0, r1 = force_nozzle[1] - u[0], force_nozzle[2] - u[1]
-            det = a * d - b * c
-            du = np.array([-(d * r0 - b * r1) / det, -(a * r1 - c * r0) / det])  # J du = -residual
-            axial = force_nozzle[0] + R_wn[:, 0] @ d_force_du @ du
-            u = u + du
-            if abs(du[0]) + abs(du[1]) < self._newton_tolerance_N:
+        beam = self.beam
+        phi_t, gamma_a, c_t, d, lifted = self._lifted(self._p)
+        block = _ContactBlock(self, phi_t, gamma_a, lifted, R_wn, root, root_velocity, omega, external, surface)
+        U = np.repeat(beam.u[:, None], len(root), axis=1)  # guess: the last force held
+        for _ in range(self.config.max_newton_iterations):
+            residual, jacobian, force, state = block.evaluate(U)
+            if jacobian is None:  # out of contact everywhere: no stiffness, the step is exact
+                U = U + residual
                 break
-        return np.array([axial, u[0], u[1]]), state
+            dU = np.linalg.solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
+            force[:, 0] += np.einsum("kpj,pj->k", block.d_axial, dU)  # axial force, to first order
+            U = U + dU
+            if np.max(np.abs(dU)) < self._newton_tolerance_N:
+                break
+        else:
+            self.unconverged_blocks += 1
+        force[:, 1:] = U.T
+        X = block.states(U)
+        beam.x, beam.u = X[:, -1].copy(), U[:, -1].copy()
+        reaction = (X @ c_t + U[:, :, None] * d).transpose(1, 0, 2)  # Q_m = C x + D u (eq. 17)
+        n_dof = self.model.n_dof
+        return force, state, X[:, :, :n_dof].transpose(1, 0, 2), X[:, :, n_dof:].transpose(1, 0, 2), reaction
+
+
+class _ContactBlock:
+    """The contact residual of one block as a function of its transverse tip forces U (2, B).
+
+    With the axial force held over the block the first-order-hold beam is linear: X = X_free + H U
+    per plane, H the lower-triangular Toeplitz matrix of the lifted responses S. The tip offset
+    e = (L - u(L), w_y, w_z) and its rate (eqs. 25-26) follow from X; the contact force at every tip
+    is evaluated at once; residual = T^T F(U) + f_ext - U (nozzle frame), with its Jacobian from the
+    contact Jacobians and the exact dX/dU.
+    """
+
+    def __init__(self, plant: Plant, phi_t, gamma_a, lifted, R_wn, root, root_velocity, omega, external, surface) -> None:  # type: ignore[no-untyped-def]
+        model, beam = plant.model, plant.beam
+        n_dof, B = model.n_dof, len(root)
+        self.model, self.contact, self.surface = model, plant.config.contact, surface
+        self.R_wn, self.root, self.root_velocity, self.omega, self.external = R_wn, root, root_velocity, omega, external
+        free = np.empty((2, B, 2 * n_dof))  # response to zero new forces
+        x = beam.x @ phi_t + beam.u[:, None] * gamma_a
+        free[:, 0] = x
+        for k in range(1, B):
+            x = x @ phi_t
+            free[:, k] = x
+        self.free = free
+        lag = np.subtract.outer(np.arange(B), np.arange(B))
+        self.H = np.where((lag >= 0)[:, :, None], lifted[np.clip(lag, 0, None)], 0.0)  # (B, B, 2N)
+        # tip derivatives w.r.t. U[p, j] in the nozzle frame: E (B, 3, 2, B) for e, Ed for its rate
+        self.E = np.zeros((B, 3, 2, B))
+        self.E[:, 1, 0] = self.E[:, 2, 1] = self.H[:, :, n_dof - 2]
+        self.Ed = np.zeros((B, 3, 2, B))
+        self.Ed[:, 1, 0] = self.Ed[:, 2, 1] = self.H[:, :, 2 * n_dof - 2]
+        self.omega_nozzle = np.einsum("kji,kj->ki", R_wn, omega)
+        self.eye = np.eye(2 * B)
+        self.d_axial = np.zeros((B, 2, B))
+
+    def states(self, U: np.ndarray) -> np.ndarray:
+        """X (2, B, 2N) for the forces U."""
+        return self.free + np.einsum("kjs,pj->pks", self.H, U)
+
+    def evaluate(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, ContactState]:
+        """(residual (2, B), Jacobian (2B, 2B) or None out of contact, nozzle forces (B, 3), contact state)."""
+        model, n_dof, R_wn = self.model, self.model.n_dof, self.R_wn
+        X = self.states(U)
+        q, qd = X[:, :, :n_dof], X[:, :, n_dof:]
+        qU, qdU = q @ model.K_geo, qd @ model.K_geo  # U_L = K_geo (eq. 26)
+        e = np.stack([model.length_m - 0.5 * np.sum(qU * q, axis=(0, 2)), q[0, :, -2], q[1, :, -2]], axis=1)
+        ed = np.stack([-np.sum(qU * qd, axis=(0, 2)), qd[0, :, -2], qd[1, :, -2]], axis=1)
+        offset = np.einsum("kij,kj->ki", R_wn, e)
+        velocity = self.root_velocity + np.cross(self.omega, offset) + np.einsum("kij,kj->ki", R_wn, ed)
+        state = contact_force(self.root + offset, velocity, self.surface, self.contact)
+        force = np.einsum("kji,kj->ki", R_wn, state.force_world_N) + self.external  # nozzle frame
+        residual = force[:, 1:].T - U
+        if not state.in_contact.any():
+            self.d_axial[:] = 0.0
+            return residual, None, force, state
+        H_q, H_qd = self.H[:, :, :n_dof], self.H[:, :, n_dof:]
+        # d(axial offset)/dU = -q^T U_L dq/dU; its rate: -(q^T U_L dqd/dU + qd^T U_L dq/dU)
+        self.E[:, 0] = -np.einsum("pkn,kjn->kpj", qU, H_q)
+        self.Ed[:, 0] = -(np.einsum("pkn,kjn->kpj", qU, H_qd) + np.einsum("pkn,kjn->kpj", qdU, H_q))
+        # nozzle-frame contact Jacobians; the rate of a world offset R de adds omega x (R de)
+        A = np.einsum("kji,kjl,klm->kim", R_wn, state.d_force_d_position, R_wn)
+        Bv = np.einsum("kji,kjl,klm->kim", R_wn, state.d_force_d_velocity, R_wn)
+        dE = self.Ed + np.cross(self.omega_nozzle[:, :, None, None], self.E, axis=1)
+        d_force = np.einsum("kri,kipj->krpj", A, self.E) + np.einsum("kri,kipj->krpj", Bv, dE)  # (B, 3, 2, B)
+        self.d_axial = d_force[:, 0]
+        B = U.shape[1]
+        jacobian = d_force[:, 1:].transpose(1, 0, 2, 3).reshape(2 * B, 2 * B) - self.eye
+        return residual, jacobian, force, state

@@ -184,7 +184,7 @@ class ToolScene:
         scene.set_up_direction("+z")
         scene.configure_default_lights(cast_shadow=False)  # nothing here needs shadows; they cost a pass per frame
         length = config.nozzle_length_m
-        self.world = scene.add_frame("/world", axes_length=4 * length, axes_radius=length / 40)
+        self.world = scene.add_frame("/world", axes_length=3 * length, axes_radius=length / 120)
         self.tcp = scene.add_frame("/world/tcp", axes_length=2 * length, axes_radius=length / 60)
         self.nozzle = scene.add_frame(
             "/world/tcp/nozzle", show_axes=False, position=mount.r_tcp_nozzle_m, wxyz=wxyz_from_matrix(mount.R_tcp_nozzle)

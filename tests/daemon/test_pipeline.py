@@ -114,3 +114,14 @@ def test_holder_gravity_is_compensated_across_orientations():
 def test_config_errors_name_the_key(key, value):
     with pytest.raises(ValueError, match=key):
         PipelineConfig(**{key: value})
+
+
+def test_shipped_config_matches_the_built_in_defaults():
+    """web_config/flexserve.toml spells out the defaults; a typo there (a sign of a rotation) would be silent."""
+    from flexserve.daemon.config import DaemonConfig, load_config
+
+    shipped, built_in = load_config(), DaemonConfig()
+    np.testing.assert_allclose(shipped.mount.R_tcp_nozzle, built_in.mount.R_tcp_nozzle, atol=1e-12)
+    np.testing.assert_allclose(shipped.mount.r_tcp_nozzle_m, built_in.mount.r_tcp_nozzle_m, atol=1e-12)
+    assert shipped.beam == built_in.beam and shipped.normal == built_in.normal
+    assert shipped.estimation.holder_mass_kg == 0.2  # the simulated holder (flexserve.sim.plant.PlantConfig)

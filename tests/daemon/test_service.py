@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from flexserve.bus.client import Bus
-from flexserve.bus.schema import Estimate, Gains, ReferenceNormal, Status
+from flexserve.bus.schema import CommandReply, Estimate, Gains, ReferenceNormal, Status, decode
 from flexserve.devices.rdt import RdtStatus
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.netft_server import Axia80Faults
@@ -83,9 +83,9 @@ config_file = "{zenoh_file}"
         rig_config = RigConfig(scenario="plane", ft_port=self.ports["ft"], http_port=self.ports["http"], rtde_port=self.ports["rtde"])
         self.rig = SimulatedRig(rig_config, plant=Plant(scenario, PlantConfig(noise=rig_config.plant_config().noise))).start()
 
-    def plant_time_s(self, stamp_ns: np.ndarray) -> np.ndarray:
-        """Plant time of host wall-clock stamps (the rig runs in this process, on this host's clocks)."""
-        return self.rig.plant_time_now_s() - (time.time_ns() - np.asarray(stamp_ns, dtype=np.int64)) * 1e-9
+    def plant_progress_s(self) -> float:
+        """How far the plant has actually got (it falls behind the wall clock on a loaded machine)."""
+        return self.rig.stats().plant_time_s
 
     def collect(self, seconds: float) -> list[Estimate]:
         self.estimates.drain()
@@ -98,10 +98,12 @@ config_file = "{zenoh_file}"
         return out
 
     def latest_status(self, after_s: float = 0.5) -> Status:
+        """The newest status published at least ``after_s`` from now."""
+        self.status.drain()
         time.sleep(after_s)
-        messages = self.status.drain()
-        assert messages, "no status message"
-        return messages[-1]
+        message = self.status.recv(2.0)
+        assert message is not None, "no status message within 2 s"
+        return ([message] + self.status.drain())[-1]
 
     def close(self) -> str:
         output = ""
@@ -133,7 +135,7 @@ def in_contact_estimates(h: Harness, seconds: float) -> Estimate:
 
 
 def test_estimates_arrive_at_the_estimation_rate(harness):
-    wait_for(lambda: harness.rig.plant_time_now_s() > APPROACH_S - 0.5, 10.0, "the approach")
+    wait_for(lambda: harness.plant_progress_s() > APPROACH_S - 0.5, 15.0, "the approach")
     messages = harness.collect(2.0)
     stamps = np.concatenate([m.sample_stamp_ns for m in messages])
     assert len(stamps) > 2.0 * 300, f"only {len(stamps)} estimates in 2 s"
@@ -157,7 +159,7 @@ def test_contact_point_lies_on_the_surface_and_the_path(harness):
 
 
 def test_normal_converges_on_the_plane(harness):
-    wait_for(lambda: harness.rig.plant_time_now_s() > APPROACH_S + 0.3 + 1.5, 15.0, "1.5 s of sliding")
+    wait_for(lambda: harness.plant_progress_s() > APPROACH_S + 0.3 + 2.0, 20.0, "2 s of sliding")
     messages = harness.collect(0.5)
     normals = np.concatenate([m.normal_world for m in messages])
     errors = angle_between_deg(normals, np.tile(PLANE_NORMAL, (len(normals), 1)))
@@ -173,8 +175,12 @@ def test_reset_and_gains_through_queryables(harness):
     assert any("reset" in note for note in harness.latest_status().notes)
     reply = harness.bus.command(ROBOT, "gains", Gains(robot_id=ROBOT, stamp_ns=time.time_ns(), gamma1=30.0, gamma2=30.0, beta=5.0))
     assert reply.ok and "gamma1=30" in reply.message
-    with pytest.raises(RuntimeError, match="beta"):
-        harness.bus.command(ROBOT, "gains", None)
+    assert not harness.bus.command(ROBOT, "gains", None).ok  # no payload
+    bad = json.dumps({"message_type": "Gains", "schema_version": "1.0", "robot_id": ROBOT, "stamp_ns": 0,
+                      "gamma1": 30.0, "gamma2": 30.0, "beta": -1.0}).encode()
+    replies = list(harness.bus.session.get(f"flexserve/{ROBOT}/cmd/gains", payload=bad, timeout=3.0))
+    reply = decode(replies[0].ok.payload.to_bytes(), CommandReply)
+    assert not reply.ok and "Gains.beta" in reply.message
     snapshot = harness.bus.get_config(ROBOT)
     assert snapshot.config["robot_controller"]["port"] == harness.ports["rtde"]
 
@@ -217,9 +223,8 @@ def test_robot_stream_drop_then_reconnect(harness):
     harness.rig.rtde_server.set_faults(RTDEFaults(close_after_s=0.0))
     time.sleep(0.3)
     harness.rig.rtde_server.set_faults(RTDEFaults())
-    status = wait_for(lambda: next((s for s in harness.status.drain() if s.rtde_reconnects > before and not s.robot_stale), None),
-                      10.0, "the RTDE reconnect")
-    assert status.rtde_rate_hz > 400
+    wait_for(lambda: any(s.rtde_reconnects > before and not s.robot_stale for s in harness.status.drain()), 10.0, "the RTDE reconnect")
+    wait_for(lambda: any(s.rtde_rate_hz > 400 for s in harness.status.drain()), 5.0, "the full RTDE rate again")
 
 
 def test_slow_subscriber_does_not_stall_the_daemon(harness):

@@ -131,6 +131,7 @@ def test_stream_that_stops_early_was_taken_by_another_client() -> None:
     finding = only(verdict)
     assert finding.code == "stream_taken" and not verdict.ok
     assert "another RDT client" in finding.what and "systemctl stop flexserve-daemon" in finding.fix
+    assert judge_sensor(replace(HEALTHY_SENSOR, last_arrival_s=0.8)).ok  # 0.2 s quiet: a hiccup, not a takeover
 
 
 def test_a_pause_mid_stream_is_a_warning() -> None:
@@ -386,7 +387,7 @@ def test_saturation_bits_from_the_device(sensor: SimulatedAxia80) -> None:
 
 
 def test_another_client_taking_the_stream(sensor: SimulatedAxia80) -> None:
-    """A second client sends a start command 0.15 s into the probe: the stream moves to it."""
+    """A second client sends a start command 0.1 s into a 0.6 s probe: the stream moves to it."""
     stop = threading.Event()
     received = []
 
@@ -394,7 +395,7 @@ def test_another_client_taking_the_stream(sensor: SimulatedAxia80) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.bind(("127.0.0.1", 0))
             sock.settimeout(0.05)
-            if stop.wait(0.15):
+            if stop.wait(0.1):
                 return
             sock.sendto(pack_request(RdtCommand.START_REALTIME), sensor.address)
             while not stop.is_set():
@@ -407,7 +408,7 @@ def test_another_client_taking_the_stream(sensor: SimulatedAxia80) -> None:
     thread = threading.Thread(target=thief)
     thread.start()
     try:
-        m = measure_sensor(sensor_target(sensor), LISTEN_S)
+        m = measure_sensor(sensor_target(sensor), 0.6)
     finally:
         stop.set()
         thread.join(2.0)
@@ -471,10 +472,10 @@ def test_controller_that_serves_no_request(robot: SimulatedURController) -> None
     assert judge_robot(m).codes == ("handshake",)
 
 
-@pytest.mark.parametrize("robot", [RTDEFaults(stall_after_s=0.15)], indirect=True)
+@pytest.mark.parametrize("robot", [RTDEFaults(stall_after_s=0.1)], indirect=True)
 def test_controller_that_stops_sending(robot: SimulatedURController) -> None:
-    m = measure_robot(robot_target(robot), LISTEN_S)
-    assert m.packages > 0 and m.last_arrival_s is not None and m.last_arrival_s < 0.2
+    m = measure_robot(robot_target(robot), 0.6)
+    assert m.packages > 0 and m.last_arrival_s is not None and m.last_arrival_s < 0.3
     assert "data_stopped" in judge_robot(m).codes
 
 

@@ -135,11 +135,14 @@ def test_rtde_pose_and_rdt_wrench_agree_in_time() -> None:
     np.testing.assert_allclose(cycles, np.round(cycles), atol=1e-6)
     assert np.all(np.round(cycles) >= 1)
     # RTDE: plant time of each pose (nearest truth sample) minus its timestamp. A server thread that
-    # woke late serves the missed cycles with the state of *now* (and a plant thread that is late
-    # serves an older one), so the typical cycle, the median, is the clock offset.
+    # woke late serves all missed cycles with the state of *now*, and a plant thread that is late
+    # serves its newest sample again: both repeat a pose, so only cycles whose pose differs from the
+    # next one are timed (the last of a catch-up burst is the current cycle).
     nearest = np.argmin(np.linalg.norm(truth.tcp_position_m[None, :, :2] - pose[:, None, :2], axis=2), axis=1)
     np.testing.assert_allclose(pose, np.hstack([truth.tcp_position_m, truth.tcp_rotvec])[nearest], atol=1e-9)
-    rtde_offset = np.median(truth.time_s[nearest] - timestamp)
+    timed = np.append(np.any(pose[1:] != pose[:-1], axis=1), True)
+    assert timed.sum() > 100
+    rtde_offset = np.median((truth.time_s[nearest] - timestamp)[timed])
     # RDT: the records are consecutive plant samples; plant time minus ft_sequence / internal rate
     expected = np.round(truth.wrench_sensor * 1e6).astype(np.int64)
     n = len(counts)

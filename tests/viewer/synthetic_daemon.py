@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 from scipy.spatial.transform import Rotation
 
 from flexserve.bus.client import Bus
@@ -76,7 +77,8 @@ class SyntheticDaemon:
         try:
             self._estimate = self.bus.publisher(robot_id, Estimate)
             self._state = self.bus.publisher(robot_id, RobotState)
-            self._wrench = self.bus.publisher(robot_id, WrenchBatch)
+            # blocking, so that any wrench sample missing at the viewer was lost by the viewer
+            self._wrench = self.bus.publisher(robot_id, WrenchBatch, congestion_control=zenoh.CongestionControl.BLOCK)
             self._status = self.bus.publisher(robot_id, Status)
             self._reference = self.bus.publisher(robot_id, ReferenceNormal)
             for name in self.command_calls:

@@ -133,3 +133,44 @@ def test_arrow_orientation_takes_z_onto_the_direction() -> None:
     for direction in directions:
         rotation = Rotation.from_quat(wxyz_z_to(direction), scalar_first=True)
         np.testing.assert_allclose(rotation.apply([0.0, 0.0, 1.0]), direction / np.linalg.norm(direction), atol=1e-12)
+
+
+def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
+    """ToolScene on a real (browserless) Viser server: node properties after draw() are the geometry."""
+    import viser
+
+    from flexserve.viewer.config import SceneConfig, SurfaceConfig
+    from flexserve.viewer.scene import SceneFrame, ToolScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        config = SceneConfig(trail_length=3, force_arrow_m_per_N=0.01)
+        surface = SurfaceConfig(kind="membrane", resolution=15)
+        mount = ToolMount()
+        scene = ToolScene(server, config, mount, surface)
+        membrane = surface.build()
+        np.testing.assert_allclose(membrane.height_above(scene.surface.vertices.astype(float)), 0.0, atol=1e-7)
+        np.testing.assert_allclose(scene.nozzle.position, mount.r_tcp_nozzle_m)
+        model = beam_model_for(config.nozzle_length_m, 4)
+        q = np.stack(_static_shape(model, 1.0, -0.5))
+        rotation = Rotation.from_rotvec([np.pi, 0.1, 0.0]).as_matrix()
+        normal, force = np.array([0.0, 0.2, 1.0]), np.array([0.3, 0.0, 2.0])
+        points = [np.array([0.01 * i, 0.0, 0.0]) for i in range(4)]
+        for point in points:
+            scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q,
+                                  contact_point_m=point, estimated_normal=normal, reference_normal=None,
+                                  contact_force_N=force), exaggeration=2.0)
+        line = nozzle_centerline(model, q[0], q[1], config.n_stations, exaggeration=2.0)
+        np.testing.assert_allclose(scene.deflected.vertices, tube_vertices(line, config.nozzle_radius_m), atol=1e-9)
+        np.testing.assert_allclose(scene.tcp.wxyz, wxyz_from_matrix(rotation))
+        for handle in (scene.contact, scene.estimated_normal, scene.contact_force):
+            np.testing.assert_allclose(handle.position, points[-1])
+        assert not scene.reference_normal.visible and scene.estimated_normal.visible
+        aimed = Rotation.from_quat(scene.estimated_normal.wxyz, scalar_first=True).apply([0.0, 0.0, 1.0])
+        np.testing.assert_allclose(aimed, normal / np.linalg.norm(normal), atol=1e-12)
+        assert scene.contact_force.scale == pytest.approx((1.0, 1.0, 0.01 * np.linalg.norm(force)))
+        # the trail keeps the newest trail_length contact points, oldest first
+        np.testing.assert_allclose(scene.trail.points[:, 0], np.stack(points[-3:-1]), atol=1e-7)
+        np.testing.assert_allclose(scene.trail.points[-1, 1], points[-1], atol=1e-7)
+    finally:
+        server.stop()

@@ -99,6 +99,7 @@ def _scene_drawn(pixels: dict[str, float]) -> bool:
 def test_webgl_canvas_shows_the_nozzle_and_arrows(rig) -> None:
     page = rig["page"]
     # the follow-the-tool camera moves in and the lighting settles: allow a few seconds
+    time.sleep(1.0)
     deadline = time.monotonic() + 10.0
     while True:
         pixels = _scene_pixels(_screenshot(page, "viewer_scene.png"))
@@ -140,6 +141,21 @@ def test_gui_shows_live_values_that_follow_the_published_physics(rig) -> None:
     # the daemon's config queryable set the gain inputs (synthetic_daemon.CONFIG)
     assert [read_field(page, label) for label in ("γ1", "γ2", "β [1/s]")] == ["30", "20", "4"]
     assert rig["viewer"].stats.wrench_samples_lost == 0
+
+
+def test_live_plots_show_the_recent_window(rig) -> None:
+    page, viewer = rig["page"], rig["viewer"]
+    assert page.locator(".uplot").count() == 5
+    time_s, f_y, f_z, p = wait_until(
+        lambda: (lambda d: d if len(d[0]) > 50 else None)(viewer.panels.tip_force_plot.handle.data), 5.0, "plot data")
+    window = float(read_field(page, "Window [s]"))
+    assert -window <= time_s.min() < time_s.max() <= 0.5  # seconds before now
+    assert len(time_s) <= 300  # decimated to what a panel can show
+    # p = N (cos of the tilt ... ) stays within the published range: between N cos(tilt) - mu N and N + mu N
+    assert np.all((p > 1.5) & (p < NORMAL_LOAD_N * (1 + FRICTION)))
+    np.testing.assert_allclose(np.hypot(f_y, f_z) ** 2 + p**2, (NORMAL_LOAD_N * math.hypot(1.0, FRICTION)) ** 2, rtol=1e-9)
+    wrench_time, fx, fy, fz = viewer.panels.force_plot.handle.data
+    assert len(wrench_time) > 10 and np.allclose(np.sqrt(fx**2 + fy**2 + fz**2), NORMAL_LOAD_N * math.hypot(1.0, FRICTION))
 
 
 def test_reset_button_reaches_the_daemon_and_its_status_shows_it(rig) -> None:

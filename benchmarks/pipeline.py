@@ -1,0 +1,111 @@
+"""The daemon under load: `flexserve sim` + `flexserve run` (two processes) and a subscriber (this one).
+
+Prints, over the measured window (default 20 s): F/T samples the daemon received vs the sensor sent
+(drops), estimates/s delivered here, daemon CPU (% of one core, from /proc), resident memory at the
+start and the end, and the latency from F/T datagram arrival (host clock, stamped by the daemon) to
+delivery of the estimate here (p50, p99). All on 127.0.0.1.
+
+    python benchmarks/pipeline.py [--seconds 20] [--estimators quasistatic,uio]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexserve.bus.client import Bus
+from flexserve.bus.schema import Estimate, Status, WrenchBatch
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--estimators", default="quasistatic")
+    parser.add_argument("--scenario", default="membrane")
+    args = parser.parse_args()
+    ports = {"ft": free_port(socket.SOCK_DGRAM), "http": free_port(), "rtde": free_port(), "zenoh": free_port()}
+    tmp = Path(tempfile.mkdtemp(prefix="flexserve-bench-"))
+    (tmp / "zenoh.json5").write_text(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]},
+                                                 "scouting": {"multicast": {"enabled": False}}}))
+    estimators = ", ".join(f'"{e}"' for e in args.estimators.split(","))
+    (tmp / "flexserve.toml").write_text(
+        f"[ft_sensor]\nport = {ports['ft']}\nhttp_port = {ports['http']}\n[robot_controller]\nport = {ports['rtde']}\n"
+        f"[estimation]\nestimators = [{estimators}]\nholder_mass_kg = 0.2\nholder_com_sensor_m = [0.0, 0.0, 0.04]\n"
+        f"[zenoh]\nconfig_file = \"{tmp / 'zenoh.json5'}\"\n")
+    sim = subprocess.Popen([sys.executable, "-m", "flexserve", "sim", "--scenario", args.scenario, "--ft-port", str(ports["ft"]),
+                            "--http-port", str(ports["http"]), "--rtde-port", str(ports["rtde"])], stdout=subprocess.DEVNULL)
+    daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(tmp / "flexserve.toml")], stdout=subprocess.DEVNULL)
+    bus = Bus({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]}, "scouting": {"multicast": {"enabled": False}}})
+    try:
+        estimates = bus.subscribe("ur5e", Estimate, capacity=65536)
+        wrench = bus.subscribe("ur5e", WrenchBatch, capacity=65536)
+        status = bus.subscribe("ur5e", Status, capacity=1024)
+        deadline = time.monotonic() + 30
+        while "ur5e" not in bus.live_robots(0.5) or estimates.recv(0.5) is None:
+            if time.monotonic() > deadline:
+                raise SystemExit("the daemon did not start streaming within 30 s")
+        time.sleep(1.0)  # past the tare
+        estimates.drain(), wrench.drain(), status.drain()
+        rss_start, cpu_start, t_start = rss_mb(daemon.pid), cpu_seconds(daemon.pid), time.monotonic()
+        latency, n_estimates, ft_sequences, rss = [], 0, [], []
+        while time.monotonic() - t_start < args.seconds:
+            message = estimates.recv(0.05)
+            if message is not None:
+                now = time.time_ns()
+                n_estimates += message.n_samples
+                latency.append((now - message.stamp_ns) * 1e-9)  # publish → here
+            for batch in wrench.drain():
+                ft_sequences.append(batch.ft_sequence)
+            if int(time.monotonic() - t_start) > len(rss):
+                rss.append(rss_mb(daemon.pid))
+        elapsed = time.monotonic() - t_start
+        cpu = (cpu_seconds(daemon.pid) - cpu_start) / elapsed
+        statuses = status.drain()
+    finally:
+        bus.close()
+        for process in (daemon, sim):
+            process.terminate()
+        for process in (daemon, sim):
+            process.wait(timeout=15)
+    seq = np.concatenate(ft_sequences).astype(np.int64) if ft_sequences else np.zeros(0, np.int64)
+    gaps = int(np.sum(np.diff(seq) - 1)) if len(seq) > 1 else 0
+    internal = [s.latency_p50_s for s in statuses if np.isfinite(s.latency_p50_s)]
+    lat = np.array(latency)
+    print(f"window {elapsed:.1f} s, estimators {args.estimators}, scenario {args.scenario}")
+    print(f"raw F/T samples republished by the daemon: {len(seq)} ({len(seq) / elapsed:.0f}/s), ft_sequence gaps {gaps}")
+    print(f"estimates delivered here: {n_estimates} ({n_estimates / elapsed:.0f}/s)")
+    print(f"daemon CPU: {100 * cpu:.1f} % of one core; RSS {rss_start:.0f} MB at start, {rss[-1] if rss else float('nan'):.0f} MB at end "
+          f"(per second: {', '.join(f'{r:.0f}' for r in rss[:: max(1, len(rss) // 10)])})")
+    print(f"latency publish -> subscriber: p50 {1e3 * np.median(lat):.2f} ms, p99 {1e3 * np.percentile(lat, 99):.2f} ms")
+    print(f"latency datagram arrival -> publish (daemon's status): p50 {1e3 * np.median(internal):.2f} ms" if internal else "")
+
+
+if __name__ == "__main__":
+    main()
