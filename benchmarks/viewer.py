@@ -108,8 +108,9 @@ def main() -> int:
                     page = context.pages[0] if context.pages else context.new_page()
                     page.set_default_timeout(30_000)
                     page.goto(viewer.url)
-                    if args.hide_canvas:
-                        page.add_style_tag(content="canvas { display: none !important; }")
+                    if args.hide_canvas:  # hide react-three-fiber's canvas root: the viewer stops rendering
+                        page.wait_for_selector("canvas")
+                        page.evaluate("() => { document.querySelector('canvas').parentElement.parentElement.style.display = 'none'; }")
                     pages.append(page)
                 deadline = time.monotonic() + 30.0
                 while any(read_field(p, "Sample time") in (None, "—") for p in pages):

@@ -8,6 +8,7 @@ import sys
 
 # subcommand -> (module with add_arguments(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("flexserve.demo", "simulated devices + daemon + viewer in one command; open the printed URL"),
     "reproduce": ("flexserve.reproduce", "run the paper's simulated experiments and print the figures"),
     "sim": ("flexserve.sim.cli", "start the simulated Axia80 (RDT/UDP) and UR controller (RTDE/TCP)"),
     "run": ("flexserve.daemon.cli", "run the estimator daemon: devices -> estimators -> Zenoh"),

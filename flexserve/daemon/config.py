@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from flexserve.bus.keys import validate_robot_id
 from flexserve.config_loader import ConfigError, from_mapping
 from flexserve.daemon.pipeline import EstimatorName, PipelineConfig
 from flexserve.devices.netft import NetFTClientConfig
@@ -29,6 +30,9 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "web_config" / "flexserve
 @dataclass(frozen=True)
 class RobotSection:
     id: str = "ur5e"  # key chunk of every Zenoh key: flexserve/<id>/...
+
+    def __post_init__(self) -> None:
+        validate_robot_id(self.id)
 
 
 @dataclass(frozen=True)

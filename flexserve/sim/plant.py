@@ -205,7 +205,7 @@ class Plant:
             q, qdot, reaction = out.q, out.qdot, out.root_reaction
         else:
             root = motion.position_m + lever_root
-            root_velocity = motion.velocity_m_s + np.cross(motion.angular_velocity_rad_s, lever_root)
+            root_velocity = motion.velocity_m_s + _cross(motion.angular_velocity_rad_s, lever_root)
             force_nozzle, contact, q, qdot, reaction = self._solve_contact(
                 R_wn, root, root_velocity, motion.angular_velocity_rad_s, external, surface
             )
@@ -286,16 +286,26 @@ class Plant:
         phi_t, gamma_a, c_t, d, lifted = self._lifted(self._p)
         block = _ContactBlock(self, phi_t, gamma_a, lifted, R_wn, root, root_velocity, omega, external, surface)
         U = np.repeat(beam.u[:, None], len(root), axis=1)  # guess: the last force held
+        residual, jacobian, force, state = block.evaluate(U)
         for _ in range(self.config.max_newton_iterations):
-            residual, jacobian, force, state = block.evaluate(U)
             if jacobian is None:  # out of contact everywhere: no stiffness, the step is exact
                 U = U + residual
                 break
             dU = np.linalg.solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
-            force[:, 0] += np.einsum("kpj,pj->k", block.d_axial, dU)  # axial force, to first order
-            U = U + dU
-            if np.max(np.abs(dU)) < self._newton_tolerance_N:
+            d_axial = block.d_axial.copy()
+            # backtracking: the regularised friction is tanh-like, where a full Newton step can overshoot
+            norm, step = np.max(np.abs(residual)), 1.0
+            for _ in range(6):
+                trial = block.evaluate(U + step * dU)
+                if np.max(np.abs(trial[0])) < norm or step < 0.05:
+                    break
+                step *= 0.5
+            force = force.copy()
+            force[:, 0] += step * np.einsum("kpj,pj->k", d_axial, dU)  # axial force, to first order
+            U = U + step * dU
+            if step * np.max(np.abs(dU)) < self._newton_tolerance_N:
                 break
+            residual, jacobian, force, state = trial
         else:
             self.unconverged_blocks += 1
         force[:, 1:] = U.T
@@ -304,6 +314,13 @@ class Plant:
         reaction = (X @ c_t + U[:, :, None] * d).transpose(1, 0, 2)  # Q_m = C x + D u (eq. 17)
         n_dof = self.model.n_dof
         return force, state, X[:, :, :n_dof].transpose(1, 0, 2), X[:, :, n_dof:].transpose(1, 0, 2), reaction
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b for (n, 3) arrays (np.cross costs ~20 µs a call in axis bookkeeping)."""
+    return np.stack(
+        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1
+    )
 
 
 class _ContactBlock:
@@ -335,13 +352,15 @@ class _ContactBlock:
         self.E[:, 1, 0] = self.E[:, 2, 1] = self.H[:, :, n_dof - 2]
         self.Ed = np.zeros((B, 3, 2, B))
         self.Ed[:, 1, 0] = self.Ed[:, 2, 1] = self.H[:, :, 2 * n_dof - 2]
-        self.omega_nozzle = np.einsum("kji,kj->ki", R_wn, omega)
+        wx, wy, wz = (R_wn.transpose(0, 2, 1) @ omega[:, :, None])[:, :, 0].T  # omega in nozzle axes
+        zero = np.zeros(B)
+        self.omega_skew_nozzle = np.stack([np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1)
         self.eye = np.eye(2 * B)
         self.d_axial = np.zeros((B, 2, B))
 
     def states(self, U: np.ndarray) -> np.ndarray:
         """X (2, B, 2N) for the forces U."""
-        return self.free + np.einsum("kjs,pj->pks", self.H, U)
+        return self.free + np.matmul(U[None], self.H).transpose(1, 0, 2)
 
     def evaluate(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, ContactState]:
         """(residual (2, B), Jacobian (2B, 2B) or None out of contact, nozzle forces (B, 3), contact state)."""
@@ -351,24 +370,27 @@ class _ContactBlock:
         qU, qdU = q @ model.K_geo, qd @ model.K_geo  # U_L = K_geo (eq. 26)
         e = np.stack([model.length_m - 0.5 * np.sum(qU * q, axis=(0, 2)), q[0, :, -2], q[1, :, -2]], axis=1)
         ed = np.stack([-np.sum(qU * qd, axis=(0, 2)), qd[0, :, -2], qd[1, :, -2]], axis=1)
-        offset = np.einsum("kij,kj->ki", R_wn, e)
-        velocity = self.root_velocity + np.cross(self.omega, offset) + np.einsum("kij,kj->ki", R_wn, ed)
+        offset = (R_wn @ e[:, :, None])[:, :, 0]
+        velocity = self.root_velocity + _cross(self.omega, offset) + (R_wn @ ed[:, :, None])[:, :, 0]
         state = contact_force(self.root + offset, velocity, self.surface, self.contact)
-        force = np.einsum("kji,kj->ki", R_wn, state.force_world_N) + self.external  # nozzle frame
+        force = (state.force_world_N[:, None, :] @ R_wn)[:, 0] + self.external  # nozzle frame
         residual = force[:, 1:].T - U
         if not state.in_contact.any():
             self.d_axial[:] = 0.0
             return residual, None, force, state
         H_q, H_qd = self.H[:, :, :n_dof], self.H[:, :, n_dof:]
         # d(axial offset)/dU = -q^T U_L dq/dU; its rate: -(q^T U_L dqd/dU + qd^T U_L dq/dU)
-        self.E[:, 0] = -np.einsum("pkn,kjn->kpj", qU, H_q)
-        self.Ed[:, 0] = -(np.einsum("pkn,kjn->kpj", qU, H_qd) + np.einsum("pkn,kjn->kpj", qdU, H_q))
-        # nozzle-frame contact Jacobians; the rate of a world offset R de adds omega x (R de)
-        A = np.einsum("kji,kjl,klm->kim", R_wn, state.d_force_d_position, R_wn)
-        Bv = np.einsum("kji,kjl,klm->kim", R_wn, state.d_force_d_velocity, R_wn)
-        dE = self.Ed + np.cross(self.omega_nozzle[:, :, None, None], self.E, axis=1)
-        d_force = np.einsum("kri,kipj->krpj", A, self.E) + np.einsum("kri,kipj->krpj", Bv, dE)  # (B, 3, 2, B)
-        self.d_axial = d_force[:, 0]
         B = U.shape[1]
+        qU_t, qdU_t = qU.transpose(1, 2, 0), qdU.transpose(1, 2, 0)  # (B, N, 2)
+        self.E[:, 0] = -np.matmul(H_q, qU_t).transpose(0, 2, 1)
+        self.Ed[:, 0] = -(np.matmul(H_qd, qU_t) + np.matmul(H_q, qdU_t)).transpose(0, 2, 1)
+        # nozzle-frame contact Jacobians; the rate of a world offset R de adds omega x (R de)
+        R_t = R_wn.transpose(0, 2, 1)
+        A = R_t @ state.d_force_d_position @ R_wn
+        Bv = R_t @ state.d_force_d_velocity @ R_wn
+        E = self.E.reshape(B, 3, 2 * B)
+        dE = self.Ed.reshape(B, 3, 2 * B) + self.omega_skew_nozzle @ E
+        d_force = (A @ E + Bv @ dE).reshape(B, 3, 2, B)
+        self.d_axial = d_force[:, 0]
         jacobian = d_force[:, 1:].transpose(1, 0, 2, 3).reshape(2 * B, 2 * B) - self.eye
         return residual, jacobian, force, state

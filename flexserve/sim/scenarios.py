@@ -152,6 +152,8 @@ class SurfaceSlide(_Scripted):
     contact: ContactParameters = field(default_factory=ContactParameters, repr=False)
     _curve: PchipInterpolator = field(init=False, repr=False, compare=False)
     _offset_world: np.ndarray = field(init=False, repr=False, compare=False)
+    _curve_rate: PchipInterpolator = field(init=False, repr=False, compare=False)
+    _curve_ends: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
     _up_start: np.ndarray = field(init=False, repr=False, compare=False)
     _up_end: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -177,6 +179,8 @@ class SurfaceSlide(_Scripted):
         # safe height: lift_m above the highest point of the path, measured against the tool axis
         clearance = float(np.max(-(curve @ axis))) + self.lift_m
         object.__setattr__(self, "_curve", PchipInterpolator(s, curve, axis=0))
+        object.__setattr__(self, "_curve_rate", self._curve.derivative())
+        object.__setattr__(self, "_curve_ends", (curve[0], curve[-1]))
         object.__setattr__(self, "_offset_world", rotation @ rigid_tip_offset_tcp_m(self.mount, self.beam))
         object.__setattr__(self, "_up_start", -axis * (clearance + curve[0] @ axis))
         object.__setattr__(self, "_up_end", -axis * (clearance + curve[-1] @ axis))
@@ -195,8 +199,7 @@ class SurfaceSlide(_Scripted):
         """Rigid-tip target position (n, 3) and its velocity (n, 3) [m, m/s]."""
         t_approach, t_dwell, t_slide, t_lift, period = self.phase_ends_s
         t = np.mod(np.atleast_1d(np.asarray(time_s, dtype=float)), period)
-        first, last = self._curve(0.0), self._curve(self.slide_length_m)
-        velocity_along = self._curve.derivative()
+        first, last = self._curve_ends
 
         sigma, dsigma = _smoothstep(t / self.approach_s)
         position = first + (1.0 - sigma)[:, None] * self._up_start
@@ -206,7 +209,7 @@ class SurfaceSlide(_Scripted):
         sliding = (t >= t_dwell) & (t < t_slide)
         position = np.where(((t >= t_approach) | sliding)[:, None], self._curve(s), position)
         velocity = np.where((t >= t_approach)[:, None] & ~sliding[:, None], 0.0, velocity)
-        velocity = np.where(sliding[:, None], velocity_along(s) * self.speed_m_s, velocity)
+        velocity = np.where(sliding[:, None], self._curve_rate(s) * self.speed_m_s, velocity)
 
         sigma, dsigma = _smoothstep((t - t_slide) / self.lift_s)
         lifting = (t >= t_slide) & (t < t_lift)
@@ -227,6 +230,11 @@ class SurfaceSlide(_Scripted):
     def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _, velocity = self._tip_target(time_s)
         return velocity, np.zeros_like(velocity)
+
+    def motion(self, time_s: np.ndarray) -> TcpMotion:
+        tip, velocity = self._tip_target(time_s)  # once for pose and twist
+        rotvec = np.broadcast_to(np.asarray(self.rotvec, float), tip.shape).copy()
+        return TcpMotion(tip - self._offset_world, rotvec, velocity, np.zeros_like(velocity))
 
 
 @dataclass(frozen=True)

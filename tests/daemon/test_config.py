@@ -1,0 +1,56 @@
+"""The daemon configuration: shipped file loads as it is; every bad value is refused naming its key."""
+
+import pytest
+
+from flexserve.config_loader import ConfigError
+from flexserve.daemon.config import load_config
+
+
+def write(tmp_path, text):
+    path = tmp_path / "flexserve.toml"
+    path.write_text(text)
+    return path
+
+
+def test_shipped_config_loads_and_points_at_loopback():
+    config = load_config()
+    assert config.ft_sensor.host == "127.0.0.1" and config.ft_sensor.bind_host == "127.0.0.1"
+    assert config.robot_controller.host == "127.0.0.1"
+    assert config.zenoh_config_path().is_file()
+    assert config.pipeline_config().estimators[0] == "quasistatic"
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[ft_sensor]\nport = 70000\n", ["ft_sensor", "port", "70000"]),
+        ("[ft_sensor]\nhost = 5\n", ["ft_sensor.host", "5", "string"]),
+        ("[robot_controller]\nfrequency_hz = 1000.0\n", ["robot_controller", "1000"]),
+        ("[beam]\nn_elements = 0\n", ["beam", "n_elements"]),
+        ("[mount]\ntcp_to_sensor_offset_m = [0.0, 0.1]\n", ["mount.tcp_to_sensor_offset_m", "3 values"]),
+        ("[estimation]\nestimators = ['magic']\n", ["estimation.estimators", "magic"]),
+        ("[estimation]\nestimation_rate_hz = 9000.0\n", ["estimation", "estimation_rate_hz"]),
+        ("[normal]\nweighting = 'fast'\n", ["normal.weighting", "fast"]),
+        ("[normal]\ngama1 = 3.0\n", ["normal", "gama1", "gamma1"]),
+        ("[reference]\nsurface = 'sphere'\n", ["reference.surface", "sphere"]),
+        ("[publish]\nstatus_rate_hz = 0.0\n", ["publish", "status_rate_hz"]),
+        ("[robto]\nid = 'x'\n", ["robto", "unknown"]),
+        ("[robot]\nid = 'cell/1'\n", ["robot", "robot_id", "cell/1"]),
+        ("[robot\nid = 'x'\n", ["not valid TOML"]),
+    ],
+)
+def test_errors_name_the_key_and_value(tmp_path, text, words):
+    with pytest.raises(ConfigError) as error:
+        load_config(write(tmp_path, text))
+    for word in words:
+        assert word in str(error.value)
+
+
+def test_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="no such configuration file"):
+        load_config(tmp_path / "absent.toml")
+
+
+def test_overrides_from_the_command_line(tmp_path):
+    config = load_config(write(tmp_path, "[robot]\nid = 'cell1'\n"), {"ft_sensor": {"host": "192.0.2.7"}})
+    assert config.robot.id == "cell1" and config.ft_sensor.host == "192.0.2.7"
