@@ -1,15 +1,15 @@
 """Cost of the physics plant per F/T sample, out of contact and in contact.
 
 Each scenario is warmed up (the slides until the tip slides on the surface, so that the beam's
-discretisation cache holds the axial forces in use), then stepped in blocks of 16 samples (~2 ms at
-7812 Hz, as the rig does). Printed per scenario: median and 90th percentile over blocks of CPU
+discretisation cache holds the axial forces in use), then stepped in blocks of 16 and of 32 samples
+(~2 and ~4 ms at 7812 Hz; the rig uses 4 ms). Printed per scenario: median and 90th percentile over blocks of CPU
 time per sample (process time, so other processes' load counts less), the wall-clock median, and
 the share of one core needed at 7812 Hz (real time allows 128 µs per sample).
 
 BLAS threads are limited to one before numpy loads: multi-threaded OpenBLAS makes the plant's
 small matrix exponentials ~30x slower on a 2-core machine.
 
-    python benchmarks/plant.py [--blocks 600] [--block-samples 16]
+    python benchmarks/plant.py [--blocks 400]
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import time  # noqa: E402
+import argparse
+import time
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from flexserve.sim.plant import Plant, PlantConfig  # noqa: E402
+from flexserve.sim.plant import Plant, PlantConfig
 
 SAMPLE_RATE_HZ = 7812.0
 # scenario -> warm-up [s]: until the steady part (the slides: approach + dwell + 0.7 s of sliding)
@@ -52,18 +52,20 @@ def time_scenario(name: str, warm_up_s: float, blocks: int, block_samples: int) 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--blocks", type=int, default=600)
-    parser.add_argument("--block-samples", type=int, default=16)
+    parser.add_argument("--blocks", type=int, default=400)
     args = parser.parse_args()
     budget_us = 1e6 / SAMPLE_RATE_HZ
-    print(f"plant step cost, blocks of {args.block_samples} samples at {SAMPLE_RATE_HZ:g} Hz (real time: {budget_us:.0f} µs/sample)")
-    print(f"{'scenario':10s} {'in contact':>10s} {'CPU median':>11s} {'CPU p90':>9s} {'wall median':>12s} {'core share':>11s}")
-    for name, warm_up_s in CASES.items():
-        r = time_scenario(name, warm_up_s, args.blocks, args.block_samples)
-        print(
-            f"{name:10s} {r['in_contact']:>9.0%} {r['cpu_median_us']:>9.1f}µs {r['cpu_p90_us']:>7.1f}µs "
-            f"{r['wall_median_us']:>10.1f}µs {r['cpu_median_us'] / budget_us:>10.0%}"
-        )
+    print(f"plant step cost per sample at {SAMPLE_RATE_HZ:g} Hz (real time: {budget_us:.0f} µs/sample)")
+    print(
+        f"{'scenario':10s} {'block':>5s} {'in contact':>10s} {'CPU median':>11s} {'CPU p90':>9s} {'wall median':>12s} {'core share':>11s}"
+    )
+    for block_samples in (16, 32):
+        for name, warm_up_s in CASES.items():
+            r = time_scenario(name, warm_up_s, args.blocks, block_samples)
+            print(
+                f"{name:10s} {block_samples:>5d} {r['in_contact']:>9.0%} {r['cpu_median_us']:>9.1f}µs {r['cpu_p90_us']:>7.1f}µs "
+                f"{r['wall_median_us']:>10.1f}µs {r['cpu_median_us'] / budget_us:>10.0%}"
+            )
     print(f"load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

@@ -32,11 +32,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
 
-from browser_support import CHROMIUM, free_port, launch_chromium, read_field  # noqa: E402
-from synthetic_daemon import SyntheticDaemon, SyntheticRates  # noqa: E402
+from browser_support import CHROMIUM, free_port, launch_chromium, read_field
+from synthetic_daemon import SyntheticDaemon, SyntheticRates
 
-from flexserve.viewer.app import ViewerApp  # noqa: E402
-from flexserve.viewer.config import ViewerConfig  # noqa: E402
+from flexserve.viewer.app import ViewerApp
+from flexserve.viewer.config import SceneConfig, ViewerConfig
 
 ROBOT = "ur5e"
 DAEMON_RATES = SyntheticRates(estimate_hz=100.0, samples_per_estimate=5, robot_hz=500.0, wrench_hz=7812.5 / 16,
@@ -57,6 +57,34 @@ _OBSERVE_JS = """() => {
 }"""
 
 
+def _process_cpu_s() -> dict[int, tuple[str, float]]:
+    """(name, user + system CPU seconds) of every process descending from this one (Linux /proc)."""
+    table: dict[int, tuple[int, str, float]] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name, fields = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :].split()
+        table[int(stat.parent.name)] = (int(fields[1]), name, (int(fields[11]) + int(fields[12])) / tick)
+    own, frontier = {}, [os.getpid()]
+    while frontier:
+        parent = frontier.pop()
+        for pid, (ppid, name, cpu) in table.items():
+            if ppid == parent and pid not in own:
+                own[pid] = (name, cpu)
+                frontier.append(pid)
+    return own
+
+
+def _cpu_share(before: dict[int, tuple[str, float]], after: dict[int, tuple[str, float]], wall_s: float,
+               match) -> float:
+    """CPU of the matching processes over the window, in % of one core."""
+    used = sum(cpu - before.get(pid, (name, 0.0))[1] for pid, (name, cpu) in after.items() if match(pid, name))
+    return 100.0 * used / wall_s
+
+
 def _run_daemon(endpoint: str, stop: multiprocessing.synchronize.Event) -> None:
     with SyntheticDaemon(ROBOT, endpoint, DAEMON_RATES):
         stop.wait()
@@ -64,11 +92,11 @@ def _run_daemon(endpoint: str, stop: multiprocessing.synchronize.Event) -> None:
 
 def _sample_ms(text: str, day: datetime.date) -> float:
     shown = datetime.datetime.strptime(text, "%H:%M:%S.%f").time()
-    return datetime.datetime.combine(day, shown, tzinfo=datetime.timezone.utc).timestamp() * 1e3
+    return datetime.datetime.combine(day, shown, tzinfo=datetime.UTC).timestamp() * 1e3
 
 
 def _figures(updates: list[list], seconds: float) -> tuple[float, np.ndarray]:
-    day = datetime.datetime.now(datetime.timezone.utc).date()
+    day = datetime.datetime.now(datetime.UTC).date()
     changes, previous = [], None
     for browser_ms, text in updates:
         if text != previous and text not in ("", "—"):
@@ -85,6 +113,7 @@ def main() -> int:
     parser.add_argument("--browsers", type=int, default=2)
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=800)
+    parser.add_argument("--no-environment-map", action="store_true", help="viewer.scene.environment_map = false")
     parser.add_argument("--hide-canvas", action="store_true",
                         help="hide the 3D canvas (no WebGL rendering): delivery to the GUI without software rendering")
     args = parser.parse_args()
@@ -97,7 +126,8 @@ def main() -> int:
     stop = multiprocessing.get_context("spawn").Event()
     daemon = multiprocessing.get_context("spawn").Process(target=_run_daemon, args=(endpoint, stop), daemon=True)
     daemon.start()
-    config = ViewerConfig(port=0, robot_id=ROBOT, update_rate_hz=args.rate, zenoh_connect=(endpoint,))
+    config = ViewerConfig(port=0, robot_id=ROBOT, update_rate_hz=args.rate, zenoh_connect=(endpoint,),
+                          scene=SceneConfig(environment_map=not args.no_environment_map))
     try:
         with ViewerApp(config) as viewer, sync_playwright() as playwright, tempfile.TemporaryDirectory() as profiles:
             contexts, pages = [], []
@@ -108,9 +138,10 @@ def main() -> int:
                     page = context.pages[0] if context.pages else context.new_page()
                     page.set_default_timeout(30_000)
                     page.goto(viewer.url)
-                    if args.hide_canvas:  # hide react-three-fiber's canvas root: the viewer stops rendering
-                        page.wait_for_selector("canvas")
-                        page.evaluate("() => { document.querySelector('canvas').parentElement.parentElement.style.display = 'none'; }")
+                    if args.hide_canvas:  # hide react-three-fiber's canvas root: out of view, Viser stops rendering
+                        page.wait_for_selector("canvas[data-engine]")  # three.js's WebGL canvas
+                        page.evaluate("() => { document.querySelector('canvas[data-engine]').parentElement"
+                                      ".parentElement.style.display = 'none'; }")
                     pages.append(page)
                 deadline = time.monotonic() + 30.0
                 while any(read_field(p, "Sample time") in (None, "—") for p in pages):
@@ -121,9 +152,10 @@ def main() -> int:
                 for page in pages:
                     assert page.evaluate(_OBSERVE_JS), "Sample time readout not found"
                 ticks0, late0 = viewer.stats.ticks, viewer.stats.late_ticks
-                cpu0, wall0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+                cpu0, children0, wall0 = resource.getrusage(resource.RUSAGE_SELF), _process_cpu_s(), time.monotonic()
                 time.sleep(args.seconds)
-                cpu1, wall = resource.getrusage(resource.RUSAGE_SELF), time.monotonic() - wall0
+                cpu1, children1 = resource.getrusage(resource.RUSAGE_SELF), _process_cpu_s()
+                wall = time.monotonic() - wall0
                 ticks, late = viewer.stats.ticks - ticks0, viewer.stats.late_ticks - late0
                 results = [page.evaluate("() => window.__updates") for page in pages]
                 clients = len(viewer.server.get_clients())
@@ -139,10 +171,15 @@ def main() -> int:
             daemon.join(5.0)
 
     cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    browsers_cpu = _cpu_share(children0, children1, wall, lambda pid, name: "chrom" in name)
+    daemon_cpu = _cpu_share(children0, children1, wall, lambda pid, name: pid == daemon.pid)
+    print(f"CPU over the window: {args.browsers} Chromium {browsers_cpu:.0f} %, synthetic daemon {daemon_cpu:.0f} % "
+          f"(of one core; {os.cpu_count()} cores)")
     print(f"viewer: {args.rate:g} Hz configured, {ticks / wall:.1f} ticks/s, {late} late ticks, "
           f"max tick {max_tick_ms:.1f} ms, CPU {100 * cpu_s / wall:.0f} % of one core "
           f"(viewer + playwright client), {clients} browser clients, {args.width}x{args.height} px"
-          f"{', 3D canvas hidden' if args.hide_canvas else ''}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+          f"{', 3D canvas hidden' if args.hide_canvas else ''}"
+          f"{', no environment map' if args.no_environment_map else ''}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ok = True
     for index, updates in enumerate(results):
         rate, lag = _figures(updates, wall)

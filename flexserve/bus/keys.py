@@ -15,6 +15,7 @@ key (after the prefix)      kind        payload (:mod:`flexserve.bus.schema`)
 ``cmd/tare``                queryable   reply :class:`CommandReply`
 ``cmd/reset``               queryable   reply :class:`CommandReply` (resets the normal estimator)
 ``cmd/gains``               queryable   query payload :class:`Gains`, reply :class:`CommandReply`
+``cmd/control``             queryable   reply :class:`CommandReply` (re-arms a stopped controller)
 ==========================  ==========  =====================================================
 
 ``robot_id`` must be one safe key chunk: 1-64 characters from ``[A-Za-z0-9_.-]``, starting with a
@@ -40,8 +41,9 @@ CONFIG = "config"
 CMD_TARE = "cmd/tare"
 CMD_RESET = "cmd/reset"
 CMD_GAINS = "cmd/gains"
+CMD_CONTROL = "cmd/control"
 
-COMMANDS = ("tare", "reset", "gains")
+COMMANDS = ("tare", "reset", "gains", "control")
 
 #: liveliness wildcard matching every daemon's token (``get`` it to list live robots)
 ALIVE_WILDCARD = f"{ROOT}/*/{ALIVE}"

@@ -9,12 +9,16 @@ UR ``speedl`` convention (linear velocity [m/s], angular velocity [rad/s]):
   u = kp e + ki int(e) is clipped to ``max_normal_speed_m_s``; the integral only grows while u is not
   saturated in the direction of e (conditional integration) and |ki int(e)| is clamped as well;
 * **path tracking tangent to n**: the shadow of p_c on the path plane follows the path at
-  ``speed_m_s`` with a proportional cross-track correction, u_p = speed t + k_p (r - P_d p_c), lifted
+  ``speed_m_s`` times the feed factor max(0, 1 - |e| / f_d) (no sliding before the tool presses, and
+  slower while a crease or a bump drives the force off its set point) with a proportional cross-track
+  correction, u_p = speed t + k_p (r - P_d p_c) (the feed slows down as k_p times the distance left
+  near the path's end), lifted
   into the tangent plane of the *current* normal estimate, v_t = u_p - d (n . u_p) / (n . d); as the
   estimate moves, both directions move with it (the adaptation of Fig. 3);
 * **orientation hold**: omega = k_R rotvec(R_hold R^T) keeps the tool orientation;
-* **approach**: out of contact the tool moves along -n at ``approach_speed_m_s`` and the integral is
-  preset so that the speed into the surface is continuous at the first contact (bumpless);
+* **approach**: out of contact (for longer than ``contact_loss_s``) the tool moves along -n at
+  ``approach_speed_m_s`` and the integral is preset so that the speed into the surface is continuous
+  at the first contact (bumpless);
 * **limits**: norms of linear / angular velocity, then of their change per step (acceleration);
 * **stops** (latched until :meth:`ParallelForcePositionController.reset`): an invalid, stale,
   non-finite or missing estimate, |f_c| above ``force_limit_N``, the axial force above
@@ -31,7 +35,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flexserve.control.reference import PathReference
+from flexserve.control.reference import PathPoint, PathReference
 
 __all__ = [
     "ControlCommand",
@@ -47,8 +51,12 @@ Mode = Literal["approach", "contact", "stopped"]
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Gains and limits (SI units). Defaults: stable on a 2e4 N/m contact in series with the paper's
-    nozzle, UR-like but conservative limits, axial force limit at half the buckling load.
+    """Gains and limits (SI units), validated (errors name the field).
+
+    Default force gains: the loop s^2 + k kp s + k ki is critically damped (40 rad/s) on the simulated
+    2e4 N/m contact and slower where the nozzle's bending adds compliance (k ~ 4e3 N/m at 40 deg);
+    a stiffer surface needs kp and ki scaled by 1/k (the loop has ~5 ms of delay). Limits are UR-like
+    but conservative; the axial force limit is half the buckling load.
 
     force_kp_m_per_N_s: proportional gain of the force loop [(m/s)/N].
     force_ki_m_per_N_s2: integral gain of the force loop [(m/s)/(N s)].
@@ -64,11 +72,14 @@ class ControllerConfig:
         estimates, stops.
     max_tilt_deg: a normal estimate more than this from the path's projection axis stops (the lift
         into the tangent plane divides by n . d).
+    contact_loss_s: the force loop keeps running this long after the pipeline's contact flag drops
+        (a flicker near the contact threshold does not restart the approach).
+    path_end_tolerance_m: the path is done when the progress is this close to its end.
     rate_hz: the step rate (the estimation rate); the integral and the acceleration use 1 / rate_hz.
     """
 
-    force_kp_m_per_N_s: float = 2.0e-3
-    force_ki_m_per_N_s2: float = 2.0e-2
+    force_kp_m_per_N_s: float = 4.0e-3
+    force_ki_m_per_N_s2: float = 8.0e-2
     max_normal_speed_m_s: float = 0.01
     approach_speed_m_s: float = 0.003
     path_gain_per_s: float = 5.0
@@ -79,8 +90,10 @@ class ControllerConfig:
     max_angular_acceleration_rad_s2: float = 1.0
     force_limit_N: float = 6.0
     axial_limit_fraction: float = 0.5
-    max_estimate_age_s: float = 0.02
+    max_estimate_age_s: float = 0.05
     max_tilt_deg: float = 70.0
+    contact_loss_s: float = 0.05
+    path_end_tolerance_m: float = 1.0e-4
     rate_hz: float = 500.0
 
     def __post_init__(self) -> None:
@@ -170,7 +183,8 @@ class ControllerState:
     integral_N_s: integral of the force error. previous_twist (6,): the last command (acceleration
     limit). previous_time_s: time of the last estimate (gap check), None before the first.
     path_arc_m: path progress. hold_rotvec: orientation to hold, None until the first step.
-    stop_reason: latched stop ("" = armed).
+    stop_reason: latched stop ("" = armed). steps_without_contact: consecutive estimates out of
+    contact (starts "long ago": the first contact is approached).
     """
 
     integral_N_s: float = 0.0
@@ -179,11 +193,12 @@ class ControllerState:
     path_arc_m: float = 0.0
     hold_rotvec: np.ndarray | None = None
     stop_reason: str = ""
+    steps_without_contact: float = float("inf")
 
     def copy(self) -> ControllerState:
         return ControllerState(
             self.integral_N_s, self.previous_twist.copy(), self.previous_time_s, self.path_arc_m,
-            None if self.hold_rotvec is None else self.hold_rotvec.copy(), self.stop_reason,
+            None if self.hold_rotvec is None else self.hold_rotvec.copy(), self.stop_reason, self.steps_without_contact,
         )
 
 
@@ -230,6 +245,12 @@ class ParallelForcePositionController:
         self._state.path_arc_m = 0.0
         self._state.hold_rotvec = None if reference.tool_rotvec is None else np.asarray(reference.tool_rotvec, dtype=float)
 
+    def stop(self, reason: str) -> None:
+        """Latch a stop from outside (an operator, a shutdown); the next step commands zero with ``reason``."""
+        if not reason:
+            raise ValueError("stop: a reason is needed")
+        self._state.stop_reason = reason
+
     def reset(self) -> None:
         """Re-arm after a stop: clear the latched reason, the integral, the last command and time.
 
@@ -237,6 +258,7 @@ class ParallelForcePositionController:
         """
         s = self._state
         s.stop_reason, s.integral_N_s, s.previous_twist, s.previous_time_s = "", 0.0, np.zeros(6), None
+        s.steps_without_contact = float("inf")
 
     # --- one step ---------------------------------------------------------------------------------
     def step(self, estimate: ControlInput, now_s: float | None = None) -> ControlCommand:
@@ -250,13 +272,16 @@ class ParallelForcePositionController:
         normal = normal / np.sqrt(normal @ normal)
         point = np.asarray(estimate.contact_point_m, dtype=float)
         normal_force = float(normal @ np.asarray(estimate.contact_force_N, dtype=float))
-        path = ref.locate(point, s.path_arc_m) if estimate.in_contact else ref.at(s.path_arc_m)
+        s.steps_without_contact = 0 if estimate.in_contact else s.steps_without_contact + 1
+        in_contact = s.steps_without_contact * self._dt <= cfg.contact_loss_s
+        path = ref.locate(point, s.path_arc_m) if in_contact else ref.at(s.path_arc_m)
         cross_track = path.point_m - ref.shadow(point)
 
-        if estimate.in_contact:
+        if in_contact:
             s.path_arc_m = path.arc_m
             error = ref.normal_force_N - normal_force
-            linear = -self._force_speed(error) * normal + self._tangent_velocity(path, cross_track, normal)
+            feed = max(0.0, 1.0 - abs(error) / ref.normal_force_N)
+            linear = -self._force_speed(error) * normal + self._tangent_velocity(path, cross_track, normal, feed)
             mode: Mode = "contact"
         else:
             error = float("nan")
@@ -272,7 +297,7 @@ class ParallelForcePositionController:
         return ControlCommand(
             twist=twist.copy(), active=True, mode=mode, stop_reason="", normal_force_N=normal_force,
             force_error_N=error, path_arc_m=s.path_arc_m, cross_track_m=float(np.sqrt(cross_track @ cross_track)),
-            path_done=path.at_end,
+            path_done=ref.length_m - s.path_arc_m <= cfg.path_end_tolerance_m,
         )
 
     # --- parts --------------------------------------------------------------------------------------
@@ -289,10 +314,12 @@ class ParallelForcePositionController:
             s.integral_N_s = min(max(s.integral_N_s + error_N * self._dt, -self._integral_limit), self._integral_limit)
         return speed
 
-    def _tangent_velocity(self, path, cross_track: np.ndarray, normal: np.ndarray) -> np.ndarray:
-        """Path loop in the path plane, lifted into the tangent plane of the normal estimate."""
+    def _tangent_velocity(self, path: PathPoint, cross_track: np.ndarray, normal: np.ndarray, feed: float) -> np.ndarray:
+        """Path loop in the path plane (feed speed scaled by ``feed``), lifted into the tangent plane of n."""
         cfg, ref = self.config, self._reference
-        planar = (0.0 if path.at_end else ref.speed_m_s) * path.tangent + cfg.path_gain_per_s * cross_track
+        # feed along the path, slowing down exponentially over the last speed / path_gain of it (no overshoot)
+        along = min(feed * ref.speed_m_s, cfg.path_gain_per_s * (ref.length_m - path.arc_m))
+        planar = along * path.tangent + cfg.path_gain_per_s * cross_track
         planar = _clip_norm(planar, cfg.max_speed_m_s)
         axis = ref.axis
         return _clip_norm(planar - axis * ((normal @ planar) / (normal @ axis)), cfg.max_speed_m_s)

@@ -27,13 +27,12 @@ class PathPoint:
     """Where the contact point's shadow is relative to the path (all in the path plane).
 
     arc_m: progress along the path [m]. point_m (3,): the reference point on the path.
-    tangent (3,): unit direction of the path there. at_end: the progress reached the last waypoint.
+    tangent (3,): unit direction of the path there.
     """
 
     arc_m: float
     point_m: np.ndarray
     tangent: np.ndarray
-    at_end: bool
 
 
 def _unit3(name: str, value: tuple[float, float, float]) -> np.ndarray:
@@ -128,7 +127,7 @@ class PathReference:
         arc = float(np.clip(arc_m, 0.0, self.length_m))
         i = int(np.clip(np.searchsorted(self._starts_m, arc, side="right") - 1, 0, len(self._tangents) - 1))
         point = self._shadows[i] + (arc - self._starts_m[i]) * self._tangents[i]
-        return PathPoint(arc_m=arc, point_m=point, tangent=self._tangents[i].copy(), at_end=arc >= self.length_m - 1e-12)
+        return PathPoint(arc_m=arc, point_m=point, tangent=self._tangents[i].copy())
 
     def cross_track_m(self, points_m: np.ndarray) -> np.ndarray:
         """Distance of each point's shadow to the whole path's shadow [m], (n,) for points (n, 3)."""

@@ -93,9 +93,11 @@ def encode_registers(twist: np.ndarray, counter: int, enable: bool, layout: Regi
     values = np.asarray(twist, dtype=float)
     if values.shape != (6,) or not np.all(np.isfinite(values)):
         raise ValueError(f"encode_registers: twist must be 6 finite numbers, got {twist!r}")
-    if not (isinstance(counter, (int, np.integer)) and 0 <= counter < COUNTER_MODULUS):
-        raise ValueError(f"encode_registers: counter = {counter!r}: must be an integer in [0, 2^31)")
-    registers: dict[str, float | int] = {name: float(v) for name, v in zip(layout.twist, values)}
+    if not isinstance(counter, (int, np.integer)):
+        raise TypeError(f"encode_registers: counter = {counter!r}: must be an integer")
+    if not 0 <= counter < COUNTER_MODULUS:
+        raise ValueError(f"encode_registers: counter = {counter!r}: must be in [0, 2^31)")
+    registers: dict[str, float | int] = {name: float(v) for name, v in zip(layout.twist, values, strict=True)}
     registers[layout.counter] = int(counter)
     registers[layout.enable] = 1 if enable else 0
     return registers
@@ -164,7 +166,7 @@ class ExecutorConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
                 raise ValueError(f"ExecutorConfig.{f.name} = {value!r}: must be a finite number > 0")
         if not isinstance(self.watchdog_cycles, int):
-            raise ValueError(f"ExecutorConfig.watchdog_cycles = {self.watchdog_cycles!r}: must be an integer")
+            raise TypeError(f"ExecutorConfig.watchdog_cycles = {self.watchdog_cycles!r}: must be an integer")
 
 
 ExecutorState = Literal["idle", "running", "tripped"]
@@ -221,9 +223,8 @@ class RegisterExecutor:
                 self._trip(f"watchdog: counter unchanged for {self._unchanged_cycles} cycles")
             elif not np.all(np.isfinite(command.twist)) or command.counter < 0:
                 self._trip("non-finite register value")
-        elif self.state == "tripped":
-            if not command.enable:
-                self.state = "idle"  # the reason stays until the next start
+        elif self.state == "tripped" and not command.enable:
+            self.state = "idle"  # the reason stays until the next start
         if self.state == "idle" and rising and fresh and np.all(np.isfinite(command.twist)):
             self.state, self.reason = "running", ""
 

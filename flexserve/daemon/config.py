@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from flexserve.bus.keys import validate_robot_id
 from flexserve.config_loader import ConfigError, from_mapping
+from flexserve.daemon.control_link import ControlSection
 from flexserve.daemon.pipeline import EstimatorName, PipelineConfig
 from flexserve.devices.netft import NetFTClientConfig
 from flexserve.devices.rtde import RTDEClientConfig
@@ -102,6 +103,7 @@ class DaemonConfig:
     reference: ReferenceSection = field(default_factory=ReferenceSection)
     publish: PublishSection = field(default_factory=PublishSection)
     zenoh: ZenohSection = field(default_factory=ZenohSection)
+    control: ControlSection = field(default_factory=ControlSection)
     source: str = ""  # the file it was read from ("" = built-in defaults)
 
     def pipeline_config(self) -> PipelineConfig:

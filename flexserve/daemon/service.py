@@ -30,6 +30,7 @@ from flexserve.bus.client import Bus, MessagePublisher
 from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, ReferenceNormal, RobotState, Status, WrenchBatch, decode
 from flexserve.daemon import messages
 from flexserve.daemon.config import DaemonConfig
+from flexserve.daemon.control_link import ControlLink
 from flexserve.daemon.pipeline import EstimationPipeline, RobotBlock, SensorBlock
 from flexserve.daemon.timesync import ControllerClock, PoseInterpolator, RdtClock
 from flexserve.devices.netft import NetFTClient, WrenchBlock
@@ -90,7 +91,11 @@ class Daemon:
         self.period = PeriodStats()
         self.notes: deque[str] = deque(maxlen=8)
         self.ft: NetFTClient | None = None
-        self.rtde = RTDEClient(config.robot_controller)
+        self.control = ControlLink(config.control, self.pipeline.model.buckling_load_N()) if config.control.enabled else None
+        rtde_config = config.robot_controller
+        if self.control is not None:  # the command path: an input recipe on the same connection
+            rtde_config = dataclasses.replace(rtde_config, input_variables=self.control.input_variables)
+        self.rtde = RTDEClient(rtde_config)
         self._tare = _TareInProgress(config.estimation.tare_at_start_s, None) if config.estimation.tare_at_start_s > 0 else None
         self._next_status = 0.0
         self._next_sensor_try = 0.0
@@ -118,6 +123,8 @@ class Daemon:
             while not stop.is_set():
                 self._step()
         finally:
+            if self.control is not None:
+                self.rtde.send_inputs(self.control.stop("daemon stopping"))
             if self.ft is not None:
                 self.ft.close()  # sends the RDT stop command
             self.rtde.close()
@@ -132,7 +139,7 @@ class Daemon:
         self.pub_robot = bus.publisher(rid, RobotState, congestion_control=drop, priority=zenoh.Priority.DATA)
         self.pub_reference = bus.publisher(rid, ReferenceNormal, congestion_control=drop, priority=zenoh.Priority.DATA)
         self.pub_status = bus.publisher(rid, Status, congestion_control=drop, priority=zenoh.Priority.DATA_HIGH)
-        for name in ("tare", "reset", "gains"):
+        for name in ("tare", "reset", "gains", "control"):
             bus.serve(rid, f"cmd/{name}", lambda payload, name=name: self._submit(name, payload))
         bus.serve(rid, "config", lambda _payload: ConfigSnapshot(robot_id=rid, stamp_ns=time.time_ns(), config=self.config_dict()))
         bus.declare_alive(rid)
@@ -175,6 +182,13 @@ class Daemon:
             self.pipeline.set_normal_gains(new)
             self.notes.append(f"gains set: gamma1={gains.gamma1:g} gamma2={gains.gamma2:g} beta={gains.beta:g}")
             self._finish(command, True, f"gamma1={gains.gamma1:g}, gamma2={gains.gamma2:g}, beta={gains.beta:g} 1/s")
+        elif command.name == "control":
+            if self.control is None:
+                self._finish(command, False, "control is disabled ([control] enabled = false)")
+            else:
+                self.control.rearm()
+                self.notes.append("controller re-armed")
+                self._finish(command, True, "controller re-armed")
         elif command.name == "tare":
             if self._tare is not None and self._tare.command is not None:
                 self._finish(command, False, "tare: already in progress")
@@ -252,6 +266,8 @@ class Daemon:
                                           self.pipeline.models, self.config.mount):
             self.pub_estimate.put(message)
         self.published_estimates += out.n_samples
+        if self.control is not None:
+            self.control.record_send(self.rtde.send_inputs(self.control.step(out, time.time_ns() * 1e-9)))
         latest = out.n_samples - 1
         if self.surface is not None and out.in_contact[latest]:
             self.pub_reference.put(messages.reference_normal(self.robot_id, stamp, self.surface, self.config.reference.surface,
@@ -301,6 +317,8 @@ class Daemon:
             notes.append(f"robot controller: {rtde.last_error}")
         if self._tare is not None:
             notes.append("taring: keep the tool free of contact")
+        if self.control is not None:
+            notes.append(self.control.note())
         status = Status(
             robot_id=self.robot_id, stamp_ns=time.time_ns(), uptime_s=time.monotonic() - self.started_mono,
             ft_rate_hz=p.ft_samples / period_s, ft_rate_fit_hz=self.rdt_clock.rate_hz, rtde_rate_hz=p.robot_samples / period_s,
@@ -317,7 +335,7 @@ class Daemon:
             latency_p50_s=float(np.median(latency)), latency_p99_s=float(np.percentile(latency, 99)),
             estimator_name=e.estimators[0], estimator_force_noise_std_N=self.pipeline.predicted_force_noise_N(),
             estimator_valid_fraction=p.valid_estimates / p.estimates if p.estimates else float("nan"),
-            notes=tuple(notes),
+            control_active=self.control is not None and self.control.active, notes=tuple(notes),
         )
         self.pub_status.put(status)
         self.period = PeriodStats()

@@ -19,30 +19,34 @@ File layout (profile "", library "flexserve <version>"; chunked, zstd-compressed
   ``flexserve.config`` (the daemon's ``config`` queryable reply: ``config_json``, its ``stamp_ns``)
   and, on a clean close, ``flexserve.summary`` (counts, drops).
 
-Crash safety: the writer closes the chunk in progress at least every ``flush_interval_s`` and
-writes through an unbuffered file, so a killed recorder leaves every finished chunk on disk; the
-reader stops cleanly at the first incomplete record (:attr:`Recording.truncated`).
+Crash safety: the writer closes the chunk in progress when it holds ``chunk_size_bytes`` or is
+``flush_interval_s`` old, and flushes the file right after, so a killed recorder leaves every
+finished chunk on disk; the reader stops cleanly at the first incomplete record
+(:attr:`Recording.truncated`).
 """
 
 from __future__ import annotations
 
-import io
 import json
+import struct
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Metadata, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 import flexserve
 from flexserve.bus import keys
 from flexserve.bus.client import STREAM_KEYS
-from flexserve.bus.schema import SCHEMA_VERSION, ConfigSnapshot, Message, SchemaError, decode, encode, message_types
+from flexserve.bus.schema import SCHEMA_VERSION, ConfigSnapshot, Message, decode, encode, message_types
 from flexserve.record.schemas import (
     BINARY_MESSAGE_ENCODING,
     BINARY_SCHEMA_ENCODING,
@@ -58,6 +62,9 @@ CONFIG_METADATA = "flexserve.config"
 SUMMARY_METADATA = "flexserve.summary"
 SAMPLE_SUFFIX = "/sample"
 SCHEMA_PREFIX = "flexserve."
+
+_RECORD_HEADER = struct.Struct("<BQ")  # MCAP record: opcode, body length
+_MESSAGE_HEADER = struct.Struct("<HIQQ")  # MCAP message body: channel id, sequence, log time, publish time
 
 #: key suffix (after flexserve/<robot>/) of every message type a recording may hold
 RECORDED_KEYS: dict[type[Message], str] = {**STREAM_KEYS, PlantTruth: TRUTH_KEY}
@@ -94,8 +101,11 @@ class RecordingWriter:
         self.robot_id = robot_id
         self.samples = samples
         self.flush_interval_s = flush_interval_s
-        self._file = open(self.path, "wb", buffering=0)  # every finished chunk reaches the OS at once
-        self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=compression)
+        self._file = open(self.path, "wb")
+        # chunks are closed here (size or age, then the file is flushed), not by the Writer's own size rule
+        self.chunk_size_bytes = chunk_size_bytes
+        self._writer = Writer(self._file, chunk_size=4 * chunk_size_bytes, compression=compression)
+        self._pending_bytes = 0
         self._writer.start(library=f"flexserve {flexserve.__version__}")
         self._channels: dict[tuple[str, str], int] = {}  # (topic, schema name) -> channel id
         self._last_flush = time.monotonic()
@@ -121,25 +131,33 @@ class RecordingWriter:
             self._channels[key] = channel
         return channel
 
-    def write(self, msg: Message, log_time_ns: int, payload: bytes | None = None) -> None:
-        """Store ``msg`` (``payload``: its bus bytes if already at hand, saves re-encoding)."""
-        cls = type(msg)
+    def write(self, msg: Message, log_time_ns: int) -> None:
+        """Store ``msg`` (encoded as on the bus)."""
         if msg.robot_id != self.robot_id:
-            raise ValueError(f"{self.path}: records robot_id {self.robot_id!r}, got a {cls.__name__} of {msg.robot_id!r}")
+            raise ValueError(f"{self.path}: records robot_id {self.robot_id!r}, got a {type(msg).__name__} of {msg.robot_id!r}")
+        self.write_payload(type(msg), encode(msg), log_time_ns, msg.stamp_ns, msg)
+
+    def write_payload(self, cls: type[Message], data: bytes, log_time_ns: int, stamp_ns: int, msg: Message | None = None) -> None:
+        """Store the bus bytes of a ``cls`` message of this writer's robot (checked by the caller).
+
+        ``msg``: the decoded message if at hand (the per-sample view needs it; decoded otherwise).
+        """
         name = topic(self.robot_id, cls)
-        data = payload if payload is not None else encode(msg)
         if cls.BINARY:
             channel = self._channel(name, f"{SCHEMA_PREFIX}{cls.__name__}", BINARY_SCHEMA_ENCODING, binary_layout(cls), BINARY_MESSAGE_ENCODING)
         else:
             channel = self._channel(name, f"{SCHEMA_PREFIX}{cls.__name__}", "jsonschema", json_schema(cls), "json")
-        self._writer.add_message(channel, log_time_ns, data, msg.stamp_ns, self.messages & 0xFFFFFFFF)
+        self._writer.add_message(channel, log_time_ns, data, stamp_ns, self.messages & 0xFFFFFFFF)
         self.messages += 1
         if cls.BINARY and self.samples:
+            msg = msg if msg is not None else decode(data, cls)
             sample_channel = self._channel(name + SAMPLE_SUFFIX, f"{SCHEMA_PREFIX}{cls.__name__}.sample", "jsonschema",
                                            sample_json_schema(cls), "json")
             for stamp, document in zip(msg.sample_stamp_ns.tolist(), sample_documents(msg)):
-                self._writer.add_message(sample_channel, stamp, document, msg.stamp_ns)
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                self._writer.add_message(sample_channel, stamp, document, stamp_ns)
+                self._pending_bytes += len(document)
+        self._pending_bytes += len(data)
+        if self._pending_bytes >= self.chunk_size_bytes or time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
     def write_config(self, snapshot: ConfigSnapshot) -> None:
@@ -149,7 +167,8 @@ class RecordingWriter:
 
     def flush(self) -> None:
         """Close the chunk in progress and hand it to the OS (what a crash cannot take back)."""
-        self._writer.flush()
+        self._writer.flush()  # finalises the chunk and flushes the file
+        self._pending_bytes = 0
         self._last_flush = time.monotonic()
 
     def close(self, summary: dict[str, object] | None = None) -> None:
@@ -161,6 +180,7 @@ class RecordingWriter:
             if summary is not None:
                 self._writer.add_metadata(SUMMARY_METADATA, {key: str(value) for key, value in summary.items()})
             self._writer.finish()
+            self._file.flush()
         finally:
             self._file.close()
 
@@ -171,12 +191,12 @@ class RecordingWriter:
         self.close()
 
 
-class _WholeReads(io.RawIOBase):
+class _WholeReads:
     """A file whose short reads (the end of a truncated file) raise EndOfFile, so that the MCAP
     stream reader stops at the first incomplete record instead of parsing a partial one."""
 
     def __init__(self, path: Path) -> None:
-        self._file = open(path, "rb")
+        self._file = open(path, "rb", buffering=1 << 20)
 
     def read(self, size: int = -1) -> bytes:
         data = self._file.read(size)
@@ -184,12 +204,29 @@ class _WholeReads(io.RawIOBase):
             raise EndOfFile()
         return data
 
-    def readable(self) -> bool:
-        return True
-
     def close(self) -> None:
         self._file.close()
-        super().close()
+
+
+def _chunk_records(chunk: Chunk, wanted: frozenset[int]) -> Iterator[Schema | Channel | McapMessage]:
+    """Schemas, channels and the messages of ``wanted`` channels in one chunk (MCAP spec layout:
+    opcode u8, length u64, body; a message body starts with channel u16, sequence u32, log time
+    u64, publish time u64)."""
+    stream, length = get_chunk_data_stream(chunk)
+    data = stream.read(length)
+    offset = 0
+    while offset < length:
+        opcode, size = _RECORD_HEADER.unpack_from(data, offset)
+        body = offset + _RECORD_HEADER.size
+        offset = body + size
+        if opcode == Opcode.MESSAGE:
+            channel, sequence, log_time, publish_time = _MESSAGE_HEADER.unpack_from(data, body)
+            if channel in wanted:
+                yield McapMessage(channel, log_time, data[body + _MESSAGE_HEADER.size : offset], publish_time, sequence)
+        elif opcode == Opcode.SCHEMA:
+            yield Schema.read(ReadDataStream(BytesIO(data[body:offset])))
+        elif opcode == Opcode.CHANNEL:
+            yield Channel.read(ReadDataStream(BytesIO(data[body:offset])))
 
 
 @dataclass(frozen=True)
@@ -222,7 +259,9 @@ class Recording:
         self.schemas: dict[int, Schema] = {}
         self.chunks = 0
         self.truncated = False
-        for record in self._records(emit_chunks=True):
+        self.start_ns: int | None = None  # log-time span of the complete chunks
+        self.end_ns: int | None = None
+        for record in self._records():
             if isinstance(record, Metadata):
                 self.metadata.setdefault(record.name, dict(record.metadata))
             elif isinstance(record, Schema):
@@ -231,7 +270,9 @@ class Recording:
                 self.channels[record.id] = record
             elif isinstance(record, Chunk):
                 self.chunks += 1
-                for inner in breakup_chunk(record):
+                self.start_ns = record.message_start_time if self.start_ns is None else min(self.start_ns, record.message_start_time)
+                self.end_ns = record.message_end_time if self.end_ns is None else max(self.end_ns, record.message_end_time)
+                for inner in _chunk_records(record, wanted=frozenset()):
                     if isinstance(inner, Schema):
                         self.schemas[inner.id] = inner
                     elif isinstance(inner, Channel):
@@ -247,10 +288,11 @@ class Recording:
         self.robot_id = info.get("robot_id", "")
         self._types = self._channel_types()
 
-    def _records(self, emit_chunks: bool) -> Iterator[object]:
+    def _records(self) -> Iterator[object]:
+        """Top-level records (chunks unopened) up to the footer or the first incomplete record."""
         stream = _WholeReads(self.path)
         try:
-            reader = StreamReader(stream, emit_chunks=emit_chunks)
+            reader = StreamReader(stream, emit_chunks=True)
             try:
                 for record in reader.records:
                     yield record
@@ -287,17 +329,21 @@ class Recording:
         return None if entry is None else json.loads(entry["config_json"])
 
     def messages(self, types: set[type[Message]] | None = None) -> Iterator[RecordedMessage]:
-        """Stored messages in file order (= arrival order at the recorder), up to the last whole chunk."""
-        for record in self._records(emit_chunks=False):
-            if isinstance(record, McapMessage):
-                cls = self._types.get(record.channel_id)
-                if cls is not None and (types is None or cls in types):
-                    yield RecordedMessage(self.channels[record.channel_id].topic, cls, record.log_time, record.publish_time, record.data)
+        """Stored messages in file order (= arrival order at the recorder), up to the last whole chunk.
+
+        Only the wanted channels' messages are parsed out of each chunk (the per-sample views,
+        7.8k messages per second, are skipped at the cost of reading two integers each).
+        """
+        wanted = frozenset(cid for cid, cls in self._types.items() if types is None or cls in types)
+        for record in self._records():
+            inner = _chunk_records(record, wanted) if isinstance(record, Chunk) else [record]
+            for message in inner:
+                if isinstance(message, McapMessage) and message.channel_id in wanted:
+                    yield RecordedMessage(self.channels[message.channel_id].topic, self._types[message.channel_id],
+                                          message.log_time, message.publish_time, message.data)
 
     def describe(self) -> str:
         """One line: robot, chunks, and whether the file was cut off."""
         state = "cut off after its last complete chunk" if self.truncated else "complete"
         return f"{self.path}: robot {self.robot_id!r}, {self.chunks} chunks, {state}"
 
-
-__all__ = ["Recording", "RecordingWriter", "RecordedMessage", "RecordingError", "SchemaError", "topic"]

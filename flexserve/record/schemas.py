@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from flexserve.bus.schema import BINARY_MAGIC, SCHEMA_VERSION, Message
+from flexserve.bus.schema import _BINARY_HEADER, BINARY_MAGIC, SCHEMA_VERSION, Message
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 #: MCAP schema encoding of the raw batches (a custom one: the data is :func:`binary_layout`)
@@ -98,35 +98,55 @@ def sample_json_schema(cls: type[Message]) -> dict[str, Any]:
                      f"the header fields repeated). flexserve schema {SCHEMA_VERSION}.")
 
 
+def _sample_template(cls: type[Message]) -> tuple[list[str], str] | None:
+    """printf template of one sample's batched fields (``"name":%d`` / ``%r`` per number), or None
+    when a field is not a fixed-shape number array (then the JSON encoder does each sample)."""
+    names, parts = [], []
+    for spec in cls.SPECS:
+        if not _is_batched(spec):
+            continue
+        row = spec.array.shape[1:]
+        kind = "U" if spec.array.dtype == "<U" else np.dtype(spec.array.dtype).kind
+        if kind not in "iuf" or not all(isinstance(d, int) for d in row):
+            return None
+        value = "%d" if kind in "iu" else "%r"  # float repr: shortest exact round trip, valid JSON when finite
+        for size in reversed(row):
+            value = "[" + ",".join([value] * size) + "]"
+        names.append(spec.name)
+        parts.append(f'"{spec.name}":{value}')
+    return names, ",".join(parts)
+
+
 def sample_documents(msg: Message) -> list[bytes]:
     """One compact JSON document per sample of a batched message, in the :func:`sample_json_schema` layout.
 
-    Built from one ``tolist()`` per field (NaN and ±inf as null, as the bus's JSON encoding), so the
-    per-sample cost stays a few µs (measured in benchmarks/recorder.py).
+    Number-only batches (WrenchBatch) are formatted with one printf template per sample (half the
+    cost of the JSON encoder; NaN and ±inf fall back to it, written as null like the bus's JSON).
+    Cost: benchmarks/recorder.py.
     """
     cls = type(msg)
     n = msg.n_samples or 0
-    header = {"message_type": cls.__name__}
-    columns: dict[str, list[Any]] = {}
+    header: dict[str, Any] = {"message_type": cls.__name__}
+    columns: dict[str, np.ndarray] = {}
     for spec in cls.SPECS:
         value = getattr(msg, spec.name)
         if _is_batched(spec):
-            if value.dtype.kind == "f" and not np.isfinite(value).all():
-                columns[spec.name] = np.where(np.isfinite(value), value, None).tolist()
-            else:
-                columns[spec.name] = value.tolist()
+            columns[spec.name] = value
         elif spec.array is not None:
-            header[spec.name] = value.tolist()
+            header[spec.name] = np.where(np.isfinite(value), value, None).tolist() if value.dtype.kind == "f" else value.tolist()
         else:
-            header[spec.name] = value if spec.kind != "strings" else list(value)
-    prefix = json.dumps(header, separators=(",", ":"), allow_nan=False)[:-1]
-    names = list(columns)
+            header[spec.name] = None if spec.kind == "float" and not np.isfinite(value) else list(value) if spec.kind == "strings" else value
     encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
-    out = []
-    for i in range(n):
-        body = ",".join(f'"{name}":{encoder.encode(columns[name][i])}' for name in names)
-        out.append(f"{prefix},{body}}}".encode())
-    return out
+    prefix = encoder.encode(header)[:-1]
+    template = _sample_template(cls)
+    finite = all(np.isfinite(v).all() for v in columns.values() if v.dtype.kind == "f")
+    if template is not None and finite:
+        names, body = template
+        text = f"{prefix},{body}}}"
+        flat = [columns[name].reshape(n, -1).tolist() for name in names]
+        return [(text % tuple(x for column in flat for x in column[i])).encode() for i in range(n)]
+    listed = {name: (np.where(np.isfinite(v), v, None) if v.dtype.kind == "f" else v).tolist() for name, v in columns.items()}
+    return [f"{prefix},{encoder.encode({name: column[i] for name, column in listed.items()})[1:]}".encode() for i in range(n)]
 
 
 def binary_layout(cls: type[Message]) -> dict[str, Any]:
@@ -138,7 +158,7 @@ def binary_layout(cls: type[Message]) -> dict[str, Any]:
         "schema_version": SCHEMA_VERSION,
         "byte_order": "little",
         "header": {
-            "struct": "<4sBBBBIIq",
+            "struct": _BINARY_HEADER.format,
             "fields": ["magic", "schema_major", "schema_minor", "message_type_id", "robot_id_length",
                        "n", "data_offset", "stamp_ns"],
             "magic": BINARY_MAGIC.decode(),

@@ -36,30 +36,69 @@ def _probability(text: str) -> float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``flexserve sim``."""
-    parser.add_argument("--scenario", choices=sorted(SCENARIOS), default="membrane", help="scripted TCP motion (default membrane)")
+    parser.add_argument(
+        "--scenario", choices=sorted(SCENARIOS), default="membrane", help="scripted TCP motion (default membrane)"
+    )
     parser.add_argument("--host", default="127.0.0.1", help="address both devices bind to (default 127.0.0.1)")
     parser.add_argument("--ft-port", type=_port, default=49152, help="Axia80 RDT UDP port (default 49152)")
-    parser.add_argument("--http-port", type=_port, default=DEFAULT_HTTP_PORT, help=f"netftapi2.xml HTTP port (default {DEFAULT_HTTP_PORT})")
+    parser.add_argument(
+        "--http-port",
+        type=_port,
+        default=DEFAULT_HTTP_PORT,
+        help=f"netftapi2.xml HTTP port (default {DEFAULT_HTTP_PORT})",
+    )
     parser.add_argument("--no-http", action="store_true", help="do not serve the calibration web page")
     parser.add_argument("--rtde-port", type=_port, default=30004, help="RTDE TCP port (default 30004)")
-    parser.add_argument("--ft-rate", type=float, default=MAX_RDT_RATE_HZ, metavar="HZ", help="F/T sample rate (default 7812)")
+    parser.add_argument(
+        "--ft-rate", type=float, default=MAX_RDT_RATE_HZ, metavar="HZ", help="F/T sample rate (default 7812)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="noise and fault seed (default 0)")
     parser.add_argument("--noise", choices=NOISE_LEVELS, default="axia80", help="F/T noise level (default axia80)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: until Ctrl-C)"
+    )
     faults = parser.add_argument_group("fault injection")
-    faults.add_argument("--ft-drop", type=_probability, default=0.0, metavar="P", help="drop RDT datagrams with probability P")
+    faults.add_argument(
+        "--ft-drop", type=_probability, default=0.0, metavar="P", help="drop RDT datagrams with probability P"
+    )
     faults.add_argument("--ft-duplicate", type=_probability, default=0.0, metavar="P", help="send RDT datagrams twice")
-    faults.add_argument("--ft-reorder", type=_probability, default=0.0, metavar="P", help="swap RDT datagrams with the next")
-    faults.add_argument("--ft-wrong-length", type=_probability, default=0.0, metavar="P", help="add a wrong-length datagram")
-    faults.add_argument("--ft-status-bits", type=lambda text: int(text, 0), default=0, metavar="BITS", help="OR into every status word (e.g. 0x40000000)")
+    faults.add_argument(
+        "--ft-reorder", type=_probability, default=0.0, metavar="P", help="swap RDT datagrams with the next"
+    )
+    faults.add_argument(
+        "--ft-wrong-length", type=_probability, default=0.0, metavar="P", help="add a wrong-length datagram"
+    )
+    faults.add_argument(
+        "--ft-status-bits",
+        type=lambda text: int(text, 0),
+        default=0,
+        metavar="BITS",
+        help="OR into every status word (e.g. 0x40000000)",
+    )
     faults.add_argument("--ft-stall-sequence", action="store_true", help="ft_sequence stops advancing")
     faults.add_argument("--ft-silent", action="store_true", help="the sensor sends nothing and ignores commands")
-    faults.add_argument("--rtde-stall-after", type=float, default=None, metavar="S", help="RTDE goes quiet after S seconds")
-    faults.add_argument("--rtde-stall-for", type=float, default=float("inf"), metavar="S", help="... for S seconds (default forever)")
-    faults.add_argument("--rtde-close-after", type=float, default=None, metavar="S", help="close every RTDE connection after S seconds")
-    faults.add_argument("--rtde-protective-stop-after", type=float, default=None, metavar="S", help="safety_mode = 3 after S seconds")
-    faults.add_argument("--rtde-protective-stop-for", type=float, default=float("inf"), metavar="S", help="... for S seconds")
-    faults.add_argument("--rtde-not-found", action="append", default=[], metavar="NAME", help="answer NOT_FOUND for this output (repeatable)")
+    faults.add_argument(
+        "--rtde-stall-after", type=float, default=None, metavar="S", help="RTDE goes quiet after S seconds"
+    )
+    faults.add_argument(
+        "--rtde-stall-for", type=float, default=float("inf"), metavar="S", help="... for S seconds (default forever)"
+    )
+    faults.add_argument(
+        "--rtde-close-after", type=float, default=None, metavar="S", help="close every RTDE connection after S seconds"
+    )
+    faults.add_argument(
+        "--rtde-protective-stop-after", type=float, default=None, metavar="S", help="safety_mode = 3 after S seconds"
+    )
+    faults.add_argument(
+        "--rtde-protective-stop-for", type=float, default=float("inf"), metavar="S", help="... for S seconds"
+    )
+    faults.add_argument(
+        "--rtde-not-found",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="answer NOT_FOUND for this output (repeatable)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> RigConfig:
@@ -113,7 +152,9 @@ def run(args: argparse.Namespace) -> int:
         with SimulatedRig(config) as rig:
             host, ft_port = rig.ft_address
             rtde_host, rtde_port = rig.rtde_address
-            print(f"flexserve sim: scenario {config.scenario!r}, {config.ft_rate_hz:g} Hz, noise {config.noise}, seed {config.seed}")
+            print(
+                f"flexserve sim: scenario {config.scenario!r}, {config.ft_rate_hz:g} Hz, noise {config.noise}, seed {config.seed}"
+            )
             print(f"  Axia80 RDT    udp://{host}:{ft_port}")
             if rig.http_port is not None:
                 print(f"  Axia80 web    http://{host}:{rig.http_port}/netftapi2.xml")

@@ -93,7 +93,9 @@ def contact_force(
     r = np.asarray(tip_position_m, dtype=float)
     v = np.asarray(tip_velocity_m_s, dtype=float)
     n = np.asarray(surface.normal(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape)
-    delta = (np.asarray(surface.height(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape[:-1]) - r[..., 2]) * n[..., 2]
+    delta = (np.asarray(surface.height(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape[:-1]) - r[..., 2]) * n[
+        ..., 2
+    ]
     normal_speed = np.sum(n * v, axis=-1)
     f_normal = params.stiffness_N_m * delta - params.damping_Ns_m * normal_speed
     active = (delta > 0.0) & (f_normal > 0.0)  # otherwise lift-off: no force, no stiffness
@@ -116,11 +118,13 @@ def contact_force(
     # Jacobians, surface curvature dn/dr neglected: d f_n/dr = -k n and d f_n/dv = -c n while active
     on = active[..., None, None]
     lever_n = lever[..., :, None] * n[..., None, :]
-    friction_rate = phi[..., None, None] * (_EYE3 - n[..., :, None] * n[..., None, :]) + dphi_over_s[..., None, None] * (
-        v_t[..., :, None] * v_t[..., None, :]
-    )
+    friction_rate = phi[..., None, None] * (_EYE3 - n[..., :, None] * n[..., None, :]) + dphi_over_s[
+        ..., None, None
+    ] * (v_t[..., :, None] * v_t[..., None, :])
     d_force_d_position = np.where(on, -params.stiffness_N_m * lever_n, 0.0)
-    d_force_d_velocity = np.where(on, -params.damping_Ns_m * lever_n - (mu * f_normal)[..., None, None] * friction_rate, 0.0)
+    d_force_d_velocity = np.where(
+        on, -params.damping_Ns_m * lever_n - (mu * f_normal)[..., None, None] * friction_rate, 0.0
+    )
     return ContactState(force, delta, active, n, r + delta[..., None] * n, d_force_d_position, d_force_d_velocity)
 
 
@@ -131,7 +135,13 @@ class TabulatedSurface:
     the grid the spline is not extrapolated: the surface's own values are used there (rarely hit).
     """
 
-    def __init__(self, surface: HeightField, x_range_m: tuple[float, float], y_range_m: tuple[float, float], spacing_m: float = 5e-4):
+    def __init__(
+        self,
+        surface: HeightField,
+        x_range_m: tuple[float, float],
+        y_range_m: tuple[float, float],
+        spacing_m: float = 5e-4,
+    ):
         if not (spacing_m > 0 and x_range_m[1] > x_range_m[0] and y_range_m[1] > y_range_m[0]):
             raise ValueError("TabulatedSurface: need spacing_m > 0 and increasing x_range_m, y_range_m")
         self.source = surface

@@ -1,6 +1,6 @@
 """The physics plant behind both simulated devices: scripted TCP + flexible nozzle + contact + F/T sensor.
 
-Per sensor sample (7812 Hz default) the plant
+Block by block of sensor samples (7812 Hz default) the plant
 
 1. takes the TCP pose and twist from the scenario (vectorised per block, robot base frame);
 2. places the tip: r_tip = p_tcp + R_tcp (r_tcp_nozzle + R_tcp_nozzle e_r), e_r from the fine
@@ -12,8 +12,8 @@ Per sensor sample (7812 Hz default) the plant
    substeps, and costs a few vectorised evaluations per block instead of Python work per sample;
 4. maps the world contact force into the nozzle frame: f_c = (-p, f_y, f_z); p (compression positive)
    is clipped below ``max_axial_fraction`` of the buckling load, flagged per sample;
-5. steps the beam (axial force held over the block, from its last sample before) and forms the sensor wrench
-   ``mount.root_to_wrench(Q_m, p)`` (the wrench the tool applies to the sensor) + the holder's weight
+5. steps the beam (the BeamPlant's exact FOH discretisation, axial force held over the block at
+   the value of the sample before it) and forms the sensor wrench ``mount.root_to_wrench(Q_m, p)`` (the wrench the tool applies to the sensor) + the holder's weight
    (mass at its centre of mass in the sensor frame, gravity turned by the TCP orientation);
 6. sets the Axia80 status bits (F/T out of range by the 105 % rule on the calibrated ranges, gage
    out of range) from the physical load, and adds bias, drift and seeded white noise
@@ -32,7 +32,11 @@ from scipy.spatial.transform import Rotation
 from flexserve.devices.rdt import RdtStatus
 from flexserve.model import BeamParameters, ToolMount
 from flexserve.sim.beam_plant import BeamPlant
-from flexserve.sim.contact import ContactParameters, ContactState, HeightField, contact_force
+from flexserve.sim.contact import (
+    ContactParameters,
+    ContactState,
+    contact_force,
+)
 from flexserve.sim.scenarios import Scenario, make_scenario
 from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
 
@@ -52,8 +56,7 @@ class PlantConfig:
     beam's buckling load. ft_range: calibrated ranges for the 105 % rule; gage_limit_fraction: a
     single axis beyond this multiple of its range saturates the gages. max_newton_iterations: of the
     implicit contact solve per block; max_block_samples: longest block solved at once (its axial
-    force is held, see :meth:`Plant._solve_contact`).
-    axial_resolution_N: the beam's discretisation is cached per p rounded to this (0.05 N changes
+    force is held; longer steps are split). axial_resolution_N: the beam's discretisation is cached per p rounded to this (0.05 N changes
     K(p) by 0.2 % of the buckling margin; each new bin costs one matrix exponential).
     """
 
@@ -132,7 +135,7 @@ def holder_weight_wrench(rotation_world_sensor: np.ndarray, config: PlantConfig)
     """Wrench (n, 6) the holder's weight applies to the sensor, in the sensor frame [N, N m]."""
     gravity = np.asarray(config.gravity_world_m_s2, dtype=float) * config.holder_mass_kg
     force = np.einsum("nji,j->ni", rotation_world_sensor, gravity)  # R_ws^T m g
-    torque = np.cross(np.asarray(config.holder_com_sensor_m, dtype=float), force)
+    torque = _cross(np.broadcast_to(np.asarray(config.holder_com_sensor_m, dtype=float), force.shape), force)
     return np.concatenate([force, torque], axis=-1)
 
 
@@ -153,6 +156,47 @@ def status_bits(wrench_sensor: np.ndarray, config: PlantConfig) -> np.ndarray:
     return status
 
 
+class _LiftedBeam:
+    """The BeamPlant's exact first-order-hold step for one axial-force bin, lifted over blocks.
+
+    Per plane, x_k = Phi x_{k-1} + (Gamma0 - Gamma1) u_{k-1} + Gamma1 u_k. Over a block of B new
+    samples with the axial force held, X = X_free + H U: X_free is the response to the state and the
+    last force, H (B, B, 2N) the lower-triangular Toeplitz matrix of S[m], the response of x_k to
+    u_{k-m}: S[0] = Gamma1, S[m] = Phi^(m-1) (Phi Gamma1 + Gamma0 - Gamma1).
+    """
+
+    def __init__(self, beam: BeamPlant, p_N: float, max_block: int) -> None:
+        phi, gamma0, gamma1, c, d = beam._discretisation(p_N)
+        self.phi_t, self.gamma_a, self.c_t, self.d = phi.T.copy(), gamma0 - gamma1, c.T.copy(), d
+        self.responses = np.empty((max_block, phi.shape[0]))
+        self.responses[0] = response = gamma1
+        for m in range(1, max_block):
+            response = phi @ response + (self.gamma_a if m == 1 else 0.0)
+            self.responses[m] = response
+        self._toeplitz: dict[int, np.ndarray] = {}
+
+    def toeplitz(self, n: int) -> np.ndarray:
+        """H (n, n, 2N) for a block of n samples."""
+        if n not in self._toeplitz:
+            lag = np.subtract.outer(np.arange(n), np.arange(n))
+            self._toeplitz[n] = np.where((lag >= 0)[:, :, None], self.responses[np.clip(lag, 0, None)], 0.0)
+        return self._toeplitz[n]
+
+    def free_response(self, x: np.ndarray, u: np.ndarray, n: int) -> np.ndarray:
+        """X_free (2, n, 2N): the next n states if the new forces were zero."""
+        free = np.empty((2, n, self.phi_t.shape[0]))
+        x = x @ self.phi_t + u[:, None] * self.gamma_a
+        free[:, 0] = x
+        for k in range(1, n):
+            x = x @ self.phi_t
+            free[:, k] = x
+        return free
+
+    def reaction(self, states: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """Q_m = C x + D u (eq. 17) as (n, 2, 2) from X (2, n, 2N) and U (2, n)."""
+        return (states @ self.c_t + forces[:, :, None] * self.d).transpose(1, 0, 2)
+
+
 class Plant:
     """Steps the scenario, nozzle, contact and sensor by blocks of samples. Deterministic under the noise seed."""
 
@@ -168,18 +212,25 @@ class Plant:
         self.max_axial_force_N = cfg.max_axial_fraction * self.model.buckling_load_N()
         self.samples = 0  # samples produced so far; sample k is at time k / rate
         self.axial_clip_count = 0
+        self.unconverged_blocks = 0  # contact solves that hit max_newton_iterations
         self._p = 0.0  # axial force at the last sample
+        self._force_rate = np.zeros(2)  # transverse tip force change per sample at the end of the last block
         self._R_tcp_nozzle = cfg.mount.R_tcp_nozzle
         self._r_tcp_nozzle = cfg.mount.r_tcp_nozzle_m
         self._R_tcp_sensor = cfg.mount.R_tcp_sensor
-        self._steps: dict[int, tuple[np.ndarray, ...]] = {}
-        self._newton_tolerance_N = 1e-4  # Newton converges quadratically: the next correction is ~1e-8 N
-        self.unconverged_blocks = 0
+        self._lifted_cache: dict[int, _LiftedBeam] = {}
 
     @property
     def time_s(self) -> float:
         """Plant time of the last sample produced [s]."""
         return self.samples / self.config.sample_rate_hz
+
+    def _lifted(self) -> _LiftedBeam:
+        """The lifted beam for the axial force of the last sample (held over the next block)."""
+        key = round(self._p / self.config.axial_resolution_N)
+        if key not in self._lifted_cache:
+            self._lifted_cache[key] = _LiftedBeam(self.beam, self._p, self.config.max_block_samples)
+        return self._lifted_cache[key]
 
     def step(self, n: int) -> PlantBlock:
         """Produce the next ``n`` samples (solved in chunks of at most ``max_block_samples``)."""
@@ -188,7 +239,7 @@ class Plant:
         chunk = self.config.max_block_samples
         if n > chunk:
             return PlantBlock.concatenate([self.step(min(chunk, n - start)) for start in range(0, n, chunk)])
-        cfg, model = self.config, self.model
+        cfg, model, beam = self.config, self.model, self.beam
         t = (self.samples + 1 + np.arange(n)) / cfg.sample_rate_hz
         motion = self.scenario.motion(t)
         R_tcp = Rotation.from_rotvec(motion.rotvec).as_matrix()
@@ -197,30 +248,46 @@ class Plant:
         prescribed = self.scenario.tip_force_nozzle_N(t)
         external = np.zeros((n, 3)) if prescribed is None else np.asarray(prescribed, dtype=float)
         surface = self.scenario.surface
+        lifted = self._lifted()
+        free = lifted.free_response(beam.x, beam.u, n)
+        H = lifted.toeplitz(n)
         contact: ContactState | None = None
         if surface is None:
-            # no contact: the forces are known for the whole block, the BeamPlant steps it directly
-            force_nozzle = external
-            out = self.beam.step_block(force_nozzle[:, 1:], np.full(n, self._p))
-            q, qdot, reaction = out.q, out.qdot, out.root_reaction
+            force_nozzle, U = external, external[:, 1:].T.copy()  # prescribed forces only
         else:
-            root = motion.position_m + lever_root
-            root_velocity = motion.velocity_m_s + _cross(motion.angular_velocity_rad_s, lever_root)
-            force_nozzle, contact, q, qdot, reaction = self._solve_contact(
-                R_wn, root, root_velocity, motion.angular_velocity_rad_s, external, surface
+            block = _ContactBlock(
+                model,
+                cfg.contact,
+                surface,
+                free,
+                H,
+                R_wn,
+                motion.position_m + lever_root,
+                motion.velocity_m_s + _cross(motion.angular_velocity_rad_s, lever_root),
+                motion.angular_velocity_rad_s,
+                external,
             )
+            force_nozzle, U, contact = self._solve_contact(block)
+        X = free + np.matmul(U[None], H).transpose(1, 0, 2)
+        self._force_rate = U[:, -1] - (U[:, -2] if n > 1 else beam.u)
+        beam.x, beam.u = X[:, -1].copy(), U[:, -1].copy()
+        q, qdot = X[:, :, : model.n_dof].transpose(1, 0, 2), X[:, :, model.n_dof :].transpose(1, 0, 2)
+        reaction = lifted.reaction(X, U)
+
         p = -force_nozzle[:, 0]
         clipped = p > self.max_axial_force_N
         p = np.minimum(p, self.max_axial_force_N)
-        tip_force_nozzle = np.column_stack([-p, force_nozzle[:, 1:]])
+        tip_force_nozzle = np.column_stack([-p, U.T])
         self._p = float(p[-1])
         self.samples += n
         self.axial_clip_count += int(clipped.sum())
 
         e_r = model.tip_position(q[:, 0], q[:, 1])
-        tip_world = motion.position_m + lever_root + np.einsum("nij,nj->ni", R_wn, e_r)
+        tip_world = motion.position_m + lever_root + (R_wn @ e_r[:, :, None])[:, :, 0]
         force_sensor, torque_sensor = cfg.mount.root_to_wrench(reaction, p)
-        wrench_true = np.concatenate([force_sensor, torque_sensor], axis=1) + holder_weight_wrench(R_tcp @ self._R_tcp_sensor, cfg)
+        wrench_true = np.concatenate([force_sensor, torque_sensor], axis=1) + holder_weight_wrench(
+            R_tcp @ self._R_tcp_sensor, cfg
+        )
         if contact is None:
             in_contact, penetration = np.zeros(n, dtype=bool), np.full(n, np.nan)
             normal, point = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
@@ -240,7 +307,7 @@ class Plant:
             normal_world=normal,
             penetration_m=penetration,
             in_contact=in_contact,
-            tip_force_world_N=np.einsum("nij,nj->ni", R_wn, tip_force_nozzle),
+            tip_force_world_N=(R_wn @ tip_force_nozzle[:, :, None])[:, :, 0],
             tip_force_nozzle_N=tip_force_nozzle,
             axial_clipped=clipped,
             root_reaction=reaction,
@@ -249,123 +316,78 @@ class Plant:
             status=status_bits(wrench_true, cfg),
         )
 
-    def _lifted(self, p_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The BeamPlant's FOH step for the bin of p, lifted over a block.
+    def _solve_contact(self, block: _ContactBlock) -> tuple[np.ndarray, np.ndarray, ContactState]:
+        """Newton on the block's transverse tip forces U (2, B), with backtracking.
 
-        Returns (Phi^T, Gamma0 - Gamma1, C^T, D, S) where S[m] (m = 0..max_block_samples-1) is the
-        response of x_k to u_{k-m}: S[0] = Gamma1, S[m] = Phi^m Gamma1 + Phi^(m-1) (Gamma0 - Gamma1).
+        The guess extrapolates the last force linearly. A correction below ``accept_N`` is taken
+        without another evaluation (the next one would be ~its square); larger steps are halved
+        until the residual drops (the regularised friction is tanh-like: full steps can overshoot).
+        Returns the nozzle-frame forces (B, 3) = (-p, f_y, f_z), U, and the contact state.
         """
-        key = int(round(p_N / self.config.axial_resolution_N))
-        cached = self._steps.get(key)
-        if cached is None:
-            phi, gamma0, gamma1, c, d = self.beam._discretisation(p_N)
-            gamma_a = gamma0 - gamma1
-            s = np.empty((self.config.max_block_samples, phi.shape[0]))
-            s[0], previous = gamma1, gamma1
-            for m in range(1, len(s)):
-                previous = phi @ previous + (gamma_a if m == 1 else 0.0)
-                s[m] = previous
-            cached = self._steps[key] = (phi.T.copy(), gamma_a, c.T.copy(), d, s)
-        return cached
-
-    def _solve_contact(
-        self,
-        R_wn: np.ndarray,
-        root: np.ndarray,
-        root_velocity: np.ndarray,
-        omega: np.ndarray,
-        external: np.ndarray,
-        surface: HeightField,
-    ) -> tuple[np.ndarray, ContactState, np.ndarray, np.ndarray, np.ndarray]:
-        """Implicit contact over a block of B samples: Newton on all transverse tip forces U (2, B) at once.
-
-        Returns the nozzle-frame tip forces (B, 3) = (-p, f_y, f_z), the contact state at the
-        solution, and q, qdot (B, 2, 2N) and Q_m (B, 2, 2). See :class:`_ContactBlock`.
-        """
-        beam = self.beam
-        phi_t, gamma_a, c_t, d, lifted = self._lifted(self._p)
-        block = _ContactBlock(self, phi_t, gamma_a, lifted, R_wn, root, root_velocity, omega, external, surface)
-        U = np.repeat(beam.u[:, None], len(root), axis=1)  # guess: the last force held
+        accept_N = 1e-3
+        n = block.free.shape[1]
+        U = self.beam.u[:, None] + np.outer(self._force_rate, np.arange(1, n + 1))
         residual, jacobian, force, state = block.evaluate(U)
         for _ in range(self.config.max_newton_iterations):
             if jacobian is None:  # out of contact everywhere: no stiffness, the step is exact
-                U = U + residual
-                break
+                return force, U + residual, state
             dU = np.linalg.solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
-            d_axial = block.d_axial.copy()
-            # backtracking: the regularised friction is tanh-like, where a full Newton step can overshoot
-            norm, step = np.max(np.abs(residual)), 1.0
-            for _ in range(6):
-                trial = block.evaluate(U + step * dU)
-                if np.max(np.abs(trial[0])) < norm or step < 0.05:
-                    break
+            size = float(np.max(np.abs(dU)))
+            if size < accept_N:
+                force[:, 0] += np.einsum("kpj,pj->k", block.d_axial, dU)  # axial force, to first order
+                return force, U + dU, state
+            norm, step = float(np.max(np.abs(residual))), 1.0
+            trial = block.evaluate(U + dU)
+            while np.max(np.abs(trial[0])) >= norm and step > 0.05:
                 step *= 0.5
-            force = force.copy()
-            force[:, 0] += step * np.einsum("kpj,pj->k", d_axial, dU)  # axial force, to first order
+                trial = block.evaluate(U + step * dU)
             U = U + step * dU
-            if step * np.max(np.abs(dU)) < self._newton_tolerance_N:
-                break
             residual, jacobian, force, state = trial
-        else:
-            self.unconverged_blocks += 1
-        force[:, 1:] = U.T
-        X = block.states(U)
-        beam.x, beam.u = X[:, -1].copy(), U[:, -1].copy()
-        reaction = (X @ c_t + U[:, :, None] * d).transpose(1, 0, 2)  # Q_m = C x + D u (eq. 17)
-        n_dof = self.model.n_dof
-        return force, state, X[:, :, :n_dof].transpose(1, 0, 2), X[:, :, n_dof:].transpose(1, 0, 2), reaction
+        self.unconverged_blocks += 1
+        return force, U, state
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise a x b for (n, 3) arrays (np.cross costs ~20 µs a call in axis bookkeeping)."""
     return np.stack(
-        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
     )
 
 
 class _ContactBlock:
     """The contact residual of one block as a function of its transverse tip forces U (2, B).
 
-    With the axial force held over the block the first-order-hold beam is linear: X = X_free + H U
-    per plane, H the lower-triangular Toeplitz matrix of the lifted responses S. The tip offset
-    e = (L - u(L), w_y, w_z) and its rate (eqs. 25-26) follow from X; the contact force at every tip
-    is evaluated at once; residual = T^T F(U) + f_ext - U (nozzle frame), with its Jacobian from the
-    contact Jacobians and the exact dX/dU.
+    The tip offset e = (L - u(L), w_y, w_z) and its rate (eqs. 25-26) follow from X = X_free + H U;
+    the contact force at every tip is evaluated at once; residual = T^T F(U) + f_ext - U (nozzle
+    frame), with its Jacobian from the contact Jacobians and the exact dX/dU.
     """
 
-    def __init__(self, plant: Plant, phi_t, gamma_a, lifted, R_wn, root, root_velocity, omega, external, surface) -> None:  # type: ignore[no-untyped-def]
-        model, beam = plant.model, plant.beam
-        n_dof, B = model.n_dof, len(root)
-        self.model, self.contact, self.surface = model, plant.config.contact, surface
+    def __init__(self, model, contact, surface, free, H, R_wn, root, root_velocity, omega, external) -> None:  # type: ignore[no-untyped-def]
+        n_dof, B = model.n_dof, free.shape[1]
+        self.model, self.contact, self.surface, self.free, self.H = model, contact, surface, free, H
         self.R_wn, self.root, self.root_velocity, self.omega, self.external = R_wn, root, root_velocity, omega, external
-        free = np.empty((2, B, 2 * n_dof))  # response to zero new forces
-        x = beam.x @ phi_t + beam.u[:, None] * gamma_a
-        free[:, 0] = x
-        for k in range(1, B):
-            x = x @ phi_t
-            free[:, k] = x
-        self.free = free
-        lag = np.subtract.outer(np.arange(B), np.arange(B))
-        self.H = np.where((lag >= 0)[:, :, None], lifted[np.clip(lag, 0, None)], 0.0)  # (B, B, 2N)
         # tip derivatives w.r.t. U[p, j] in the nozzle frame: E (B, 3, 2, B) for e, Ed for its rate
         self.E = np.zeros((B, 3, 2, B))
-        self.E[:, 1, 0] = self.E[:, 2, 1] = self.H[:, :, n_dof - 2]
+        self.E[:, 1, 0] = self.E[:, 2, 1] = H[:, :, n_dof - 2]
         self.Ed = np.zeros((B, 3, 2, B))
-        self.Ed[:, 1, 0] = self.Ed[:, 2, 1] = self.H[:, :, 2 * n_dof - 2]
+        self.Ed[:, 1, 0] = self.Ed[:, 2, 1] = H[:, :, 2 * n_dof - 2]
         wx, wy, wz = (R_wn.transpose(0, 2, 1) @ omega[:, :, None])[:, :, 0].T  # omega in nozzle axes
         zero = np.zeros(B)
-        self.omega_skew_nozzle = np.stack([np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1)
+        self.omega_skew_nozzle = np.stack(
+            [np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1
+        )
         self.eye = np.eye(2 * B)
         self.d_axial = np.zeros((B, 2, B))
-
-    def states(self, U: np.ndarray) -> np.ndarray:
-        """X (2, B, 2N) for the forces U."""
-        return self.free + np.matmul(U[None], self.H).transpose(1, 0, 2)
 
     def evaluate(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, ContactState]:
         """(residual (2, B), Jacobian (2B, 2B) or None out of contact, nozzle forces (B, 3), contact state)."""
         model, n_dof, R_wn = self.model, self.model.n_dof, self.R_wn
-        X = self.states(U)
+        X = self.free + np.matmul(U[None], self.H).transpose(1, 0, 2)
         q, qd = X[:, :, :n_dof], X[:, :, n_dof:]
         qU, qdU = q @ model.K_geo, qd @ model.K_geo  # U_L = K_geo (eq. 26)
         e = np.stack([model.length_m - 0.5 * np.sum(qU * q, axis=(0, 2)), q[0, :, -2], q[1, :, -2]], axis=1)
@@ -378,10 +400,10 @@ class _ContactBlock:
         if not state.in_contact.any():
             self.d_axial[:] = 0.0
             return residual, None, force, state
-        H_q, H_qd = self.H[:, :, :n_dof], self.H[:, :, n_dof:]
-        # d(axial offset)/dU = -q^T U_L dq/dU; its rate: -(q^T U_L dqd/dU + qd^T U_L dq/dU)
         B = U.shape[1]
+        H_q, H_qd = self.H[:, :, :n_dof], self.H[:, :, n_dof:]
         qU_t, qdU_t = qU.transpose(1, 2, 0), qdU.transpose(1, 2, 0)  # (B, N, 2)
+        # d(axial offset)/dU = -q^T U_L dq/dU; its rate: -(q^T U_L dqd/dU + qd^T U_L dq/dU)
         self.E[:, 0] = -np.matmul(H_q, qU_t).transpose(0, 2, 1)
         self.Ed[:, 0] = -(np.matmul(H_qd, qU_t) + np.matmul(H_q, qdU_t)).transpose(0, 2, 1)
         # nozzle-frame contact Jacobians; the rate of a world offset R de adds omega x (R de)

@@ -1,8 +1,9 @@
 """The simulated rig: one physics plant in real time feeding the simulated Axia80 and UR controller.
 
-A plant thread produces blocks of ~2 ms of samples, paced on the monotonic clock by absolute sample
-times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift), one block ahead of real
-time. The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
+A plant thread produces blocks of ~4 ms of samples (32 at 7812 Hz: the block-implicit contact
+solve costs about half as much per sample as with 2 ms blocks), paced on the monotonic clock by
+absolute sample times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift), one block
+ahead of real time. The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
 next n readings in order, from a bounded queue: a bounded wait if the plant is behind; if the
 server falls behind, the oldest samples are dropped and counted) and the
 :class:`~flexserve.sim.rtde_server.RobotStateSource` of the RTDE server (the TCP state of the plant
@@ -19,13 +20,22 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
-from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults, SimulatedAxia80, SimulatedAxia80Config
+from flexserve.sim.netft_server import (
+    MAX_RDT_RATE_HZ,
+    Axia80Faults,
+    SimulatedAxia80,
+    SimulatedAxia80Config,
+)
 from flexserve.sim.plant import Plant, PlantBlock, PlantConfig
-from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController
+from flexserve.sim.rtde_server import (
+    RTDEFaults,
+    SimulatedURConfig,
+    SimulatedURController,
+)
 from flexserve.sim.scenarios import CommandedTwist
 from flexserve.sim.sensor import SensorNoise
 
@@ -65,7 +75,7 @@ class RigConfig:
     ft_rate_hz: float = MAX_RDT_RATE_HZ
     seed: int = 0
     noise: str = "axia80"
-    block_s: float = 0.002
+    block_s: float = 0.004
     queue_s: float = 0.25
     wait_s: float = 0.05
     history_s: float = 2.0
@@ -99,9 +109,11 @@ class RigStats:
     delivered: int  # samples handed to the NetFT server
     dropped: int  # oldest samples dropped because the server fell behind
     skipped_at_start: int  # stale samples skipped when the server first asked (aligns it to now)
-    padded: int  # samples repeated because the plant was late beyond the bounded wait
+    padded: int  # readings repeated because the plant was late beyond the bounded wait
+    skipped_late: int  # late plant samples skipped afterwards: padding stood in for them
     late_blocks: int  # blocks produced after their due time by more than one block
     axial_clips: int  # samples whose axial force was clipped below buckling
+    unconverged_blocks: int  # contact solves that hit the Newton iteration limit
     bad_inputs: int  # input-register twists refused (non-finite)
     plant_time_s: float
 
@@ -119,6 +131,11 @@ class _SampleQueue:
         self._chunks.append((first_index, wrench, status))
         self.size += len(status)
         return self.drop_until(self._chunks[0][0] + max(0, self.size - self.capacity))
+
+    @property
+    def head_index(self) -> int:
+        """Index of the oldest queued sample (only meaningful when size > 0)."""
+        return self._chunks[0][0]
 
     def drop_until(self, index: int) -> int:
         """Drop every sample with an index below ``index``; returns how many."""
@@ -157,7 +174,9 @@ class SimulatedRig:
         self.plant = plant if plant is not None else Plant(self.config.scenario, self.config.plant_config())
         rate = self.plant.config.sample_rate_hz
         if not math.isclose(rate, self.config.ft_rate_hz):
-            raise ValueError(f"SimulatedRig: plant rate {rate} Hz differs from RigConfig.ft_rate_hz {self.config.ft_rate_hz}")
+            raise ValueError(
+                f"SimulatedRig: plant rate {rate} Hz differs from RigConfig.ft_rate_hz {self.config.ft_rate_hz}"
+            )
         self._rate = rate
         self._block = max(1, round(rate * self.config.block_s))
         self._cond = threading.Condition()
@@ -168,6 +187,7 @@ class SimulatedRig:
         self._inputs: dict[str, Any] = {}
         self._counts = collections.Counter[str]()
         self._served_once = False
+        self._owed = 0  # padded readings whose late plant samples are still to be skipped
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._failure: BaseException | None = None
@@ -176,7 +196,7 @@ class SimulatedRig:
         self.rtde_server: SimulatedURController | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------------
-    def start(self, servers: bool = True) -> SimulatedRig:
+    def start(self, servers: bool = True) -> Self:
         """Start the plant thread and (unless ``servers`` is False) both simulated devices."""
         if self._thread is not None:
             raise RuntimeError("SimulatedRig already started")
@@ -203,7 +223,9 @@ class SimulatedRig:
             faults=cfg.axia80_faults,
         )
         self.ft_server = SimulatedAxia80(self, ft_config).start()
-        self.rtde_server = SimulatedURController(self, SimulatedURConfig(host=cfg.host, port=cfg.rtde_port), cfg.rtde_faults).start()
+        self.rtde_server = SimulatedURController(
+            self, SimulatedURConfig(host=cfg.host, port=cfg.rtde_port), cfg.rtde_faults
+        ).start()
 
     def close(self) -> None:
         """Stop the servers (they call into the rig), then the plant thread. Idempotent."""
@@ -222,7 +244,7 @@ class SimulatedRig:
             failure, self._failure = self._failure, None
             raise RuntimeError("simulated rig: the plant thread failed") from failure
 
-    def __enter__(self) -> SimulatedRig:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -258,8 +280,10 @@ class SimulatedRig:
                 dropped=c["dropped"],
                 skipped_at_start=c["skipped_at_start"],
                 padded=c["padded"],
+                skipped_late=c["skipped_late"],
                 late_blocks=c["late_blocks"],
                 axial_clips=self.plant.axial_clip_count,
+                unconverged_blocks=self.plant.unconverged_blocks,
                 bad_inputs=c["bad_inputs"],
                 plant_time_s=self.plant.time_s,
             )
@@ -319,7 +343,8 @@ class SimulatedRig:
 
         The first call skips samples older than now (the server starts after the plant). If the
         plant is late, waits at most ``wait_s``; what is still missing repeats the newest reading
-        (counted as padded).
+        (padded), and as many late samples are skipped once they arrive, so the stream stays on the
+        wall clock like a real sensor's (and in time with the RTDE pose) instead of lagging behind.
         """
         deadline = time.monotonic() + self.config.wait_s
         with self._cond:
@@ -327,6 +352,10 @@ class SimulatedRig:
                 self._served_once = True
                 now_index = math.floor(self.plant_time_now_s() * self._rate)
                 self._counts["skipped_at_start"] += self._queue.drop_until(now_index - n + 1)
+            if self._owed and self._queue.size:
+                skipped = self._queue.drop_until(self._queue.head_index + min(self._owed, self._queue.size))
+                self._owed -= skipped
+                self._counts["skipped_late"] += skipped
             while self._queue.size < n and not self._stop.is_set():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or not self._cond.wait(remaining):
@@ -336,6 +365,7 @@ class SimulatedRig:
             missing = n - len(status)
             if missing:
                 self._counts["padded"] += missing
+                self._owed += missing
                 last = self._history[-1]
                 wrench = np.concatenate([wrench, np.tile(last.wrench_sensor[-1], (missing, 1))])
                 status = np.concatenate([status, np.full(missing, last.status[-1], dtype=np.uint32)])

@@ -20,6 +20,7 @@ a clamped root too); scenarios keep accelerations small.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -68,14 +69,16 @@ def _smoothstep(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (1.0 - np.cos(np.pi * tau)), 0.5 * np.pi * np.sin(np.pi * tau)
 
 
-class _Scripted:
+class _Scripted(ABC):
     """Shared vectorised ``motion`` for scenarios that define ``pose(t)`` and ``twist(t)``."""
 
+    @abstractmethod
     def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """TCP position (n, 3) [m] and rotation vector (n, 3) [rad], base frame."""
 
+    @abstractmethod
     def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """TCP velocity (n, 3) [m/s] and spatial angular velocity (n, 3) [rad/s]: d/dt of ``pose``."""
 
     def motion(self, time_s: np.ndarray) -> TcpMotion:
         t = np.atleast_1d(np.asarray(time_s, dtype=float))
@@ -118,7 +121,11 @@ def quasi_static_rigid_tip_m(
     rigid = np.empty_like(force_world)
     for i, (axial, f_y, f_z) in enumerate(force_nozzle):
         e_r = model.tip_position(model.static_deflection(f_y, -axial), model.static_deflection(f_z, -axial))
-        rigid[i] = tip_m[i] - force_N / contact.stiffness_N_m * n[i] - rotation_world_nozzle @ (e_r - (model.length_m, 0.0, 0.0))
+        rigid[i] = (
+            tip_m[i]
+            - force_N / contact.stiffness_N_m * n[i]
+            - rotation_world_nozzle @ (e_r - (model.length_m, 0.0, 0.0))
+        )
     return rigid
 
 
@@ -175,7 +182,9 @@ class SurfaceSlide(_Scripted):
         tip = np.column_stack([xy, np.asarray(self.surface.height(xy[:, 0], xy[:, 1]), float)])
         normal = np.asarray(self.surface.normal(xy[:, 0], xy[:, 1]), float)
         direction = np.tile(np.append((end - start) / length, 0.0), (len(s), 1))
-        curve = quasi_static_rigid_tip_m(tip, normal, direction, rotation_world_nozzle, self.contact_force_N, self.contact, BeamModel(self.beam))
+        curve = quasi_static_rigid_tip_m(
+            tip, normal, direction, rotation_world_nozzle, self.contact_force_N, self.contact, BeamModel(self.beam)
+        )
         # safe height: lift_m above the highest point of the path, measured against the tool axis
         clearance = float(np.max(-(curve @ axis))) + self.lift_m
         object.__setattr__(self, "_curve", PchipInterpolator(s, curve, axis=0))
@@ -192,7 +201,9 @@ class SurfaceSlide(_Scripted):
     @property
     def phase_ends_s(self) -> tuple[float, float, float, float, float]:
         """End times of approach, dwell, slide, lift and return (the last is the period) [s]."""
-        ends = np.cumsum([self.approach_s, self.dwell_s, self.slide_length_m / self.speed_m_s, self.lift_s, self.return_s])
+        ends = np.cumsum(
+            [self.approach_s, self.dwell_s, self.slide_length_m / self.speed_m_s, self.lift_s, self.return_s]
+        )
         return tuple(float(e) for e in ends)  # type: ignore[return-value]
 
     def _tip_target(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,7 +274,9 @@ class HeldTipForce(_Scripted):
 
     def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         shape = np.shape(time_s) + (3,)
-        return np.broadcast_to(np.asarray(self.position_m, float), shape).copy(), np.broadcast_to(np.asarray(self.rotvec, float), shape).copy()
+        return np.broadcast_to(np.asarray(self.position_m, float), shape).copy(), np.broadcast_to(
+            np.asarray(self.rotvec, float), shape
+        ).copy()
 
     def twist(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         zero = np.zeros(np.shape(time_s) + (3,))
@@ -272,7 +285,9 @@ class HeldTipForce(_Scripted):
     def tip_force_nozzle_N(self, time_s: np.ndarray) -> np.ndarray:
         t = np.atleast_1d(np.asarray(time_s, dtype=float))
         force = np.zeros(t.shape + (3,))
-        force[:, 1 + self.plane] = np.where(t >= self.rest_s, self.amplitude_N * np.sin(2 * np.pi * self.frequency_hz * (t - self.rest_s)), 0.0)
+        force[:, 1 + self.plane] = np.where(
+            t >= self.rest_s, self.amplitude_N * np.sin(2 * np.pi * self.frequency_hz * (t - self.rest_s)), 0.0
+        )
         return force
 
 
@@ -298,7 +313,9 @@ class FreeMotion(_Scripted):
 
     def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         angle, _ = self._angles(time_s)
-        position = np.asarray(self.centre_m) + self.radius_m * np.stack([np.cos(angle) - 1.0, np.sin(angle), np.zeros_like(angle)], axis=-1)
+        position = np.asarray(self.centre_m) + self.radius_m * np.stack(
+            [np.cos(angle) - 1.0, np.sin(angle), np.zeros_like(angle)], axis=-1
+        )
         axis = np.asarray(self.tilt_axis_tcp, float) / np.linalg.norm(self.tilt_axis_tcp)
         tilt = Rotation.from_rotvec(np.multiply.outer(self.tilt_rad * np.sin(angle), axis))
         return position, (Rotation.from_rotvec(self.rotvec) * tilt).as_rotvec()

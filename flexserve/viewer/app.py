@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 import viser
@@ -31,10 +32,12 @@ from flexserve.bus import keys
 from flexserve.bus.client import STREAM_KEYS, Bus, Subscription
 from flexserve.bus.schema import Estimate, Gains, Message, ReferenceNormal, RobotState, SchemaError, Status, WrenchBatch
 from flexserve.estimation.surfaces import angle_between_deg
+from flexserve.model import ToolMount
 from flexserve.viewer.buffers import History
 from flexserve.viewer.config import ViewerConfig
-from flexserve.viewer.panels import ESTIMATE_COLUMNS, WRENCH_COLUMNS, PanelActions, Panels, Readouts, find_gains
-from flexserve.viewer.scene import SceneFrame, ToolScene
+from flexserve.viewer.daemon_config import find_gains, find_mount, find_surface
+from flexserve.viewer.panels import ESTIMATE_COLUMNS, WRENCH_COLUMNS, PanelActions, Panels, Readouts
+from flexserve.viewer.scene import SceneFrame, ToolScene, surface_mesh
 
 PLOT_RATE_HZ = 10.0
 DISCOVERY_PERIOD_S = 2.0
@@ -75,6 +78,8 @@ class ViewerStats:
     wrench_samples_lost: int = 0
     last_tick_s: float = 0.0
     max_tick_s: float = 0.0
+    tick_errors: int = 0
+    last_error: str = ""
 
 
 class _RobotFeed:
@@ -166,6 +171,7 @@ def scene_frame(estimate: Estimate | None, state: RobotState | None, reference_n
         R_world_tcp=rotation,
         q=estimate.q[-1],
         contact_point_m=anchor if np.all(np.isfinite(anchor)) else None,
+        in_contact=in_contact,
         estimated_normal=estimate.normal_world[-1],
         reference_normal=reference_normal if in_contact else None,
         contact_force_N=estimate.tip_force_world[-1],
@@ -186,15 +192,17 @@ class ViewerApp:
         self.stats = ViewerStats()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._lock = threading.Lock()  # guards _pending_robot and _robots
+        self._lock = threading.Lock()  # guards _pending_robot, _pending_daemon_config and _robots
         self._pending_robot: str | None = None
+        # (mount, surface mesh) from the daemon's config reply, for the loop thread to apply
+        self._pending_daemon_config: tuple[ToolMount, tuple[np.ndarray, np.ndarray] | None] | None = None
         self._robots: tuple[str, ...] = ()
         self._trail_clear = threading.Event()
         self.server: viser.ViserServer | None = None
         self._feed: _RobotFeed | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
-    def start(self) -> ViewerApp:
+    def start(self) -> Self:
         config = self.config
         try:
             self.server = viser.ViserServer(host=config.host, port=config.port, verbose=False)
@@ -226,7 +234,7 @@ class ViewerApp:
             self.server.stop()
             self.server = None
 
-    def __enter__(self) -> ViewerApp:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *_exc: object) -> None:
@@ -267,8 +275,9 @@ class ViewerApp:
 
     # -- threads -------------------------------------------------------------------------------
     def _discover(self) -> None:
-        """Liveliness look-ups for the robot picker, and the daemon's gains once it answers."""
-        gains_for: str | None = None
+        """Liveliness look-ups for the robot picker; the daemon's gains, tool mount and reference
+        surface once it answers (the surface mesh is computed here, off the update loop)."""
+        config_of: str | None = None
         while not self._stop.is_set():
             try:
                 robots = tuple(self._bus.live_robots(timeout_s=1.0))
@@ -277,12 +286,18 @@ class ViewerApp:
             with self._lock:
                 self._robots = robots
             robot_id = self.robot_id
-            if gains_for != robot_id and robot_id in robots:
+            if config_of != robot_id and robot_id in robots:
                 try:
-                    self.panels.set_gains(find_gains(self._bus.get_config(robot_id, timeout_s=1.0).config))
-                    gains_for = robot_id
+                    snapshot = self._bus.get_config(robot_id, timeout_s=1.0).config
                 except (SchemaError, TimeoutError, RuntimeError, zenoh.ZError):
-                    pass  # a daemon without a config queryable keeps the fallback gains
+                    snapshot = None  # no config queryable (yet): fallback gains, the viewer's own mount
+                if snapshot is not None:
+                    self.panels.set_gains(find_gains(snapshot))
+                    mount = find_mount(snapshot) or self.config.mount
+                    mesh = surface_mesh(find_surface(snapshot, self.config.surface) or self.config.surface)
+                    with self._lock:
+                        self._pending_daemon_config = (mount, mesh)
+                    config_of = robot_id
             self._stop.wait(DISCOVERY_PERIOD_S)
 
     def _loop(self) -> None:
@@ -291,7 +306,11 @@ class ViewerApp:
         next_tick = time.monotonic()
         while not self._stop.is_set():
             started = time.monotonic()
-            self._tick(plot=self.stats.ticks % plot_every == 0)
+            try:
+                self._tick(plot=self.stats.ticks % plot_every == 0)
+            except Exception as error:  # noqa: BLE001 - a bad message or GUI race must not stop the viewer
+                self.stats.tick_errors += 1
+                self.stats.last_error = f"{type(error).__name__}: {error}"
             self.stats.ticks += 1
             self.stats.last_tick_s = time.monotonic() - started
             self.stats.max_tick_s = max(self.stats.max_tick_s, self.stats.last_tick_s)
@@ -303,9 +322,15 @@ class ViewerApp:
             else:
                 self._stop.wait(delay)
 
-    def _switch_robot_if_asked(self) -> None:
+    def _apply_pending(self) -> None:
+        """On the loop thread: mount and surface from the daemon's config, a robot chosen in the GUI."""
         with self._lock:
             robot_id, self._pending_robot = self._pending_robot, None
+            daemon_config, self._pending_daemon_config = self._pending_daemon_config, None
+        if daemon_config is not None:
+            mount, mesh = daemon_config
+            self.scene.set_mount(mount)
+            self.scene.show_surface(mesh)
         if robot_id is None or self._feed is None or robot_id == self._feed.robot_id:
             return
         self._feed.close()
@@ -313,7 +338,7 @@ class ViewerApp:
         self.scene.clear_trail()
 
     def _tick(self, plot: bool) -> None:
-        self._switch_robot_if_asked()
+        self._apply_pending()
         feed = self._feed
         server = self.server
         if feed is None or server is None:
@@ -324,36 +349,45 @@ class ViewerApp:
         if self._trail_clear.is_set():
             self._trail_clear.clear()
             self.scene.clear_trail()
-        panels = self.panels
         with self._lock:
             robots = self._robots
         estimate = feed.latest_estimate
         age_s = None if estimate is None else (now_ns - estimate.stamp_ns) / 1e9
         with server.atomic():
-            panels.show_robots(robots)
-            panels.show_connection(
-                self._connection_state(feed.robot_id, robots, age_s, len(server.get_clients())),
-                None if estimate is None else int(estimate.sample_stamp_ns[-1]),
-                age_s,
-            )
-            panels.show_status(feed.latest_status)
-            if panels.pause.value:
-                return
-            reference = feed.reference_normal(now_s)
-            frame = scene_frame(estimate, feed.latest_state, reference)
-            self.scene.draw(frame, float(panels.exaggeration.value))
-            if panels.follow.value:
-                self.scene.follow(server.get_clients(), frame)
-            panels.show_readouts(None if estimate is None else Readouts.from_estimate(estimate, reference))
-            if plot:
-                panels.show_plots(feed.wrench_history, feed.estimate_history, feed.error_history, now_s)
-            self.stats.draws += 1
+            self._draw(feed, server, robots, estimate, age_s, now_s, plot)
+        server.flush()  # send the tick now rather than at the end of Viser's 1/60 s window
+
+    def _draw(self, feed: _RobotFeed, server: viser.ViserServer, robots: tuple[str, ...], estimate: Estimate | None,
+              age_s: float | None, now_s: float, plot: bool) -> None:
+        """One tick's scene and GUI updates (inside server.atomic())."""
+        panels = self.panels
+        panels.show_robots(robots)
+        panels.show_connection(
+            self._connection_state(feed.robot_id, robots, age_s, len(server.get_clients())),
+            None if estimate is None else int(estimate.sample_stamp_ns[-1]),
+            age_s,
+        )
+        panels.show_status(feed.latest_status)
+        if panels.pause.value:
+            return
+        reference = feed.reference_normal(now_s)
+        frame = scene_frame(estimate, feed.latest_state, reference)
+        self.scene.draw(frame, float(panels.exaggeration.value))
+        if panels.follow.value:
+            self.scene.follow(server.get_clients(), frame)
+        else:
+            self.scene.release_cameras()
+        panels.show_readouts(None if estimate is None else Readouts.from_estimate(estimate, reference))
+        if plot:
+            panels.show_plots(feed.wrench_history, feed.estimate_history, feed.error_history, now_s)
+        self.stats.draws += 1
 
     def _connection_state(self, robot_id: str, robots: tuple[str, ...], age_s: float | None, n_clients: int) -> str:
         alive = "daemon alive" if robot_id in robots else "no liveliness token"
         malformed = self._feed.malformed() if self._feed is not None else 0
         extra = f"; {malformed} malformed" if malformed else ""
         extra += f"; {self.stats.wrench_samples_lost} wrench samples lost" if self.stats.wrench_samples_lost else ""
+        extra += f"; {self.stats.tick_errors} errors, last: {self.stats.last_error}" if self.stats.tick_errors else ""
         if age_s is None:
             return f"waiting for data ({alive}{extra})"
         if age_s > STALE_AFTER_S:

@@ -1,45 +1,14 @@
-"""Thread-safe hand-over from Zenoh callback threads to the viewer's update loop.
+"""The plots' memory: a fixed-size ring of time-stamped rows, oldest rows overwritten.
 
-A callback only copies into one of these and returns (stack.md §2.5: callbacks hold the GIL and run
-on Zenoh's thread). :class:`Newest` keeps the newest message only, so the loop never works through
-a backlog (users.md pain point 6); :class:`History` is a fixed-size ring of time-stamped rows for the
-plots, oldest rows overwritten. Both count what they received, so nothing is lost silently.
+Filled by the update loop from the drained subscriptions (the newest-wins hand-over itself is
+Zenoh's RingChannel, see :mod:`flexserve.viewer.app`); locked so that another thread may read it.
 """
 
 from __future__ import annotations
 
 import threading
-from typing import Generic, TypeVar
 
 import numpy as np
-
-T = TypeVar("T")
-
-
-class Newest(Generic[T]):
-    """Newest-wins slot: ``put`` replaces, ``get`` returns the newest value and its arrival time."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._value: T | None = None
-        self._arrival_ns = 0
-        self.received = 0
-
-    def put(self, value: T, arrival_ns: int) -> None:
-        with self._lock:
-            self._value = value
-            self._arrival_ns = arrival_ns
-            self.received += 1
-
-    def get(self) -> tuple[T | None, int]:
-        """(newest value or None, its arrival time [ns since the epoch], 0 if none yet)."""
-        with self._lock:
-            return self._value, self._arrival_ns
-
-    def clear(self) -> None:
-        with self._lock:
-            self._value = None
-            self._arrival_ns = 0
 
 
 class History:
@@ -88,7 +57,3 @@ class History:
             pick = np.arange(len(time_s) - 1, -1, -stride)[::-1]
             time_s, values = time_s[pick], values[pick]
         return time_s, values
-
-    def clear(self) -> None:
-        with self._lock:
-            self._count = 0

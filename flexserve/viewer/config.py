@@ -37,6 +37,8 @@ class SceneConfig:
     trail_length: contact points kept in the fading trail.
     normal_arrow_m: drawn length of the unit normals; force_arrow_m_per_N: force-arrow scale.
     follow_camera: start in the follow-the-tool camera mode; camera_distance_m: its distance.
+    environment_map: image-based lighting; false renders about twice as fast where the browser
+        has no GPU (software WebGL), with plainer shading.
     """
 
     exaggeration: float = 1.0
@@ -47,8 +49,9 @@ class SceneConfig:
     trail_length: int = 300
     normal_arrow_m: float = 0.02
     force_arrow_m_per_N: float = 0.005
-    follow_camera: bool = False
+    follow_camera: bool = True
     camera_distance_m: float = 0.06
+    environment_map: bool = True
 
     def __post_init__(self) -> None:
         for name in ("max_exaggeration", "nozzle_length_m", "nozzle_radius_m", "normal_arrow_m",

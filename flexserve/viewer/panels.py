@@ -20,13 +20,12 @@ from flexserve.bus.schema import Estimate, Status
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.viewer.buffers import History
 from flexserve.viewer.config import ViewerConfig
+from flexserve.viewer.daemon_config import FALLBACK_GAINS
 
 #: Plot windows offered in the GUI [s] (the configured one is added if missing).
 PLOT_WINDOWS_S = (2.0, 5.0, 10.0, 30.0, 60.0)
 #: Points sent per plot series and update: enough for a panel a few hundred pixels wide.
 PLOT_POINTS = 300
-#: Starting values of the gain inputs when the daemon's config does not tell (estimation.normal defaults).
-FALLBACK_GAINS = {"gamma1": 25.0, "gamma2": 25.0, "beta": 5.0}
 
 # History columns, one ring per plot (see flexserve.viewer.app for what feeds them).
 WRENCH_COLUMNS = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
@@ -78,7 +77,7 @@ class Readouts:
 
 def format_clock(stamp_ns: int) -> str:
     """UTC wall-clock time of a stamp with milliseconds, e.g. ``08:31:02.123``."""
-    moment = datetime.datetime.fromtimestamp(stamp_ns / 1e9, tz=datetime.timezone.utc)
+    moment = datetime.datetime.fromtimestamp(stamp_ns / 1e9, tz=datetime.UTC)
     return moment.strftime("%H:%M:%S.") + f"{moment.microsecond // 1000:03d}"
 
 
@@ -105,23 +104,6 @@ def status_markdown(status: Status | None) -> str:
     lines = ["| | |", "|:--|--:|"] + [f"| {name} | {value} |" for name, value in rows]
     lines += [f"> {note}" for note in status.notes]
     return "\n".join(lines)
-
-
-def find_gains(config: object) -> dict[str, float]:
-    """gamma1 / gamma2 / beta from a daemon ConfigSnapshot dict, wherever they sit; fallbacks otherwise."""
-    found: dict[str, float] = {}
-
-    def walk(node: object) -> None:
-        if isinstance(node, dict):
-            for key, value in node.items():
-                name = {"beta_per_s": "beta"}.get(key, key)
-                if name in FALLBACK_GAINS and isinstance(value, (int, float)) and not isinstance(value, bool):
-                    found.setdefault(name, float(value))
-                else:
-                    walk(value)
-
-    walk(config)
-    return {name: found.get(name, default) for name, default in FALLBACK_GAINS.items()}
 
 
 class _Readout:

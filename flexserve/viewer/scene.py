@@ -119,6 +119,14 @@ def height_field_mesh(
     return vertices, faces
 
 
+def surface_mesh(surface: SurfaceConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """The configured surface as (vertices, faces) over its drawn extent, or None for "none"."""
+    built = surface.build()
+    if built is None:
+        return None
+    return height_field_mesh(built, *surface.extent_m(), surface.resolution)
+
+
 def trail_segments(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Line segments (n - 1, 2, 3) through the trail (oldest first) and per-point colours fading
     from the background (oldest) to :data:`TRAIL_RGB` (newest), shape (n - 1, 2, 3) uint8."""
@@ -159,14 +167,16 @@ class SceneFrame:
     """Everything one tick draws, in SI units (world frame unless the name says otherwise).
 
     tcp_position_m / R_world_tcp: TCP pose; q: (2, 2N) beam coordinates of planes [y, z];
-    contact_point_m: estimated contact point (tip); normals are unit vectors; contact_force_N is the
-    force on the tool at the tip. Optional fields are None when the daemon has not published them.
+    contact_point_m: estimated contact point (the estimated tip when not in contact), where the
+    arrows start; in_contact: whether it joins the trail; normals are unit vectors; contact_force_N
+    is the force on the tool at the tip. Optional fields are None when the daemon has not published them.
     """
 
     tcp_position_m: np.ndarray
     R_world_tcp: np.ndarray
     q: np.ndarray | None = None
     contact_point_m: np.ndarray | None = None
+    in_contact: bool = False
     estimated_normal: np.ndarray | None = None
     reference_normal: np.ndarray | None = None
     contact_force_N: np.ndarray | None = None
@@ -176,23 +186,23 @@ class ToolScene:
     """The scene nodes of one viewer, created once and updated in place by :meth:`draw`."""
 
     def __init__(self, server: viser.ViserServer, config: SceneConfig, mount: ToolMount, surface: SurfaceConfig):
-        self._server = server
         self._config = config
+        self._scene = server.scene
         self._trail = np.zeros((0, 3))
         self._models: dict[int, BeamModel] = {}
+        self._following: set[int] = set()  # clients whose camera the follow mode has taken over
         scene = server.scene
         scene.set_up_direction("+z")
         scene.configure_default_lights(cast_shadow=False)  # nothing here needs shadows; they cost a pass per frame
+        if not config.environment_map:
+            scene.configure_environment_map(None)
         length = config.nozzle_length_m
         self.world = scene.add_frame("/world", axes_length=3 * length, axes_radius=length / 120)
         self.tcp = scene.add_frame("/world/tcp", axes_length=2 * length, axes_radius=length / 60)
-        self.nozzle = scene.add_frame(
-            "/world/tcp/nozzle", show_axes=False, position=mount.r_tcp_nozzle_m, wxyz=wxyz_from_matrix(mount.R_tcp_nozzle)
-        )
+        self.nozzle = scene.add_frame("/world/tcp/nozzle", show_axes=False)
         # the rigid holder (TCP -> sensor -> nozzle root), so the nozzle visibly hangs on the flange
-        self.holder = scene.add_line_segments(
-            "/world/tcp/holder", np.stack([np.zeros(3), mount.r_tcp_nozzle_m])[None], HOLDER_RGB, thickness=length / 15
-        )
+        self.holder = scene.add_line_segments("/world/tcp/holder", np.zeros((1, 2, 3)), HOLDER_RGB, thickness=length / 15)
+        self.set_mount(mount)
         ghost_model = beam_model_for(length, 2)
         rest = np.zeros(ghost_model.n_dof)
         self._faces = tube_faces(config.n_stations)
@@ -201,31 +211,45 @@ class ToolScene:
             "/world/tcp/nozzle/ghost", ghost_vertices, self._faces, color=GHOST_RGB, opacity=0.25, cast_shadow=False
         )
         self.deflected = scene.add_mesh_simple(
-            "/world/tcp/nozzle/deflected", ghost_vertices * 1.0, self._faces, color=NOZZLE_RGB, cast_shadow=False
+            "/world/tcp/nozzle/deflected", ghost_vertices.copy(), self._faces, color=NOZZLE_RGB, cast_shadow=False
         )
         self.contact = scene.add_icosphere("/world/contact", radius=config.nozzle_radius_m * 1.5, color=TRAIL_RGB, visible=False)
-        unit = arrow(np.zeros(3), np.array([0.0, 0.0, 1.0]))
         self.trail = scene.add_line_segments(
             "/world/trail", np.zeros((1, 2, 3)), np.zeros((1, 2, 3), np.uint8), thickness=length / 60, visible=False
         )
         # Arrows are unit arrows along their node's z, aimed by the node pose and sized by its scale, so
         # that each tick changes poses only (geometry updates reach the browser later than poses).
+        unit = arrow(np.zeros(3), np.array([0.0, 0.0, 1.0]))
         arrow_size = {"shaft_radius": length / 50, "head_radius": length / 20, "head_length": length / 6}
         self.estimated_normal = scene.add_arrows(
             "/world/estimated_normal", config.normal_arrow_m * unit, ESTIMATED_NORMAL_RGB, **arrow_size, visible=False)
         self.reference_normal = scene.add_arrows(
             "/world/reference_normal", config.normal_arrow_m * unit, REFERENCE_NORMAL_RGB, **arrow_size, visible=False)
         self.contact_force = scene.add_arrows("/world/contact_force", unit, FORCE_RGB, **arrow_size, visible=False)
-        built = surface.build()
-        self.surface = None
-        if built is not None:
-            vertices, faces = height_field_mesh(built, *surface.extent_m(), surface.resolution)
-            self.surface = scene.add_mesh_simple(
-                "/world/surface", vertices, faces, color=SURFACE_RGB, opacity=0.8, side="double", cast_shadow=False
-            )
+        self.surface: viser.MeshHandle | None = None
+        self.show_surface(surface_mesh(surface))
         server.initial_camera.position = (0.10, -0.12, 0.12)
         server.initial_camera.look_at = (0.0, 0.0, 0.0)
         server.initial_camera.near = 1e-3
+
+    def set_mount(self, mount: ToolMount) -> None:
+        """Hang the nozzle on the TCP where ``mount`` puts it (the daemon's mount, once it is known)."""
+        self.nozzle.position = mount.r_tcp_nozzle_m
+        self.nozzle.wxyz = wxyz_from_matrix(mount.R_tcp_nozzle)
+        self.holder.points = np.stack([np.zeros(3), mount.r_tcp_nozzle_m])[None].astype(np.float32)
+
+    def show_surface(self, mesh: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Draw this surface mesh (vertices, faces) instead of the current one (None: no surface).
+
+        Rare (at start and when the daemon reports its reference surface), so the node is re-added.
+        """
+        if self.surface is not None:
+            self.surface.remove()
+            self.surface = None
+        if mesh is not None:
+            self.surface = self._scene.add_mesh_simple(
+                "/world/surface", *mesh, color=SURFACE_RGB, opacity=0.8, side="double", cast_shadow=False
+            )
 
     def model(self, n_dof: int) -> BeamModel:
         """The beam for the estimate's 2N DOFs (cached: built once per discretisation)."""
@@ -238,11 +262,15 @@ class ToolScene:
         self.trail.visible = False
 
     def draw(self, frame: SceneFrame, exaggeration: float) -> None:
-        """Move the frames and reshape the nozzle, trail and arrows for one tick (call in atomic())."""
+        """Move the frames and reshape the nozzle, trail and arrows for one tick (call in atomic()).
+
+        Non-finite values (an invalid estimate, a broken pose) leave the previous geometry in place.
+        """
         config = self._config
-        self.tcp.position = frame.tcp_position_m
-        self.tcp.wxyz = wxyz_from_matrix(frame.R_world_tcp)
-        if frame.q is not None:
+        if np.all(np.isfinite(frame.tcp_position_m)) and np.all(np.isfinite(frame.R_world_tcp)):
+            self.tcp.position = frame.tcp_position_m
+            self.tcp.wxyz = wxyz_from_matrix(frame.R_world_tcp)
+        if frame.q is not None and np.all(np.isfinite(frame.q)):
             q = np.asarray(frame.q, dtype=float)
             centerline = nozzle_centerline(self.model(q.shape[-1]), q[0], q[1], config.n_stations, exaggeration)
             self.deflected.vertices = tube_vertices(centerline, config.nozzle_radius_m).astype(np.float32)
@@ -253,7 +281,8 @@ class ToolScene:
                 handle.visible = False
             return
         self.contact.position = point
-        self._trail = np.concatenate([self._trail, np.asarray(point, float)[None]])[-config.trail_length:]
+        if frame.in_contact:
+            self._trail = np.concatenate([self._trail, np.asarray(point, float)[None]])[-config.trail_length:]
         if len(self._trail) >= 2:
             self.trail.points, self.trail.colors = trail_segments(self._trail)
             self.trail.visible = True
@@ -276,15 +305,26 @@ class ToolScene:
         return True
 
     def follow(self, clients: dict[int, viser.ClientHandle], frame: SceneFrame) -> None:
-        """Follow-the-tool camera: look at the contact point (or the nozzle tip region) from a fixed
-        offset in the world, keeping each client's viewing direction but resetting the distance."""
+        """Follow-the-tool camera: each client's camera looks at the contact point (else the TCP).
+
+        A camera taken over moves in to ``camera_distance_m`` along its viewing direction; after that
+        it keeps the offset the user orbits or zooms to and is only carried along with the tool.
+        """
         target = frame.contact_point_m if frame.contact_point_m is not None else frame.tcp_position_m
         target = np.asarray(target, dtype=float)
-        for client in clients.values():
+        if not np.all(np.isfinite(target)):
+            return
+        for client_id, client in clients.items():
             camera = client.camera
             offset = np.asarray(camera.position) - np.asarray(camera.look_at)
-            norm = np.linalg.norm(offset)
-            direction = offset / norm if norm > 0 else np.array([0.5, -0.6, 0.6]) / np.linalg.norm([0.5, -0.6, 0.6])
+            if client_id not in self._following:
+                norm = np.linalg.norm(offset)
+                offset = self._config.camera_distance_m * (offset / norm if norm > 0 else np.array([0.6, -0.6, 0.5]))
+                self._following.add(client_id)
             with client.atomic():  # position first: setting it shifts look_at along (viser CameraHandle)
-                camera.position = target + self._config.camera_distance_m * direction
+                camera.position = target + offset
                 camera.look_at = target
+
+    def release_cameras(self) -> None:
+        """Follow mode off: the cameras are the users' again (the next follow moves them in afresh)."""
+        self._following.clear()

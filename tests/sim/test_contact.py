@@ -68,7 +68,9 @@ def test_friction_opposes_slip_and_is_bounded_by_mu_fn(slip_m_s: float) -> None:
     f_t = state.force_world_N - f_n * normal
     assert f_n == pytest.approx(PARAMS.stiffness_N_m * state.penetration_m)
     # along -v_t, with the tanh law's magnitude
-    np.testing.assert_allclose(f_t, -PARAMS.friction_coefficient * f_n * math.tanh(slip_m_s / 1e-3) * tangent, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(
+        f_t, -PARAMS.friction_coefficient * f_n * math.tanh(slip_m_s / 1e-3) * tangent, rtol=1e-9, atol=1e-15
+    )
     assert np.linalg.norm(f_t) <= PARAMS.friction_coefficient * f_n * (1 + 1e-12)
 
 
@@ -114,7 +116,9 @@ def test_tabulated_membrane_matches_the_analytic_surface_away_from_edges(membran
     cos_angle = np.sum(table.normal(x, y) * membrane.normal(x, y), axis=-1)
     assert np.degrees(np.arccos(np.clip(cos_angle.min(), -1, 1))) < 0.2
     # scalar fast path = array path
-    assert float(table.height(float(x[0]), float(y[0]))) == pytest.approx(float(table.height(x[:1], y[:1])[0]), abs=1e-15)
+    assert float(table.height(float(x[0]), float(y[0]))) == pytest.approx(
+        float(table.height(x[:1], y[:1])[0]), abs=1e-15
+    )
     np.testing.assert_allclose(table.normal(float(x[0]), float(y[0])), table.normal(x[:1], y[:1])[0], atol=1e-15)
 
 

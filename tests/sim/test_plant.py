@@ -21,7 +21,13 @@ from flexserve.sim.plant import (
     PlantConfig,
     status_bits,
 )
-from flexserve.sim.scenarios import TOOL_DOWN_ROTVEC, SurfaceSlide, make_scenario, rigid_tip_offset_tcp_m, tabulated_membrane
+from flexserve.sim.scenarios import (
+    TOOL_DOWN_ROTVEC,
+    SurfaceSlide,
+    make_scenario,
+    rigid_tip_offset_tcp_m,
+    tabulated_membrane,
+)
 from flexserve.sim.sensor import SensorNoise
 
 QUIET = PlantConfig(noise=SensorNoise.noise_free())
@@ -40,7 +46,9 @@ class Press:
         from flexserve.sim.scenarios import TcpMotion
 
         n = len(np.atleast_1d(time_s))
-        offset = Rotation.from_rotvec(TOOL_DOWN_ROTVEC).apply(rigid_tip_offset_tcp_m(self.mount, BeamParameters(n_elements=10)))
+        offset = Rotation.from_rotvec(TOOL_DOWN_ROTVEC).apply(
+            rigid_tip_offset_tcp_m(self.mount, BeamParameters(n_elements=10))
+        )
         position = np.tile(np.asarray(self.rigid_tip_m) - offset, (n, 1))
         return TcpMotion(position, np.tile(TOOL_DOWN_ROTVEC, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3)))
 
@@ -49,7 +57,7 @@ class Press:
 
 
 def run(plant: Plant, seconds: float, block: int = 64) -> PlantBlock:
-    n = int(round(seconds * plant.config.sample_rate_hz))
+    n = round(seconds * plant.config.sample_rate_hz)
     return PlantBlock.concatenate([plant.step(block) for _ in range(n // block)])
 
 
@@ -86,7 +94,9 @@ def test_static_press_is_penalty_contact_and_beam_statics(static_press) -> None:
     assert np.linalg.norm(block.q[last, 0] - model.static_deflection(f_y, p)) < 2e-3 * np.linalg.norm(block.q[last, 0])
     # the tip is where the penetration says, relative to the surface
     tip = block.tip_world_m[last]
-    assert plant.scenario.surface.height_above(tip[None])[0] == pytest.approx(-block.penetration_m[last] / normal[2], rel=1e-3)
+    assert plant.scenario.surface.height_above(tip[None])[0] == pytest.approx(
+        -block.penetration_m[last] / normal[2], rel=1e-3
+    )
 
 
 def test_static_reading_is_rigid_body_transmission_plus_weight(static_press) -> None:  # type: ignore[no-untyped-def]
@@ -108,7 +118,9 @@ def test_plant_beam_is_the_beam_plant(static_press) -> None:  # type: ignore[no-
     plant, block = static_press
     beam = BeamPlant(plant.config.beam, plant.config.sample_rate_hz, p_resolution_N=plant.config.axial_resolution_N)
     p = -block.tip_force_nozzle_N[:, 0]
-    held = np.concatenate([[0.0], p[:-1]])  # the axial force is held over each interval
+    # the axial force is held over each solved block at the value of the block's previous sample
+    chunk = plant.config.max_block_samples
+    held = np.repeat(np.concatenate([[0.0], p[chunk - 1 :: chunk]])[: -(-len(p) // chunk)], chunk)[: len(p)]
     reference = beam.step_block(block.tip_force_nozzle_N[:, 1:], held)
     np.testing.assert_allclose(block.q, reference.q, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(block.root_reaction, reference.root_reaction, rtol=1e-9, atol=1e-12)
@@ -116,7 +128,7 @@ def test_plant_beam_is_the_beam_plant(static_press) -> None:  # type: ignore[no-
 
 def test_sliding_friction_is_mu_fn_against_the_motion() -> None:
     plant = Plant("plane", QUIET)
-    _, dwell, end, _, _ = plant.scenario.phase_ends_s
+    _, dwell, _, _, _ = plant.scenario.phase_ends_s
     block = run(plant, dwell + 1.0)
     sliding = block.time_s > dwell + 0.4
     normal, force = block.normal_world[sliding], block.tip_force_world_N[sliding]
@@ -125,14 +137,18 @@ def test_sliding_friction_is_mu_fn_against_the_motion() -> None:
     assert np.all(block.in_contact[sliding])
     assert np.all(np.abs(f_n - 2.0) < 0.3)  # the scripted height presses ~2 N
     np.testing.assert_allclose(np.linalg.norm(f_t, axis=1), 0.3 * f_n, rtol=1e-3)  # tanh(12 mm/s / 1 mm/s) ~ 1
-    direction = block.tcp_velocity_m_s[sliding] - np.sum(block.tcp_velocity_m_s[sliding] * normal, axis=1)[:, None] * normal
+    direction = (
+        block.tcp_velocity_m_s[sliding] - np.sum(block.tcp_velocity_m_s[sliding] * normal, axis=1)[:, None] * normal
+    )
     cosine = np.sum(f_t * direction, axis=1) / np.linalg.norm(f_t, axis=1) / np.linalg.norm(direction, axis=1)
     assert np.all(cosine < -0.999)
 
 
 def test_membrane_slide_keeps_the_contact_force_between_1_and_3_N() -> None:
     membrane = tabulated_membrane()
-    slide = SurfaceSlide("membrane-fast", membrane, (0.395, -0.025), (0.505, -0.025), speed_m_s=0.04, approach_s=0.3, dwell_s=0.1)
+    slide = SurfaceSlide(
+        "membrane-fast", membrane, (0.395, -0.025), (0.505, -0.025), speed_m_s=0.04, approach_s=0.3, dwell_s=0.1
+    )
     plant = Plant(slide, QUIET)
     _, dwell, end, _, _ = slide.phase_ends_s
     block = run(plant, end)
@@ -194,7 +210,9 @@ def test_saturation_sets_the_status_bit_in_the_plant() -> None:
     plant = Plant("sinusoid", small)
     block = run(plant, 1.0, block=128)
     w = block.wrench_true_sensor
-    use = np.maximum(np.hypot(w[:, 0], w[:, 1]) / 5 + np.abs(w[:, 5]) / 0.06, np.abs(w[:, 2]) / 5 + np.hypot(w[:, 3], w[:, 4]) / 0.06)
+    use = np.maximum(
+        np.hypot(w[:, 0], w[:, 1]) / 5 + np.abs(w[:, 5]) / 0.06, np.abs(w[:, 2]) / 5 + np.hypot(w[:, 3], w[:, 4]) / 0.06
+    )
     over = use > 1.05
     assert 0 < over.sum() < len(block)
     np.testing.assert_array_equal(block.status & np.uint32(FT_OUT_OF_RANGE_STATUS) != 0, over)

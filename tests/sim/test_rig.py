@@ -18,15 +18,20 @@ from flexserve.sim.rig import RigConfig, SimulatedRig, sensor_noise
 from flexserve.sim.scenarios import FreeMotion
 from flexserve.sim.sensor import SensorNoise
 
-RATE_HZ = 2000.0  # keeps the plant far ahead of real time on a loaded 2-core machine
+RATE_HZ = 2000.0  # with 8 ms blocks: keeps the plant ahead of real time on a loaded 2-core machine
+BLOCK_S = 0.008
 
 
 def quiet_rig(host: str, scenario: object, **config: object) -> SimulatedRig:
     """A noise-free rig at RATE_HZ on its own loopback address, any free ports; scenario by name or object."""
-    rig_config = RigConfig(host=host, ft_port=0, http_port=None, rtde_port=0, ft_rate_hz=RATE_HZ, noise="none", **config)  # type: ignore[arg-type]
+    rig_config = RigConfig(
+        host=host, ft_port=0, http_port=None, rtde_port=0, ft_rate_hz=RATE_HZ, noise="none", block_s=BLOCK_S, **config
+    )  # type: ignore[arg-type]
     if isinstance(scenario, str):
         return SimulatedRig(replace(rig_config, scenario=scenario))
-    return SimulatedRig(rig_config, Plant(scenario, PlantConfig(sample_rate_hz=RATE_HZ, noise=SensorNoise.noise_free())))  # type: ignore[arg-type]
+    return SimulatedRig(
+        rig_config, Plant(scenario, PlantConfig(sample_rate_hz=RATE_HZ, noise=SensorNoise.noise_free()))
+    )  # type: ignore[arg-type]
 
 
 def receive_rdt(address: tuple[str, int], seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -49,7 +54,9 @@ def receive_rdt(address: tuple[str, int], seconds: float) -> tuple[np.ndarray, n
     return np.array(times), np.concatenate(sequence).astype(float), np.concatenate(counts), np.concatenate(status)
 
 
-def receive_rtde(address: tuple[str, int], seconds: float, names: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def receive_rtde(
+    address: tuple[str, int], seconds: float, names: list[str]
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(host receive time [s] per package, values by name) of a 500 Hz output recipe."""
     connection = RTDEConnection(*address)
     try:
@@ -69,6 +76,18 @@ def receive_rtde(address: tuple[str, int], seconds: float, names: list[str]) -> 
         connection.close()
 
 
+def fresh(rows: np.ndarray) -> np.ndarray:
+    """Mask of rows that differ from the one before: drops the repeats a late plant pads with."""
+    return np.append(True, np.any(rows[1:] != rows[:-1], axis=1))
+
+
+def consecutive_runs(expected: np.ndarray, received: np.ndarray) -> list[int]:
+    """Every k where expected[k : k + len(received)] equals received (the weight repeats within a period)."""
+    n = len(received)
+    candidates = np.flatnonzero(np.all(expected == received[0], axis=1))
+    return [int(k) for k in candidates if k + n <= len(expected) and np.array_equal(expected[k : k + n], received)]
+
+
 def test_wrench_source_hands_out_every_sample_in_order() -> None:
     rig = quiet_rig("127.0.0.31", scenario=FreeMotion())
     rig.start(servers=False)
@@ -80,9 +99,13 @@ def test_wrench_source_hands_out_every_sample_in_order() -> None:
     finally:
         rig.close()
     served = np.concatenate(taken)
-    start = int(np.flatnonzero(np.all(truth.wrench_sensor == served[0], axis=1))[0])
-    np.testing.assert_array_equal(served, truth.wrench_sensor[start : start + len(served)])
-    assert stats.delivered == len(served) and stats.padded == 0 and stats.dropped == 0
+    assert stats.delivered + stats.padded == len(served) and stats.dropped == 0
+    assert stats.padded == len(served) - fresh(served).sum()
+    if stats.padded == 0:  # in order and without gaps
+        assert len(consecutive_runs(truth.wrench_sensor, served)) == 1
+    else:  # the plant fell behind (a loaded machine): repeats stood in for samples skipped later
+        index = [int(np.flatnonzero(np.all(truth.wrench_sensor == row, axis=1))[0]) for row in served[fresh(served)]]
+        assert np.all(np.diff(index) > 0) and index[-1] - index[0] + 1 == len(served)
 
 
 def test_late_plant_pads_and_slow_consumer_drops() -> None:
@@ -105,80 +128,100 @@ def test_late_plant_pads_and_slow_consumer_drops() -> None:
 
 
 def test_rdt_stream_is_the_plant_reading_in_counts() -> None:
-    with quiet_rig("127.0.0.33", scenario=FreeMotion(period_s=2.0, tilt_rad=0.6)) as rig:
+    # the tilt never peaks in the window, so consecutive samples always differ by many counts
+    with quiet_rig("127.0.0.33", scenario=FreeMotion(period_s=8.0, tilt_rad=1.0)) as rig:
         _, _, counts, status = receive_rdt(rig.ft_address, 0.4)
         truth = rig.truth()
     assert len(counts) > 0.3 * RATE_HZ
+    # the records are one run of consecutive plant samples, quantised to counts (1 count = 1 uN)
     expected = np.round(truth.wrench_sensor * 1e6).astype(np.int64)
-    start = int(np.argmin(np.abs(expected - counts[0]).sum(axis=1)))
-    np.testing.assert_array_equal(counts, expected[start : start + len(counts)])
+    index = np.array([np.flatnonzero(np.all(expected == row, axis=1))[0] for row in counts])
+    # plant samples in order; where a late plant was padded, the repeats replace the skipped samples
+    assert np.all(np.diff(index) >= 0) and index[-1] - index[0] + 1 == len(counts)
     np.testing.assert_array_equal(status, 0)
 
 
+def emission_host_time(device_clock_s: np.ndarray, received_s: np.ndarray) -> np.ndarray:
+    """Host time each package left its device: its own clock plus the smallest observed delay.
+
+    (Receive times themselves jitter by tens of ms on a loaded machine: packages wait for the GIL.)
+    """
+    return device_clock_s + np.min(received_s - device_clock_s)
+
+
 def test_rtde_pose_and_rdt_wrench_agree_in_time() -> None:
-    """Each device's own clock (RTDE ``timestamp``, RDT ``ft_sequence``) maps to the plant's clock
-    with the same offset: a pose and a wrench stamped alike by a time-sync are the same instant.
-    Host receive times are not used: on a loaded machine they jitter by tens of ms."""
-    scenario = FreeMotion(period_s=4.0, tilt_rad=0.6)  # the circle makes every pose unique for 4 s
+    """Both devices send the plant's state of the moment they send it, so a pose and a wrench sent
+    at the same host time are the same plant instant. Each device's send time comes from its own
+    clock (RTDE ``timestamp``, RDT ``ft_sequence``), as a time-sync would map it."""
+    # the circle makes every pose unique, and the tilt does not peak within the 1 s (no repeated counts)
+    scenario = FreeMotion(period_s=8.0, tilt_rad=1.0)
     with quiet_rig("127.0.0.34", scenario=scenario, history_s=6.0) as rig:
+        plant_t0 = time.monotonic() - rig.plant_time_now_s()  # host time of plant time 0
         result: dict[str, object] = {}
         reader = threading.Thread(target=lambda: result.update(rdt=receive_rdt(rig.ft_address, 1.0)))
         reader.start()
-        _, values = receive_rtde(rig.rtde_address, 1.0, ["timestamp", "actual_TCP_pose", "actual_TCP_speed"])
+        rtde_received, values = receive_rtde(
+            rig.rtde_address, 1.0, ["timestamp", "actual_TCP_pose", "actual_TCP_speed"]
+        )
         reader.join(timeout=3.0)
         assert not reader.is_alive()
         truth = rig.truth()
-    _, ft_sequence, counts, _ = result["rdt"]  # type: ignore[misc]
+    ft_received, ft_sequence, counts, _ = result["rdt"]  # type: ignore[misc]
     timestamp, pose = values["timestamp"], values["actual_TCP_pose"]
     assert len(timestamp) > 200 and len(counts) > 1000
     cycles = np.diff(timestamp) / 0.002  # RTDE timestamps step by the 500 Hz cycle
     np.testing.assert_allclose(cycles, np.round(cycles), atol=1e-6)
     assert np.all(np.round(cycles) >= 1)
-    # RTDE: plant time of each pose (nearest truth sample) minus its timestamp. A server thread that
-    # woke late serves all missed cycles with the state of *now*, and a plant thread that is late
-    # serves its newest sample again: both repeat a pose, so only cycles whose pose differs from the
-    # next one are timed (the last of a catch-up burst is the current cycle).
+    # RTDE: plant time of each pose (nearest truth sample) vs the plant time when it was sent. A
+    # server thread that woke late serves all missed cycles with the state of *now*, and a plant
+    # thread that is late serves its newest sample again: both repeat a pose, so only cycles whose
+    # pose differs from the next one are timed (the last of a catch-up burst is the current cycle).
     nearest = np.argmin(np.linalg.norm(truth.tcp_position_m[None, :, :2] - pose[:, None, :2], axis=2), axis=1)
     np.testing.assert_allclose(pose, np.hstack([truth.tcp_position_m, truth.tcp_rotvec])[nearest], atol=1e-9)
     timed = np.append(np.any(pose[1:] != pose[:-1], axis=1), True)
-    assert timed.sum() > 100
-    rtde_offset = np.median((truth.time_s[nearest] - timestamp)[timed])
-    # RDT: the records are consecutive plant samples; plant time minus ft_sequence / internal rate
+    assert timed.sum() > 50
+    rtde_sent = emission_host_time(timestamp, rtde_received) - plant_t0
+    rtde_lag = np.median((rtde_sent - truth.time_s[nearest])[timed])
+    # RDT: the same for each record (a repeat padded in for a late plant sample is skipped here)
     expected = np.round(truth.wrench_sensor * 1e6).astype(np.int64)
-    n = len(counts)
-    starts = [k for k in np.flatnonzero(np.all(expected == counts[0], axis=1)) if k + n <= len(expected) and np.array_equal(expected[k : k + n], counts)]
-    assert len(starts) == 1, "the RDT records are not one run of consecutive plant samples"
-    ft_offset = truth.time_s[starts[0] : starts[0] + n] - ft_sequence / 7812.0
-    assert np.ptp(ft_offset) < 1.5 / RATE_HZ  # the sensor clock runs with the plant's
-    lag = np.median(ft_offset) - rtde_offset
-    assert abs(lag) < 0.005, f"pose and wrench are {lag * 1e3:.1f} ms apart"
+    index = np.array([np.flatnonzero(np.all(expected == row, axis=1))[0] for row in counts])
+    new = fresh(counts)
+    ft_sent = emission_host_time(ft_sequence / 7812.0, ft_received) - plant_t0
+    ft_lag = np.median((ft_sent - truth.time_s[index])[new])
+    assert abs(rtde_lag) < 0.005 and abs(ft_lag) < 0.005, (
+        f"pose {rtde_lag * 1e3:.1f} ms, wrench {ft_lag * 1e3:.1f} ms old"
+    )
     assert np.abs(values["actual_TCP_speed"][:, 3:]).max() > 0.3  # the tool was turning
 
 
 def test_twist_scenario_follows_input_registers() -> None:
+    twist = [0.02, -0.01, 0.0, 0.0, 0.0, 0.1]  # (v [m/s], omega [rad/s]) in the base frame
     with quiet_rig("127.0.0.35", scenario="twist") as rig:
         names = [f"input_double_register_{24 + i}" for i in range(6)]
         connection = RTDEConnection(*rig.rtde_address)
         try:
             assert connection.negotiate_protocol_version()
             recipe = connection.setup_inputs(names)
-            start = rig.robot_state()["actual_TCP_pose"][:3].copy()
-            command = {name: value for name, value in zip(names, [0.02, -0.01, 0.0, 0.0, 0.0, 0.1])}
-            connection.send(recipe.encode_data_package(command))
+            connection.send(recipe.encode_data_package(dict(zip(names, twist))))
             deadline = time.monotonic() + 2.0
             while rig.inputs.get(names[0]) != 0.02 and time.monotonic() < deadline:
                 time.sleep(0.01)
-            commanded_at = time.monotonic()
-            time.sleep(0.5)
+            time.sleep(0.4)
             state = rig.robot_state()
-            elapsed = time.monotonic() - commanded_at
+            truth = rig.truth()
         finally:
             connection.close()
-    np.testing.assert_allclose(state["actual_TCP_speed"], [0.02, -0.01, 0.0, 0.0, 0.0, 0.1], atol=1e-12)
-    moved = state["actual_TCP_pose"][:3] - start
-    assert moved[0] == pytest.approx(0.02 * elapsed, abs=0.02 * 0.1)  # within 0.1 s of clock slack
-    assert moved[1] == pytest.approx(-0.01 * elapsed, abs=0.01 * 0.1)
+    np.testing.assert_allclose(state["actual_TCP_speed"], twist, atol=1e-12)
     assert state["robot_mode"] == 7 and state["safety_mode"] == 1
+    # from the first block after the command on, the plant's TCP moves with exactly that twist
+    moving = np.all(truth.tcp_velocity_m_s == twist[:3], axis=1)
+    assert moving.sum() > 0.2 * RATE_HZ and np.all(moving[np.argmax(moving) :])
+    t, position = truth.time_s[moving], truth.tcp_position_m[moving]
+    np.testing.assert_allclose(position - position[0], np.outer(t - t[0], twist[:3]), atol=1e-12)
+    turned = (
+        Rotation.from_rotvec(truth.tcp_rotvec[moving][-1]) * Rotation.from_rotvec(truth.tcp_rotvec[moving][0]).inv()
+    )
+    np.testing.assert_allclose(turned.as_rotvec(), np.multiply(twist[3:], t[-1] - t[0]), atol=1e-12)
 
 
 def test_config_errors_name_the_key() -> None:

@@ -66,12 +66,16 @@ def test_slides_are_periodic_and_continuous(scenarios, name: str) -> None:  # ty
 
 def test_membrane_slide_follows_the_paper_path(scenarios) -> None:  # type: ignore[no-untyped-def]
     slide = scenarios["membrane"]
-    approach, dwell, end, _, _ = slide.phase_ends_s
+    _, dwell, end, _, _ = slide.phase_ends_s
     t = np.linspace(dwell + 0.5, end - 0.5, 200)
     position, rotvec = slide.pose(t)
     # tool vertical (TCP z down), rigid tip on y = 25 mm from the square's edge, 12 mm/s along x
-    np.testing.assert_allclose(Rotation.from_rotvec(rotvec).apply([0.0, 0.0, 1.0]), np.tile([0, 0, -1.0], (200, 1)), atol=1e-12)
-    rigid_tip = position + Rotation.from_rotvec(rotvec).apply(rigid_tip_offset_tcp_m(ToolMount(), BeamParameters(n_elements=10)))
+    np.testing.assert_allclose(
+        Rotation.from_rotvec(rotvec).apply([0.0, 0.0, 1.0]), np.tile([0, 0, -1.0], (200, 1)), atol=1e-12
+    )
+    rigid_tip = position + Rotation.from_rotvec(rotvec).apply(
+        rigid_tip_offset_tcp_m(ToolMount(), BeamParameters(n_elements=10))
+    )
     assert np.all(np.abs(rigid_tip[:, 1] - (MEMBRANE_CENTRE_M[1] - 0.025)) < 1e-3)  # deflection shifts it < 1 mm
     speed = np.diff(rigid_tip[:, 0]) / np.diff(t)
     assert np.median(speed) == pytest.approx(0.012, rel=0.02)
@@ -86,7 +90,9 @@ def test_slide_clears_the_surface_when_returning(scenarios) -> None:  # type: ig
     _, _, _, lift, period = slide.phase_ends_s
     t = np.linspace(lift, period, 300)
     position, rotvec = slide.pose(t)
-    tip = position + Rotation.from_rotvec(rotvec).apply(rigid_tip_offset_tcp_m(ToolMount(), BeamParameters(n_elements=10)))
+    tip = position + Rotation.from_rotvec(rotvec).apply(
+        rigid_tip_offset_tcp_m(ToolMount(), BeamParameters(n_elements=10))
+    )
     assert np.all(slide.surface.height_above(tip) > 2e-3)
 
 

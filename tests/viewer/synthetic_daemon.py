@@ -15,6 +15,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 import zenoh
@@ -43,7 +44,14 @@ INITIAL_NORMAL_TILT_RAD = 0.5
 TOOL_TILT_RAD = np.deg2rad(20.0)
 #: TCP orientation: the flange (and so the nozzle) points down, tilted by TOOL_TILT_RAD about world x
 R_WORLD_TCP = Rotation.from_rotvec([np.pi - TOOL_TILT_RAD, 0.0, 0.0]).as_matrix()
-CONFIG = {"normal": {"gamma1": 30.0, "gamma2": 20.0, "beta_per_s": 4.0}}
+#: a mount other than the default, so that a viewer must take it from the config reply to draw right
+MOUNT = ToolMount(sensor_to_nozzle_offset_m=(0.0, 0.0, 0.06))
+CONFIG = {
+    "normal": {"gamma1": 30.0, "gamma2": 20.0, "beta_per_s": 4.0},
+    "reference": {"surface": "plane", "plane_point_m": [0.0, 0.0, 0.0], "plane_normal": [0.0, 0.0, 1.0]},
+    "tool": {"mount": {name: list(getattr(MOUNT, name)) for name in (
+        "tcp_to_sensor_rotvec", "tcp_to_sensor_offset_m", "sensor_to_nozzle_rotvec", "sensor_to_nozzle_offset_m")}},
+}
 
 
 @dataclass(frozen=True)
@@ -65,7 +73,7 @@ class SyntheticDaemon:
         self.robot_id = robot_id
         self.rates = rates
         self.model = BeamModel()
-        self.mount = ToolMount()
+        self.mount = MOUNT
         self.command_calls = {"tare": 0, "reset": 0, "gains": 0}
         self.last_gains: Gains | None = None
         self.published_estimates = 0
@@ -97,7 +105,7 @@ class SyntheticDaemon:
         self._thread.join(5.0)
         self.bus.close()
 
-    def __enter__(self) -> SyntheticDaemon:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:
@@ -168,7 +176,10 @@ class SyntheticDaemon:
         n = self.rates.samples_per_estimate
         times = elapsed_s - (np.arange(n)[::-1]) / (n * self.rates.estimate_hz)
         states = [self.tool_state(t) for t in times]
-        stack = lambda key: np.stack([s[key] for s in states])  # noqa: E731
+
+        def stack(key: str) -> np.ndarray:
+            return np.stack([state[key] for state in states])
+
         now = time.time_ns()
         self._estimate.put(Estimate(
             robot_id=self.robot_id, stamp_ns=now, estimator="synthetic", n_elements=self.model.params.n_elements,

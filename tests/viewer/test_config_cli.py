@@ -12,7 +12,6 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-
 from browser_support import free_port
 
 from flexserve.config_loader import ConfigError
@@ -84,9 +83,9 @@ def test_flexserve_view_serves_the_page_offline_and_stops_on_sigterm(tmp_path: P
         port = 0
         zenoh_connect = ["tcp/127.0.0.1:{free_port()}"]
     """)
-    command = [sys.executable, "-c", "import sys; from flexserve.viewer.cli import add_arguments, run; import argparse;"
-               "p = argparse.ArgumentParser(); add_arguments(p); sys.exit(run(p.parse_args(sys.argv[1:])))",
-               "--config", str(config), "--robot", "cell-2"]
+    program = ("import argparse, sys; from flexserve.viewer.cli import add_arguments, run; "
+               "p = argparse.ArgumentParser(); add_arguments(p); sys.exit(run(p.parse_args(sys.argv[1:])))")
+    command = [sys.executable, "-c", program, "--config", str(config), "--robot", "cell-2"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         url, lines = None, []

@@ -158,7 +158,7 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         points = [np.array([0.01 * i, 0.0, 0.0]) for i in range(4)]
         for point in points:
             scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q,
-                                  contact_point_m=point, estimated_normal=normal, reference_normal=None,
+                                  contact_point_m=point, in_contact=True, estimated_normal=normal, reference_normal=None,
                                   contact_force_N=force), exaggeration=2.0)
         line = nozzle_centerline(model, q[0], q[1], config.n_stations, exaggeration=2.0)
         np.testing.assert_allclose(scene.deflected.vertices, tube_vertices(line, config.nozzle_radius_m), atol=1e-9)
@@ -172,5 +172,46 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         # the trail keeps the newest trail_length contact points, oldest first
         np.testing.assert_allclose(scene.trail.points[:, 0], np.stack(points[-3:-1]), atol=1e-7)
         np.testing.assert_allclose(scene.trail.points[-1, 1], points[-1], atol=1e-7)
+    finally:
+        server.stop()
+
+
+def test_non_finite_input_keeps_the_previous_geometry() -> None:
+    import viser
+
+    from flexserve.viewer.config import SceneConfig, SurfaceConfig
+    from flexserve.viewer.scene import SceneFrame, ToolScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = ToolScene(server, SceneConfig(), ToolMount(), SurfaceConfig())
+        model = beam_model_for(LENGTH_M, 2)
+        q = np.stack(_static_shape(model, 1.0, 0.0))
+        good = SceneFrame(tcp_position_m=np.array([0.1, 0.0, 0.2]), R_world_tcp=np.eye(3), q=q)
+        scene.draw(good, 1.0)
+        vertices, position = scene.deflected.vertices.copy(), scene.tcp.position
+        bad = SceneFrame(tcp_position_m=np.full(3, np.nan), R_world_tcp=np.eye(3), q=np.full_like(q, np.nan))
+        scene.draw(bad, 1.0)
+        np.testing.assert_array_equal(scene.deflected.vertices, vertices)
+        np.testing.assert_array_equal(scene.tcp.position, position)
+        assert not scene.contact.visible and not scene.estimated_normal.visible
+    finally:
+        server.stop()
+
+
+def test_only_contact_points_join_the_trail() -> None:
+    import viser
+
+    from flexserve.viewer.config import SceneConfig, SurfaceConfig
+    from flexserve.viewer.scene import SceneFrame, ToolScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = ToolScene(server, SceneConfig(), ToolMount(), SurfaceConfig())
+        for i, in_contact in enumerate([True, True, False, True]):
+            scene.draw(SceneFrame(tcp_position_m=np.zeros(3), R_world_tcp=np.eye(3), contact_point_m=np.array([i, 0.0, 0.0]),
+                                  in_contact=in_contact), 1.0)
+        np.testing.assert_array_equal(scene.trail.points[:, :, 0], [[0, 1], [1, 3]])
+        np.testing.assert_array_equal(scene.contact.position, [3.0, 0.0, 0.0])
     finally:
         server.stop()

@@ -17,10 +17,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from PIL import Image
-
 from browser_support import ARTIFACTS, CHROMIUM, free_port, launch_chromium, read_field, read_fields
-from synthetic_daemon import FRICTION, INITIAL_NORMAL_TILT_RAD, NORMAL_LOAD_N, SyntheticDaemon, SyntheticRates
+from PIL import Image
+from synthetic_daemon import (
+    CIRCLE_RADIUS_M,
+    FRICTION,
+    INITIAL_NORMAL_TILT_RAD,
+    MOUNT,
+    NORMAL_LOAD_N,
+    SyntheticDaemon,
+    SyntheticRates,
+)
 
 from flexserve.model import BeamModel
 from flexserve.viewer.app import ViewerApp
@@ -45,12 +52,12 @@ def wait_until(predicate: Callable[[], object], timeout_s: float, what: str) -> 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory) -> Iterator[dict]:
-    sync_api = pytest.importorskip("playwright.sync_api")
+    from playwright import sync_api  # a test dependency: imported here so that a missing Chromium skips first
     ports = (free_port(), free_port())
     with SyntheticDaemon(ROBOT, f"tcp/127.0.0.1:{ports[0]}") as daemon, \
          SyntheticDaemon(OTHER_ROBOT, f"tcp/127.0.0.1:{ports[1]}", SyntheticRates(estimate_hz=20.0, robot_hz=20.0, wrench_hz=10.0)) as other:
         config = ViewerConfig(port=0, robot_id=ROBOT, zenoh_connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports),
-                              scene=replace(SceneConfig(), follow_camera=True, exaggeration=5.0))
+                              scene=replace(SceneConfig(), exaggeration=5.0))
         with ViewerApp(config) as viewer, sync_api.sync_playwright() as playwright:
             context = launch_chromium(playwright, tmp_path_factory.mktemp("chromium-profile"), *VIEWPORT)
             try:
@@ -113,8 +120,8 @@ def test_webgl_canvas_shows_the_nozzle_and_arrows(rig) -> None:
 def _shown_stamp_ns(text: str) -> int:
     """Epoch ns of a GUI clock text HH:MM:SS.mmm (UTC, today)."""
     shown = datetime.datetime.strptime(text, "%H:%M:%S.%f").time()
-    today = datetime.datetime.now(datetime.timezone.utc).date()
-    return int(datetime.datetime.combine(today, shown, tzinfo=datetime.timezone.utc).timestamp() * 1e9)
+    today = datetime.datetime.now(datetime.UTC).date()
+    return int(datetime.datetime.combine(today, shown, tzinfo=datetime.UTC).timestamp() * 1e9)
 
 
 def test_gui_shows_live_values_that_follow_the_published_physics(rig) -> None:
@@ -138,22 +145,28 @@ def test_gui_shows_live_values_that_follow_the_published_physics(rig) -> None:
     assert math.isclose(float(shown["Axial force p [N]"]), -force[0], abs_tol=3e-3)
     deflection_mm = 1e3 * BeamModel().tip_compliance(-force[0]) * math.hypot(force[1], force[2])
     assert math.isclose(float(shown["Tip deflection [mm]"]), deflection_mm, rel_tol=5e-3)
-    # the daemon's config queryable set the gain inputs (synthetic_daemon.CONFIG)
+    # the daemon's config queryable set the gain inputs and the tool mount (synthetic_daemon.CONFIG)
     assert [read_field(page, label) for label in ("γ1", "γ2", "β [1/s]")] == ["30", "20", "4"]
-    assert rig["viewer"].stats.wrench_samples_lost == 0
+    np.testing.assert_allclose(rig["viewer"].scene.nozzle.position, MOUNT.r_tcp_nozzle_m)
+    surface = rig["viewer"].scene.surface  # the daemon's reference plane z = 0, under the contact circle
+    assert surface is not None and np.all(surface.vertices[:, 2] == 0.0)
+    assert surface.vertices[:, :2].min() < -CIRCLE_RADIUS_M and surface.vertices[:, :2].max() > CIRCLE_RADIUS_M
+    assert rig["viewer"].stats.wrench_samples_lost == 0 and rig["viewer"].stats.tick_errors == 0
 
 
 def test_live_plots_show_the_recent_window(rig) -> None:
     page, viewer = rig["page"], rig["viewer"]
     assert page.locator(".uplot").count() == 5
-    time_s, f_y, f_z, p = wait_until(
-        lambda: (lambda d: d if len(d[0]) > 50 else None)(viewer.panels.tip_force_plot.handle.data), 5.0, "plot data")
+    wait_until(lambda: len(viewer.panels.tip_force_plot.handle.data[0]) > 50, 5.0, "plot data")
+    time_s, f_y, f_z, p = viewer.panels.tip_force_plot.handle.data
     window = float(read_field(page, "Window [s]"))
     assert -window <= time_s.min() < time_s.max() <= 0.5  # seconds before now
     assert len(time_s) <= 300  # decimated to what a panel can show
     # p = N (cos of the tilt ... ) stays within the published range: between N cos(tilt) - mu N and N + mu N
     assert np.all((p > 1.5) & (p < NORMAL_LOAD_N * (1 + FRICTION)))
     np.testing.assert_allclose(np.hypot(f_y, f_z) ** 2 + p**2, (NORMAL_LOAD_N * math.hypot(1.0, FRICTION)) ** 2, rtol=1e-9)
+    page.locator(".uplot").nth(2).scroll_into_view_if_needed()
+    _screenshot(page, "viewer_plots.png")
     wrench_time, fx, fy, fz = viewer.panels.force_plot.handle.data
     assert len(wrench_time) > 10 and np.allclose(np.sqrt(fx**2 + fy**2 + fz**2), NORMAL_LOAD_N * math.hypot(1.0, FRICTION))
 
@@ -202,7 +215,7 @@ def test_robot_picker_lists_daemons_by_liveliness_and_switches(rig) -> None:
     for robot in (OTHER_ROBOT, ROBOT):
         picker.click()
         page.get_by_role("option", name=robot, exact=True).click()
-        wait_until(lambda: viewer.robot_id == robot, 3.0, f"the viewer to switch to {robot}")
-        wait_until(lambda: read_field(page, "Robot") == robot, 3.0, "the dropdown to show it")
+        wait_until(lambda robot=robot: viewer.robot_id == robot, 3.0, f"the viewer to switch to {robot}")
+        wait_until(lambda robot=robot: read_field(page, "Robot") == robot, 3.0, "the dropdown to show it")
         wait_until(lambda: (read_field(page, "State") or "").startswith("live (daemon alive"), 5.0, f"live data of {robot}")
     assert rig["other"].published_estimates > 0

@@ -1,0 +1,53 @@
+"""Adaptive parallel force/position control on the estimates (the paper's Fig. 3) and its command path.
+
+* :mod:`~flexserve.control.reference`: :class:`PathReference`, the path for the contact point and the
+  normal force set point;
+* :mod:`~flexserve.control.controller`: :class:`ParallelForcePositionController` (pure, one step per
+  estimate) with :class:`ControllerConfig`, :class:`ControlInput`, :class:`ControlCommand`;
+* :mod:`~flexserve.control.registers`: the RTDE input-register protocol (:class:`RegisterLayout`,
+  :class:`RegisterWriter`) and :class:`RegisterExecutor`, the robot's speedl loop over it;
+* :mod:`~flexserve.control.closed_loop` / :mod:`~flexserve.control.experiment`: the loop offline with
+  the simulated plant, and the figures of ``flexserve reproduce``'s closed-loop row (these two import
+  the simulator and the pipeline; the three above import neither).
+"""
+
+from flexserve.control.controller import (
+    ControlCommand,
+    ControlInput,
+    ControllerConfig,
+    ControllerState,
+    ParallelForcePositionController,
+    control_inputs,
+)
+from flexserve.control.reference import PathPoint, PathReference
+from flexserve.control.registers import (
+    ExecutorConfig,
+    ExecutorOutput,
+    RegisterCommand,
+    RegisterExecutor,
+    RegisterLayout,
+    RegisterWriter,
+    decode_registers,
+    encode_registers,
+    next_counter,
+)
+
+__all__ = [
+    "ControlCommand",
+    "ControlInput",
+    "ControllerConfig",
+    "ControllerState",
+    "ExecutorConfig",
+    "ExecutorOutput",
+    "ParallelForcePositionController",
+    "PathPoint",
+    "PathReference",
+    "RegisterCommand",
+    "RegisterExecutor",
+    "RegisterLayout",
+    "RegisterWriter",
+    "control_inputs",
+    "decode_registers",
+    "encode_registers",
+    "next_counter",
+]

@@ -1,0 +1,100 @@
+"""The daemon's side of the command path (issue 7): controller per estimate → RTDE input registers.
+
+Disabled unless ``[control] enabled = true``. The robot side (URScript ``deploy/urscript/
+flexserve_speedl.script``, or the simulated controller's :class:`~flexserve.control.RegisterExecutor`)
+executes the twist like ``speedl`` and stops by itself when the watchdog counter stops changing, so
+a daemon that dies or hangs stops the robot. A latched stop (force limit, stale or invalid
+estimate) holds until ``cmd/control`` re-arms it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexserve.control import (
+    ControlCommand,
+    ControllerConfig,
+    ParallelForcePositionController,
+    PathReference,
+    RegisterLayout,
+    RegisterWriter,
+    control_inputs,
+)
+from flexserve.daemon.pipeline import PipelineOutput
+
+# The straight line across the simulated membrane at y = 25 mm from its edge (the paper's Fig. 8 path).
+MEMBRANE_LINE_M = ((0.395, -0.025, 0.0), (0.505, -0.025, 0.0))
+
+
+@dataclass(frozen=True)
+class ControlSection:
+    """``[control]``: off by default; when on, the daemon writes a TCP twist into RTDE input registers."""
+
+    enabled: bool = False
+    path_m: tuple[tuple[float, float, float], ...] = MEMBRANE_LINE_M  # waypoints of the contact point, base frame
+    speed_m_s: float = 0.012
+    normal_force_N: float = 2.0
+    register_offset: int = 24  # input_double_register_{offset..+5}, input_int_register_{offset, offset+1}
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    def __post_init__(self) -> None:
+        self.reference()  # validates path, speed and force (errors name PathReference's fields)
+        RegisterLayout(self.register_offset, self.register_offset)
+
+    def reference(self) -> PathReference:
+        return PathReference(waypoints_m=self.path_m, speed_m_s=self.speed_m_s, normal_force_N=self.normal_force_N)
+
+    @property
+    def layout(self) -> RegisterLayout:
+        return RegisterLayout(self.register_offset, self.register_offset)
+
+
+class ControlLink:
+    """Runs the controller on each pipeline output and keeps what the status key reports."""
+
+    def __init__(self, section: ControlSection, buckling_load_N: float) -> None:
+        self.section = section
+        self._buckling_load_N = buckling_load_N
+        self.controller = ParallelForcePositionController(section.controller, section.reference(), buckling_load_N)
+        self.writer = RegisterWriter(section.layout)
+        self.last: ControlCommand | None = None
+        self.commands_sent = 0
+        self.send_failures = 0
+
+    @property
+    def input_variables(self) -> tuple[str, ...]:
+        return self.section.layout.input_variables
+
+    def step(self, out: PipelineOutput, now_s: float) -> dict[str, float | int]:
+        """Registers to send after this block (one command per block: the newest estimate's)."""
+        for row in control_inputs(out):
+            self.last = self.controller.step(row, now_s=now_s)
+        assert self.last is not None
+        return self.writer.registers(self.last.twist, self.last.active)
+
+    def stop(self, reason: str) -> dict[str, float | int]:
+        """Latch a stop and return the zero-twist, disabled registers to send."""
+        self.controller.stop(reason)
+        return self.writer.registers(np.zeros(6), False)
+
+    def rearm(self) -> None:
+        """Clear a latched stop; the new writer's first command has enable = 0, as the executor needs."""
+        self.controller.reset()
+        self.writer = RegisterWriter(self.section.layout, first_counter=self.writer.counter)
+
+    def record_send(self, ok: bool) -> None:
+        self.commands_sent += int(ok)
+        self.send_failures += int(not ok)
+
+    @property
+    def active(self) -> bool:
+        return self.last is not None and self.last.active
+
+    def note(self) -> str:
+        if self.last is None:
+            return "control enabled: waiting for estimates"
+        c = self.last
+        state = f"control {c.mode}" + (f" (stopped: {c.stop_reason})" if c.stop_reason else "")
+        return f"{state}; |f_n| {c.normal_force_N:.2f} N, path {1e3 * c.path_arc_m:.1f} mm, sent {self.commands_sent}, failed {self.send_failures}"

@@ -1,0 +1,135 @@
+"""The daemon's per-block work after the device clocks, as one pure object: replay runs exactly this.
+
+:class:`flexserve.daemon.service.Daemon` reads the devices, maps their counters to host time
+(:mod:`flexserve.daemon.timesync`) and then, for every F/T block, interpolates the robot pose at the
+sample times, tares or runs the pipeline, and turns its output into bus messages. That last part
+is here, with the same order of operations, so that a recording replayed through
+:class:`EstimationStep` gives the estimates the live daemon published (tests/record). It holds no
+sockets and reads no clock: stamps come in as arguments.
+
+Proposed refactor (for the lead): ``Daemon._process`` / ``_collect_tare`` / ``poses`` call this
+object (``add_robot_states`` in ``_read_robot``; ``process`` + ``messages`` in ``_process``;
+``start_tare`` from ``cmd/tare``), and the module moves to ``flexserve/daemon/step.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexserve.bus.schema import Estimate, ReferenceNormal
+from flexserve.daemon import messages
+from flexserve.daemon.config import DaemonConfig
+from flexserve.daemon.pipeline import EstimationPipeline, PipelineOutput, RobotBlock, SensorBlock
+from flexserve.daemon.timesync import PoseInterpolator
+from flexserve.devices.rdt import SATURATION_BITS
+
+TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare (as the daemon)
+
+
+@dataclass
+class _Tare:
+    remaining_s: float
+    wrench: list[np.ndarray] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class TareOutcome:
+    """A tare that finished (ok) or found no usable samples and starts over (not ok); ``note`` says which."""
+
+    ok: bool
+    note: str
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one F/T block gave: the pipeline output (None while taring), the window stamps and
+    their nearest ft_sequence, whether the robot pose was stale, and a tare outcome if any."""
+
+    pipeline: PipelineOutput | None
+    window_ns: np.ndarray
+    window_ft_sequence: np.ndarray
+    robot_stale: bool
+    tare: TareOutcome | None = None
+
+
+class EstimationStep:
+    """Robot states and F/T blocks (host-time stamped) in, pipeline outputs and messages out."""
+
+    def __init__(self, config: DaemonConfig) -> None:
+        self.config = config
+        self.robot_id = config.robot.id
+        self.pipeline = EstimationPipeline(config.pipeline_config())
+        self.surface = config.reference.build()
+        self.poses = PoseInterpolator(max_extrapolation_s=config.estimation.robot_stale_after_s)
+        start = config.estimation.tare_at_start_s
+        self._tare: _Tare | None = _Tare(start) if start > 0 else None
+
+    def prepare(self) -> None:
+        """The UIO's designs over the configured axial-force range (slow; before streaming)."""
+        e = self.config.estimation
+        if "uio" in e.estimators:
+            for p in np.arange(-1.0, e.uio_p_max_N + 1e-9, e.uio_p_grid_step_N):
+                self.pipeline.prepare_uio(float(p))
+
+    @property
+    def taring(self) -> bool:
+        return self._tare is not None
+
+    def start_tare(self, duration_s: float = TARE_WINDOW_S) -> None:
+        """Average the next ``duration_s`` of F/T samples into the bias (the tool must touch nothing)."""
+        self._tare = _Tare(duration_s)
+
+    def add_robot_states(self, sample_ns: np.ndarray, tcp_pose: np.ndarray, tcp_speed: np.ndarray) -> None:
+        """RTDE states at host times [epoch ns] (ControllerClock), in arrival order."""
+        self.poses.add(sample_ns, tcp_pose, tcp_speed)
+
+    def process(self, sample_ns: np.ndarray, wrench_sensor: np.ndarray, status: np.ndarray, ft_sequence: np.ndarray) -> StepOutput:
+        """One F/T block at host times ``sample_ns`` [epoch ns] (RdtClock): tare or estimate."""
+        poses = self.poses.interpolate(sample_ns)
+        robot_stale = not bool(poses.valid.all())
+        robot = RobotBlock(poses.tcp_pose_base, np.hstack([poses.linear_velocity_base, poses.angular_velocity_base]), ~poses.valid)
+        sensor = SensorBlock(sample_ns * 1e-9, np.asarray(wrench_sensor), np.asarray(status))
+        none = np.zeros(0, np.int64)
+        if self._tare is not None:
+            return StepOutput(None, none, none.astype(np.uint32), robot_stale, self._collect_tare(sensor, robot))
+        out = self.pipeline.process(sensor, robot)
+        window_ns = np.rint(out.time_s * 1e9).astype(np.int64)
+        nearest = np.clip(np.searchsorted(sample_ns, window_ns), 0, len(sample_ns) - 1)
+        return StepOutput(out, window_ns, np.asarray(ft_sequence)[nearest], robot_stale)
+
+    def messages(self, step: StepOutput, stamp_ns: int) -> tuple[list[Estimate], ReferenceNormal | None]:
+        """The Estimate of each estimator and, in contact on a known surface, the reference normal."""
+        out = step.pipeline
+        if out is None or out.n_samples == 0:
+            return [], None
+        estimates = messages.estimates(self.robot_id, stamp_ns, out, step.window_ns, step.window_ft_sequence,
+                                       self.pipeline.models, self.config.mount)
+        latest = out.n_samples - 1
+        reference = None
+        if self.surface is not None and out.in_contact[latest]:
+            reference = messages.reference_normal(self.robot_id, stamp_ns, self.surface, self.config.reference.surface,
+                                                  out.contact.point_m[latest])
+        return estimates, reference
+
+    def _collect_tare(self, sensor: SensorBlock, robot: RobotBlock) -> TareOutcome | None:
+        tare = self._tare
+        assert tare is not None
+        clean = (sensor.status & SATURATION_BITS) == 0
+        tare.wrench.append(sensor.wrench_sensor[clean])
+        tare.poses.append(robot.tcp_pose[clean])
+        tare.remaining_s -= len(sensor.time_s) / self.config.estimation.sensor_rate_hz
+        if tare.remaining_s > 0:
+            return None
+        wrench, pose = np.concatenate(tare.wrench), np.concatenate(tare.poses)
+        usable = np.isfinite(pose).all(axis=1)
+        wrench, pose = wrench[usable], pose[usable]
+        if len(wrench) < 2:
+            self._tare = _Tare(TARE_WINDOW_S)
+            return TareOutcome(False, "tare: no usable samples (sensor saturated or robot pose unknown); trying again")
+        self._tare = None
+        n = len(wrench)
+        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
+        return TareOutcome(True, f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N")

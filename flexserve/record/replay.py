@@ -1,0 +1,280 @@
+"""``flexserve replay IN.mcap``: rerun the estimators on a recording, or republish it on Zenoh.
+
+``--estimate`` feeds the recorded raw F/T batches and robot states through
+:class:`~flexserve.record.estimation_step.EstimationStep` (the daemon's own per-block code, no
+sockets), as fast as the CPU allows, prints the estimator's figures (and its errors against the
+plant's truth when the file holds :class:`~flexserve.record.truth.PlantTruth`) and writes the
+estimates to a new MCAP (``--out``, default ``IN.estimates.mcap``). The configuration is the one
+stored in the recording unless ``--config`` gives another: that is how other settings are tried.
+
+Order of events. The daemon adds the robot states it has received to its pose buffer before it
+processes each F/T block, and publishes both right away, so their ``stamp_ns`` order is the order
+in which it did the work. Replay restores that order (a 2 s reorder window over the arrival order,
+robot states first at equal stamps) and then
+
+* ``--block-s 0``: processes every recorded batch on its own: the daemon's exact sequence of
+  calls, hence the very estimates it published (tests/record/test_roundtrip.py);
+* ``--block-s B`` (default 0.1 s): merges consecutive batches up to B of samples into one pipeline
+  call, after adding the robot states received up to the last of them. Python's per-call overhead
+  goes (the point of replaying at > 50x real time); estimates differ from the live ones only where
+  the daemon had to extrapolate the pose past its newest robot state. The start-up tare is
+  processed batch by batch either way. Output messages are split back along the recorded
+  batches, stamped with their ``stamp_ns``, so the file looks like a live recording.
+
+``--publish [--rate X]`` republishes every recorded message on its key at the recorded pace (X
+times faster), with a liveliness token and the recorded ``config`` queryable, so the viewer shows a
+past experiment as if it were live.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flexserve.bus.client import STREAM_KEYS, Bus
+from flexserve.bus.schema import ConfigSnapshot, Estimate, RobotState, SchemaError, WrenchBatch
+from flexserve.config_loader import ConfigError
+from flexserve.daemon.config import DaemonConfig, load_config
+from flexserve.record.configs import config_from_snapshot, config_snapshot
+from flexserve.record.estimation_step import EstimationStep
+from flexserve.record.figures import ReplayFigures
+from flexserve.record.columns import binary_columns, json_columns
+from flexserve.record.mcap_io import RecordedMessage, Recording, RecordingError, RecordingWriter
+from flexserve.record.progress import ProgressLine, bar
+from flexserve.record.truth import PlantTruth
+
+REORDER_NS = 2_000_000_000
+DEFAULT_BLOCK_S = 0.1
+DEFAULT_ZENOH = Path(__file__).resolve().parents[2] / "web_config" / "zenoh-peer.json5"
+
+
+def ordered_windows(recording: Recording, figures: ReplayFigures | None = None) -> Iterator[list[RecordedMessage]]:
+    """Robot states and F/T batches in the daemon's processing order (module docstring), in
+    consecutive windows of a few seconds. MCAP publish time = the message's ``stamp_ns``, so the
+    order is found without decoding; robot states go first at equal stamps (stable sort: file
+    order after that). PlantTruth goes to ``figures`` as it is read.
+    """
+    pending: list[RecordedMessage] = []
+    released_to: int | None = None  # log time up to which everything has been released (minus the window)
+
+    def key(item: RecordedMessage) -> tuple[int, bool]:
+        return item.publish_time_ns, item.message_type is WrenchBatch
+
+    for item in recording.messages({WrenchBatch, RobotState, PlantTruth}):
+        if item.message_type is PlantTruth:
+            if figures is not None:
+                figures.add_truth(item.decode())
+            continue
+        pending.append(item)
+        released_to = item.log_time_ns if released_to is None else released_to
+        if item.log_time_ns - released_to > 2 * REORDER_NS:
+            cutoff = item.log_time_ns - REORDER_NS
+            pending.sort(key=key)
+            split = next((i for i, m in enumerate(pending) if m.publish_time_ns >= cutoff), len(pending))
+            yield pending[:split]
+            pending, released_to = pending[split:], cutoff
+    pending.sort(key=key)
+    yield pending
+
+
+def _split(msg: Estimate, bounds: list[tuple[int, int]]) -> list[Estimate]:
+    """``msg`` cut into one message per recorded batch: (last sample ns, stamp ns) of each."""
+    ends = np.array([end for end, _ in bounds], dtype=np.int64)
+    owner = np.minimum(np.searchsorted(ends, msg.sample_stamp_ns, side="left"), len(bounds) - 1)
+    out = []
+    for index in np.unique(owner):
+        rows = owner == index
+        values = {s.name: getattr(msg, s.name)[rows] if s.array is not None and s.array.shape[:1] == ("n",) else getattr(msg, s.name)
+                  for s in msg.SPECS}
+        values["stamp_ns"] = bounds[index][1]
+        out.append(type(msg)(**values))
+    return out
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """One recorded WrenchBatch, as columns (views into the window's decoded arrays)."""
+
+    stamp_ns: int
+    sample_ns: np.ndarray
+    wrench: np.ndarray
+    status: np.ndarray
+    ft_sequence: np.ndarray
+    rdt_sequence: np.ndarray
+
+
+_ROBOT_FIELDS = ("robot_id", "sample_stamp_ns", "tcp_pose_base", "tcp_speed_base")
+
+
+@dataclass
+class EstimateReplay:
+    """Runs a recording through the daemon's step; ``figures`` fill as it goes."""
+
+    config: DaemonConfig
+    block_s: float = DEFAULT_BLOCK_S
+
+    def __post_init__(self) -> None:
+        if not self.block_s >= 0:
+            raise ValueError(f"block_s = {self.block_s!r}: must be >= 0 (0 = as recorded)")
+        self.step = EstimationStep(self.config)
+        self.figures = ReplayFigures(self.config.estimation.estimators[0], self.step.surface)
+        self._batches: list[_Batch] = []
+        self._robot: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (sample ns, pose, speed) runs
+
+    def _check_robot(self, recording: Recording, robot_ids: np.ndarray) -> None:
+        others = set(robot_ids.tolist()) - {self.config.robot.id}
+        if others:
+            raise RecordingError(f"{recording.path}: holds robot {sorted(others)[0]!r}, the configuration is for {self.config.robot.id!r}")
+
+    def run(self, recording: Recording, writer: RecordingWriter | None = None, progress: ProgressLine | None = None) -> ReplayFigures:
+        self.step.prepare()
+        for window in ordered_windows(recording, self.figures):
+            robot_items = [m.payload for m in window if m.message_type is RobotState]
+            robot = json_columns(robot_items, RobotState, _ROBOT_FIELDS)
+            wrench, counts = binary_columns([m.payload for m in window if m.message_type is WrenchBatch], WrenchBatch)
+            self._check_robot(recording, robot["robot_id"])
+            self._check_robot(recording, wrench["robot_id"])
+            offsets = np.concatenate([[0], np.cumsum(counts)])
+            r = w = 0
+            run_start = 0  # first robot state not yet queued
+            for item in window:
+                if item.message_type is RobotState:
+                    r += 1
+                    continue
+                if r > run_start:
+                    self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
+                    run_start = r
+                rows = slice(offsets[w], offsets[w + 1])
+                self._batches.append(_Batch(int(wrench["stamp_ns"][w]), wrench["sample_stamp_ns"][rows], wrench["wrench_sensor"][rows],
+                                            wrench["status"][rows], wrench["ft_sequence"][rows], wrench["rdt_sequence"][rows]))
+                w += 1
+                span_ns = int(self._batches[-1].sample_ns[-1]) - int(self._batches[0].sample_ns[0])
+                if self.step.taring or span_ns >= self.block_s * 1e9:
+                    self._flush(writer)
+            if r > run_start:
+                self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
+            if progress is not None and recording.end_ns is not None and window:
+                done = (window[-1].log_time_ns - recording.start_ns) / max(recording.end_ns - recording.start_ns, 1)
+                progress.update(f"replay {bar(done)} {self.figures.recorded_s:.1f} s of samples, {self.figures.estimates} estimates")
+        self._flush(writer)
+        return self.figures
+
+    def _flush(self, writer: RecordingWriter | None) -> None:
+        if self._robot:
+            runs, self._robot = self._robot, []
+            self.step.add_robot_states(*(np.concatenate(parts) for parts in zip(*runs)))
+            self.figures.robot_states += sum(len(run[0]) for run in runs)
+        if not self._batches:
+            return
+        batches, self._batches = self._batches, []
+        sample_ns = np.concatenate([b.sample_ns for b in batches])
+        self.figures.add_samples(sample_ns, np.concatenate([b.rdt_sequence for b in batches]))
+        out = self.step.process(sample_ns, np.concatenate([b.wrench for b in batches]),
+                                np.concatenate([b.status for b in batches]), np.concatenate([b.ft_sequence for b in batches]))
+        if out.tare is not None:
+            self.figures.notes.append(out.tare.note)
+        estimates, reference = self.step.messages(out, batches[-1].stamp_ns)
+        self.figures.add_estimates(estimates)
+        if writer is not None:
+            if len(batches) > 1:
+                bounds = [(int(b.sample_ns[-1]), b.stamp_ns) for b in batches]
+                estimates = [part for e in estimates for part in _split(e, bounds)]
+            for msg in estimates:
+                writer.write(msg, msg.stamp_ns)
+            if reference is not None:
+                writer.write(reference, reference.stamp_ns)
+
+
+def publish_recording(recording: Recording, bus: Bus, rate: float, stop: threading.Event, progress: ProgressLine | None = None) -> int:
+    """Republish every stream message at the recorded pace times ``rate``; returns how many."""
+    robot_id = recording.robot_id
+    publishers = {cls: bus.publisher(robot_id, cls) for cls in STREAM_KEYS if cls in recording.message_types}
+    snapshot = recording.config_json()
+    if snapshot is not None:
+        bus.serve(robot_id, "config", lambda _payload: ConfigSnapshot(robot_id=robot_id, stamp_ns=time.time_ns(), config=snapshot))
+    bus.declare_alive(robot_id)
+    start_wall = time.monotonic()
+    start_log = None
+    sent = 0
+    for item in recording.messages(set(publishers)):
+        if stop.is_set():
+            break
+        start_log = item.log_time_ns if start_log is None else start_log
+        due = start_wall + (item.log_time_ns - start_log) * 1e-9 / rate
+        delay = due - time.monotonic()
+        if delay > 0:
+            stop.wait(delay)
+        publishers[item.message_type].put(item.decode())
+        sent += 1
+        if progress is not None:
+            progress.update(f"publishing {(item.log_time_ns - start_log) * 1e-9:.1f} s of recording, {sent} messages")
+    return sent
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", type=Path, help="MCAP file written by flexserve record")
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--estimate", action="store_true", help="rerun the estimators offline, as fast as possible")
+    mode.add_argument("--publish", action="store_true", help="republish on Zenoh at the recorded pace")
+    parser.add_argument("--config", type=Path, help="daemon configuration to estimate with (default: the recording's)")
+    parser.add_argument("--out", type=Path, help="MCAP of the new estimates (default: IN.estimates.mcap)")
+    parser.add_argument("--block-s", type=float, default=DEFAULT_BLOCK_S,
+                        help="samples per pipeline call [s]; 0 = the recorded batches, exactly as the daemon ran (default %(default)s)")
+    parser.add_argument("--rate", type=float, default=1.0, help="--publish: speed factor (default 1 = recorded pace)")
+    parser.add_argument("--zenoh-config", type=Path, default=DEFAULT_ZENOH, help="--publish: Zenoh JSON5 config (default %(default)s)")
+
+
+def _config(args: argparse.Namespace, recording: Recording) -> DaemonConfig:
+    if args.config is not None:
+        return load_config(args.config)
+    snapshot = recording.config_json()
+    if snapshot is None:
+        raise ConfigError(f"{recording.path} holds no daemon configuration: give --config")
+    return config_from_snapshot(snapshot, f"{recording.path} (config metadata)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        recording = Recording(args.recording)
+        if recording.truncated:
+            print(f"flexserve replay: note: {recording.describe()}", file=sys.stderr)
+        if args.publish:
+            return _run_publish(args, recording)
+        config = _config(args, recording)
+        out = args.out if args.out is not None else args.recording.with_suffix(".estimates.mcap")
+        replay = EstimateReplay(config, args.block_s)
+        progress = ProgressLine()
+        started = time.perf_counter()
+        with RecordingWriter(out, robot_id=config.robot.id, source=f"flexserve replay --estimate {args.recording.name}") as writer:
+            writer.write_config(ConfigSnapshot(robot_id=config.robot.id, stamp_ns=time.time_ns(), config=config_snapshot(config)))
+            figures = replay.run(recording, writer, progress)
+            writer.close({"estimates": figures.estimates, "valid": figures.valid, "replayed_from": args.recording.name})
+        progress.close()
+    except (RecordingError, ConfigError, SchemaError, ValueError) as error:
+        print(f"flexserve replay: {error}", file=sys.stderr)
+        return 2
+    print(figures.report(time.perf_counter() - started))
+    print(f"estimates written to {out}")
+    return 0
+
+
+def _run_publish(args: argparse.Namespace, recording: Recording) -> int:
+    if not args.rate > 0:
+        raise ValueError(f"--rate {args.rate!r}: must be > 0")
+    from flexserve.daemon.cli import install_stop_signals
+
+    stop = threading.Event()
+    install_stop_signals(stop)
+    progress = ProgressLine()
+    with Bus(args.zenoh_config) as bus:
+        sent = publish_recording(recording, bus, args.rate, stop, progress)
+    progress.close()
+    print(f"flexserve replay: published {sent} messages of robot {recording.robot_id!r}")
+    return 0

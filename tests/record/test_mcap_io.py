@@ -1,0 +1,240 @@
+"""MCAP files: what goes in comes out, schemas describe the payloads, cut-off and foreign files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from flexserve.bus.schema import (
+    SCHEMA_VERSION,
+    ConfigSnapshot,
+    Estimate,
+    ReferenceNormal,
+    RobotState,
+    SchemaError,
+    Status,
+    WrenchBatch,
+    encode,
+)
+from flexserve.record.mcap_io import CONFIG_METADATA, RECORDING_METADATA, Recording, RecordingError, RecordingWriter
+from flexserve.record.schemas import json_schema, sample_json_schema
+from flexserve.record.truth import PlantTruth
+
+ROBOT = "ur5e"
+EPOCH = 1_800_000_000_000_000_000
+
+
+def wrench_batch(k: int, n: int = 16, rng: np.random.Generator | None = None) -> WrenchBatch:
+    rng = rng if rng is not None else np.random.default_rng(k)
+    sequence = k * n + 1 + np.arange(n)
+    stamps = EPOCH + sequence * 128_000
+    wrench = rng.normal(0.0, 0.02, (n, 6))
+    return WrenchBatch(robot_id=ROBOT, stamp_ns=int(stamps[-1]) + 90_000, host_receive_ns=stamps + 40_000, sample_stamp_ns=stamps,
+                       wrench_sensor=wrench, rdt_sequence=sequence, ft_sequence=sequence + 7, status=np.zeros(n, np.uint32))
+
+
+def robot_state(k: int) -> RobotState:
+    t = k / 500.0
+    return RobotState(robot_id=ROBOT, stamp_ns=EPOCH + k * 2_000_000 + 50_000, controller_timestamp_s=t, host_receive_ns=EPOCH + k * 2_000_000 + 50_000,
+                      sample_stamp_ns=EPOCH + k * 2_000_000, tcp_pose_base=np.array([0.45, 0.01 * t, 0.1, np.pi, 0.0, 0.0]),
+                      tcp_speed_base=np.array([0.0, 0.01, 0.0, 0.0, 0.0, 0.0]), robot_mode=7, safety_mode=1, runtime_state=2)
+
+
+def estimate(k: int, n: int = 2) -> Estimate:
+    rng = np.random.default_rng(100 + k)
+    stamps = EPOCH + (k * n + np.arange(n)) * 2_000_000
+    point = rng.normal(size=(n, 3))
+    point[0] = np.nan  # not in contact: NaN travels as null
+    return Estimate(robot_id=ROBOT, stamp_ns=int(stamps[-1]) + 1, estimator="quasistatic", n_elements=1, sample_stamp_ns=stamps,
+                    ft_sequence=np.arange(n) + k, q=rng.normal(size=(n, 2, 2)), tip_position_nozzle=rng.normal(size=(n, 3)),
+                    tip_position_world=rng.normal(size=(n, 3)), tip_force_nozzle=rng.normal(size=(n, 3)),
+                    tip_force_world=rng.normal(size=(n, 3)), axial_force_N=rng.normal(size=n), contact_point_world=point,
+                    contact_velocity_world=rng.normal(size=(n, 3)), normal_world=rng.normal(size=(n, 3)),
+                    in_contact=np.array([False, True][:n]), valid=np.ones(n, bool), invalid_reason=np.array([""] * n))
+
+
+def truth(k: int, n: int = 16) -> PlantTruth:
+    rng = np.random.default_rng(200 + k)
+    return PlantTruth(robot_id=ROBOT, stamp_ns=EPOCH + k, sample_stamp_ns=EPOCH + np.arange(n) * 128_000,
+                      tip_force_nozzle_N=rng.normal(size=(n, 3)), tip_force_world_N=rng.normal(size=(n, 3)),
+                      tip_world_m=rng.normal(size=(n, 3)), contact_point_world_m=rng.normal(size=(n, 3)),
+                      normal_world=rng.normal(size=(n, 3)), in_contact=rng.random(n) > 0.5)
+
+
+def every_message() -> list:
+    messages = []
+    for k in range(20):
+        messages += [robot_state(k), wrench_batch(k)]
+        if k % 5 == 0:
+            messages += [estimate(k), truth(k)]
+    messages.append(Status(robot_id=ROBOT, stamp_ns=EPOCH + 5, ft_rate_hz=7812.0, notes=("tared",)))
+    messages.append(ReferenceNormal(robot_id=ROBOT, stamp_ns=EPOCH + 6, surface="plane", contact_point_world=np.array([0.45, 0.0, 0.0]),
+                                    normal_world=np.array([0.0, 0.0, 1.0])))
+    return messages
+
+
+def test_messages_metadata_and_sample_view_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "all.mcap"
+    messages = every_message()
+    config = {"robot": {"id": ROBOT}, "beam": {"length_m": 0.015}}
+    with RecordingWriter(path, robot_id=ROBOT, source="test") as writer:
+        writer.write_config(ConfigSnapshot(robot_id=ROBOT, stamp_ns=EPOCH, config=config))
+        for i, msg in enumerate(messages):
+            writer.write(msg, EPOCH + i)
+        writer.close({"drops": 0})
+    recording = Recording(path)
+    assert not recording.truncated and recording.robot_id == ROBOT
+    assert recording.config_json() == config
+    assert recording.metadata[RECORDING_METADATA]["schema_version"] == SCHEMA_VERSION
+    stored = list(recording.messages())
+    assert [type(m.decode()) for m in stored] == [type(m) for m in messages]
+    assert all(a.decode() == b for a, b in zip(stored, messages))
+    assert [m.topic for m in stored][:2] == ["flexserve/ur5e/robot/state", "flexserve/ur5e/wrench/raw"]
+    assert [m.log_time_ns for m in stored] == [EPOCH + i for i in range(len(messages))]
+
+    # the per-sample view (what Foxglove plots) holds every sample of every batch, stamped with its own time
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        views = [(channel.topic, message.log_time, json.loads(message.data))
+                 for _schema, channel, message in reader.iter_messages(topics=["flexserve/ur5e/wrench/raw/sample"])]
+    batches = [m for m in messages if isinstance(m, WrenchBatch)]
+    assert len(views) == sum(len(b.rdt_sequence) for b in batches)
+    samples = {v[2]["rdt_sequence"]: v for v in views}
+    for batch in batches:
+        for i, sequence in enumerate(batch.rdt_sequence.tolist()):
+            _topic, log_time, document = samples[sequence]
+            assert log_time == batch.sample_stamp_ns[i]
+            assert document["wrench_sensor"] == batch.wrench_sensor[i].tolist()  # exact: float repr round trip
+            assert document["ft_sequence"] == sequence + 7
+
+
+def test_generated_json_schemas_accept_the_bus_payloads_and_refuse_wrong_ones() -> None:
+    for msg in every_message():
+        cls = type(msg)
+        if cls.BINARY:
+            from flexserve.record.schemas import sample_documents
+
+            for document in sample_documents(msg):
+                jsonschema.validate(json.loads(document), sample_json_schema(cls))
+            continue
+        document = json.loads(encode(msg))
+        jsonschema.validate(document, json_schema(cls))
+    bad = json.loads(encode(robot_state(0)))
+    bad["tcp_pose_base"] = bad["tcp_pose_base"][:5]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, json_schema(RobotState))
+    bad = json.loads(encode(robot_state(0)))
+    del bad["sample_stamp_ns"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, json_schema(RobotState))
+
+
+def test_cut_off_file_reads_up_to_its_last_complete_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "long.mcap"
+    rng = np.random.default_rng(1)
+    batches = [wrench_batch(k, rng=rng) for k in range(400)]
+    with RecordingWriter(path, robot_id=ROBOT, source="test", samples=False, chunk_size_bytes=16_000) as writer:
+        for k, batch in enumerate(batches):
+            writer.write(batch, EPOCH + k)
+    data = path.read_bytes()
+    complete = Recording(path)
+    assert complete.chunks > 20 and not complete.truncated
+    for fraction in (0.13, 0.5, 0.77, 0.999):
+        cut = tmp_path / f"cut{fraction}.mcap"
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        recording = Recording(cut)
+        got = [m.decode() for m in recording.messages()]
+        assert recording.truncated and 0 < recording.chunks <= complete.chunks
+        assert 0 < len(got) <= len(batches) and (len(got) < len(batches)) == (recording.chunks < complete.chunks)
+        assert all(a == b for a, b in zip(got, batches))  # an exact prefix: nothing garbled, nothing skipped
+        assert "cut off" in recording.describe()
+    (tmp_path / "empty.mcap").write_bytes(data[:5])
+    with pytest.raises(RecordingError, match="empty.mcap"):
+        Recording(tmp_path / "empty.mcap")
+
+
+KILLED_WRITER = """
+import sys, time, numpy as np
+sys.path.insert(0, {tests!r})
+from test_mcap_io import wrench_batch, ROBOT, EPOCH
+from flexserve.record.mcap_io import RecordingWriter
+writer = RecordingWriter({path!r}, robot_id=ROBOT, source="test", flush_interval_s=0.05)
+k = 0
+while True:
+    writer.write(wrench_batch(k), EPOCH + k)
+    k += 1
+    if k % 50 == 0:
+        print(k, flush=True)
+    time.sleep(0.001)
+"""
+
+
+def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    code = KILLED_WRITER.format(tests=str(Path(__file__).parent), path=str(path))
+    process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20.0
+        written = 0
+        while written < 300 and time.monotonic() < deadline:
+            line = process.stdout.readline()
+            written = int(line) if line.strip() else written
+        assert written >= 300, "the writer did not get going"
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=10)
+        process.stdout.close()
+    recording = Recording(path)
+    got = [m.decode() for m in recording.messages()]
+    assert recording.truncated
+    assert len(got) >= 200  # at most the last 50 ms (one flush interval) and the unflushed tail are lost
+    assert [int(b.rdt_sequence[0]) for b in got] == [k * 16 + 1 for k in range(len(got))]
+
+
+def test_a_file_from_a_newer_schema_major_is_refused_naming_the_version(tmp_path: Path) -> None:
+    path = tmp_path / "future.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        writer.add_metadata(RECORDING_METADATA, {"schema_version": "2.0", "robot_id": ROBOT, "source": "flexserve 9"})
+        writer.finish()
+    with pytest.raises(RecordingError, match=r"future\.mcap.*schema 2\.0, newer than this reader's 1\.0"):
+        Recording(path)
+
+    # a newer-major message inside an otherwise readable file: decoding names message and version
+    path = tmp_path / "mixed.mcap"
+    payload = bytearray(encode(wrench_batch(0)))
+    payload[4] = 2  # schema major of the binary header
+    with RecordingWriter(path, robot_id=ROBOT, source="test", samples=False) as writer:
+        writer.write_payload(WrenchBatch, bytes(payload), EPOCH, EPOCH)
+    (stored,) = Recording(path).messages()
+    with pytest.raises(SchemaError, match=r"WrenchBatch: schema version 2\.0 is newer than this decoder's 1\.0"):
+        stored.decode()
+
+
+def test_a_file_that_is_not_a_flexserve_recording(tmp_path: Path) -> None:
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        writer.finish()
+    with pytest.raises(RecordingError, match="not a flexserve recording"):
+        Recording(path)
+    (tmp_path / "text.mcap").write_text("hello, not an mcap file at all")
+    with pytest.raises(RecordingError, match="text.mcap"):
+        Recording(tmp_path / "text.mcap")
+    with pytest.raises(RecordingError, match="no such file"):
+        Recording(tmp_path / "missing.mcap")
+    assert os.path.exists(path)
