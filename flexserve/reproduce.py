@@ -165,13 +165,16 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, object] = {name: vars(f) for name, f in results.items()}
     membrane = membrane_normal_experiment(seed=args.seed)
     report["normal_membrane"] = membrane.figures
+    from flexserve.control.experiment import closed_loop_experiment
+
+    report["closed_loop_membrane"] = closed_loop_experiment("membrane", seed=args.seed).figures
     report["paper"] = {"normal_membrane": PAPER_MEMBRANE, "fig6": "UIO tip deflection and force 'almost identical' (no figure)"}
     report["noise"] = {"axia80": _noise_dict(axia80), "datasheet": _noise_dict(datasheet)}
     if args.json:
         json.dump(report, sys.stdout, indent=2)
         print()
     else:
-        print(_table(results, report.get("normal_membrane")))
+        print(_table(results, report["normal_membrane"], report["closed_loop_membrane"]))
     if args.plots:
         from flexserve.plots import write_figures
 
@@ -184,7 +187,7 @@ def _noise_dict(noise: SensorNoise) -> dict[str, float]:
     return {"force_sigma_N": noise.force_sigma_N, "torque_sigma_Nm": noise.torque_sigma_Nm}
 
 
-def _table(results: dict[str, TipForceFigures], membrane: dict | None) -> str:
+def _table(results: dict[str, TipForceFigures], membrane: dict, closed_loop: dict) -> str:
     lines = [
         "Fig. 6 - 1 N, 1 Hz tip force, 10-element plant, 7812 Hz sensor, 500 Hz estimates",
         f"{'case':<26}{'deflection RMS %':>18}{'force RMS %':>14}{'deflection max %':>18}{'force max %':>14}",
@@ -192,12 +195,19 @@ def _table(results: dict[str, TipForceFigures], membrane: dict | None) -> str:
     for name, f in results.items():
         lines.append(f"{name:<26}{f.deflection_rms_pct:>18.3g}{f.force_rms_pct:>14.3g}{f.deflection_max_pct:>18.3g}{f.force_max_pct:>14.3g}")
     lines.append("noise: axia80 = 0.02 N, 0.0005 N m per sample; datasheet = 0.125 N, 0.0075 N m (Axia80-M20)")
-    if membrane is not None:
-        lines += [
-            "",
-            "Fig. 9 - normal angular error along the path over the L-shaped membrane",
-            f"{'':<26}{'mean deg':>12}{'std deg':>12}{'max deg':>12}",
-            f"{'flexserve':<26}{membrane['mean_deg']:>12.2f}{membrane['std_deg']:>12.2f}{membrane['max_deg']:>12.2f}",
-            f"{'paper (experiment)':<26}{PAPER_MEMBRANE['mean_deg']:>12.2f}{PAPER_MEMBRANE['std_deg']:>12.2f}{'< 15':>12}",
-        ]
+    lines += [
+        "",
+        "Fig. 9 - normal angular error along the path over the L-shaped membrane",
+        f"{'':<26}{'mean deg':>12}{'std deg':>12}{'max deg':>12}",
+        f"{'flexserve':<26}{membrane['mean_deg']:>12.2f}{membrane['std_deg']:>12.2f}{membrane['max_deg']:>12.2f}",
+        f"{'paper (experiment)':<26}{PAPER_MEMBRANE['mean_deg']:>12.2f}{PAPER_MEMBRANE['std_deg']:>12.2f}{'< 15':>12}",
+        "",
+        f"Closed loop - force/position control along the membrane line, set point {closed_loop['force_setpoint_N']:g} N",
+        f"  normal force error RMS {closed_loop['force_rms_error_N']:.3f} N, max {closed_loop['force_max_error_N']:.3f} N "
+        f"(5 mm inside the edges: {closed_loop['force_rms_error_interior_N']:.3f} / {closed_loop['force_max_error_interior_N']:.3f} N)",
+        f"  path error in the tangent plane RMS {closed_loop['path_rms_error_mm']:.3f} mm, max {closed_loop['path_max_error_mm']:.3f} mm",
+        f"  normal angular error while controlled mean {closed_loop['normal_mean_error_deg']:.2f} deg, max {closed_loop['normal_max_error_deg']:.2f} deg",
+        f"  time in contact {closed_loop['time_in_contact_s']:.2f} s ({100 * closed_loop['contact_fraction']:.0f} %), "
+        f"path completed: {closed_loop['path_completed']}",
+    ]
     return "\n".join(lines)

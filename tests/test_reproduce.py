@@ -8,6 +8,15 @@ from flexserve.cli import main
 from flexserve.reproduce import membrane_normal_experiment
 
 
+class _Figures:
+    figures = {"force_setpoint_N": 2.0, "force_rms_error_N": 0.1, "force_max_error_N": 0.2, "force_rms_error_interior_N": 0.05,
+               "force_max_error_interior_N": 0.1, "path_rms_error_mm": 0.1, "path_max_error_mm": 0.2, "normal_mean_error_deg": 4.0,
+               "normal_max_error_deg": 9.0, "time_in_contact_s": 9.0, "contact_fraction": 1.0, "path_completed": True}
+
+
+CLOSED_LOOP = _Figures()  # the closed loop has its own tests (tests/control); here only the report's shape
+
+
 @pytest.fixture(scope="module")
 def membrane():
     return membrane_normal_experiment(seed=1)
@@ -21,11 +30,13 @@ def test_membrane_normal_error_within_the_papers_experiment(membrane):
 
 def test_json_output_has_the_documented_members(capsys, monkeypatch, membrane):
     monkeypatch.setattr("flexserve.reproduce.membrane_normal_experiment", lambda seed: membrane)
+    monkeypatch.setattr("flexserve.control.experiment.closed_loop_experiment", lambda surface, seed: CLOSED_LOOP)
     assert main(["reproduce", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     for key in ("uio_noise_free", "uio_noisy", "robust_noisy"):
         assert set(report[key]) >= {"deflection_rms_pct", "force_rms_pct"}
     assert set(report["normal_membrane"]) >= {"mean_deg", "std_deg", "max_deg"}
+    assert report["closed_loop_membrane"]["force_rms_error_N"] == 0.1
     assert report["uio_noise_free"]["deflection_rms_pct"] <= 0.1 and report["uio_noise_free"]["force_rms_pct"] <= 2
     assert report["robust_noisy"]["deflection_rms_pct"] <= 1.5 and report["robust_noisy"]["force_rms_pct"] <= 2
     # the finding: the paper's observer amplifies Axia80-class noise by orders of magnitude
@@ -35,5 +46,6 @@ def test_json_output_has_the_documented_members(capsys, monkeypatch, membrane):
 def test_plots_are_written(tmp_path, monkeypatch, membrane):
     pytest.importorskip("matplotlib")
     monkeypatch.setattr("flexserve.reproduce.membrane_normal_experiment", lambda seed: membrane)
+    monkeypatch.setattr("flexserve.control.experiment.closed_loop_experiment", lambda surface, seed: CLOSED_LOOP)
     assert main(["reproduce", "--plots", str(tmp_path)]) == 0
     assert {p.name for p in tmp_path.iterdir()} == {"fig6_tip_force.png", "fig9_membrane_normal.png"}

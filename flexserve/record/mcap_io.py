@@ -111,6 +111,7 @@ class RecordingWriter:
         self._last_flush = time.monotonic()
         self.messages = 0
         self._closed = False
+        self._final_size = 0
         self._writer.add_metadata(RECORDING_METADATA, {
             "schema_version": SCHEMA_VERSION, "robot_id": robot_id, "source": source,
             "flexserve_version": flexserve.__version__, "started_ns": str(time.time_ns()),
@@ -118,8 +119,8 @@ class RecordingWriter:
 
     @property
     def bytes_written(self) -> int:
-        """Bytes on disk so far (finished chunks)."""
-        return self._file.tell()
+        """Bytes on disk so far (finished chunks; the whole file once closed)."""
+        return self._final_size if self._closed else self._file.tell()
 
     def _channel(self, topic_name: str, schema_name: str, schema_encoding: str, schema: dict, message_encoding: str) -> int:
         key = (topic_name, schema_name)
@@ -181,6 +182,7 @@ class RecordingWriter:
                 self._writer.add_metadata(SUMMARY_METADATA, {key: str(value) for key, value in summary.items()})
             self._writer.finish()
             self._file.flush()
+            self._final_size = self._file.tell()
         finally:
             self._file.close()
 

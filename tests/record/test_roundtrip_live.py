@@ -108,7 +108,7 @@ config_file = "{daemon_zenoh}"
         wait_for(lambda: live.recv(0.1) is not None, 30.0, "the daemon's first estimate")
         time.sleep(STREAM_S)
         recorder.send_signal(signal.SIGTERM)
-        assert recorder.wait(timeout=20.0) == 0
+        assert recorder.wait(timeout=20.0) == 0, "".join(lines[-30:])
         reader.join(timeout=5.0)
     finally:
         for process in (recorder, daemon):
