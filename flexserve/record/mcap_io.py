@@ -107,7 +107,7 @@ class RecordingWriter:
         self._writer = Writer(self._file, chunk_size=4 * chunk_size_bytes, compression=compression)
         self._pending_bytes = 0
         self._writer.start(library=f"flexserve {flexserve.__version__}")
-        self._channels: dict[tuple[str, str], int] = {}  # (topic, schema name) -> channel id
+        self._channels: dict[tuple[str, bool], int] = {}  # (topic, per-sample view) -> channel id
         self._last_flush = time.monotonic()
         self.messages = 0
         self._closed = False
@@ -122,11 +122,18 @@ class RecordingWriter:
         """Bytes on disk so far (finished chunks; the whole file once closed)."""
         return self._final_size if self._closed else self._file.tell()
 
-    def _channel(self, topic_name: str, schema_name: str, schema_encoding: str, schema: dict, message_encoding: str) -> int:
-        key = (topic_name, schema_name)
+    def _channel(self, topic_name: str, cls: type[Message], view: bool = False) -> int:
+        """The channel of ``cls`` on ``topic_name`` (registered with its schema on first use)."""
+        key = (topic_name, view)
         channel = self._channels.get(key)
         if channel is None:
-            schema_id = self._writer.register_schema(schema_name, schema_encoding, json.dumps(schema, indent=1).encode())
+            if view:
+                name, encoding, schema, message_encoding = f"{SCHEMA_PREFIX}{cls.__name__}.sample", "jsonschema", sample_json_schema(cls), "json"
+            elif cls.BINARY:
+                name, encoding, schema, message_encoding = f"{SCHEMA_PREFIX}{cls.__name__}", BINARY_SCHEMA_ENCODING, binary_layout(cls), BINARY_MESSAGE_ENCODING
+            else:
+                name, encoding, schema, message_encoding = f"{SCHEMA_PREFIX}{cls.__name__}", "jsonschema", json_schema(cls), "json"
+            schema_id = self._writer.register_schema(name, encoding, json.dumps(schema, indent=1).encode())
             channel = self._writer.register_channel(topic_name, message_encoding, schema_id,
                                                     metadata={"robot_id": self.robot_id, "schema_version": SCHEMA_VERSION})
             self._channels[key] = channel
@@ -144,18 +151,14 @@ class RecordingWriter:
         ``msg``: the decoded message if at hand (the per-sample view needs it; decoded otherwise).
         """
         name = topic(self.robot_id, cls)
-        if cls.BINARY:
-            channel = self._channel(name, f"{SCHEMA_PREFIX}{cls.__name__}", BINARY_SCHEMA_ENCODING, binary_layout(cls), BINARY_MESSAGE_ENCODING)
-        else:
-            channel = self._channel(name, f"{SCHEMA_PREFIX}{cls.__name__}", "jsonschema", json_schema(cls), "json")
+        channel = self._channel(name, cls)
         self._writer.add_message(channel, log_time_ns, data, stamp_ns, self.messages & 0xFFFFFFFF)
         self.messages += 1
         if cls.BINARY and self.samples:
             msg = msg if msg is not None else decode(data, cls)
-            sample_channel = self._channel(name + SAMPLE_SUFFIX, f"{SCHEMA_PREFIX}{cls.__name__}.sample", "jsonschema",
-                                           sample_json_schema(cls), "json")
+            view = self._channel(name + SAMPLE_SUFFIX, cls, view=True)
             for stamp, document in zip(msg.sample_stamp_ns.tolist(), sample_documents(msg)):
-                self._writer.add_message(sample_channel, stamp, document, stamp_ns)
+                self._writer.add_message(view, stamp, document, stamp_ns)
                 self._pending_bytes += len(document)
         self._pending_bytes += len(data)
         if self._pending_bytes >= self.chunk_size_bytes or time.monotonic() - self._last_flush >= self.flush_interval_s:

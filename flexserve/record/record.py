@@ -37,7 +37,7 @@ from flexserve.record.progress import ProgressLine
 DEFAULT_ZENOH = Path(__file__).resolve().parents[2] / "web_config" / "zenoh-client.json5"
 FIFO_CAPACITY = 8192  # ~16 s of raw batches: a writer stall of seconds loses nothing
 CONFIG_RETRY_S = 1.0
-IDLE_WAIT_S = 0.002
+POLL_PERIOD_S = 0.02  # drains of ~10 batches: the per-drain checks cost less than per-message ones
 
 
 @dataclass
@@ -231,11 +231,12 @@ def run(args: argparse.Namespace) -> int:
         started = time.monotonic()
         try:
             while not stop.is_set():
-                if args.duration is not None and time.monotonic() - started >= args.duration:
+                tick = time.monotonic()
+                if args.duration is not None and tick - started >= args.duration:
                     break
-                if recorder.poll() == 0:
-                    stop.wait(IDLE_WAIT_S)
+                recorder.poll()
                 progress.update(recorder.progress())
+                stop.wait(max(0.0, tick + POLL_PERIOD_S - time.monotonic()))
         finally:
             recorder.close()
             writer.close(recorder.counts.summary())

@@ -4,8 +4,8 @@ A plant thread produces blocks of ~4 ms of samples (32 at 7812 Hz: the block-imp
 solve costs about half as much per sample as with 2 ms blocks), paced on the monotonic clock by
 absolute sample times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift), one block
 ahead of real time. The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
-next n readings in order, from a bounded queue: a bounded wait if the plant is behind; if the
-server falls behind, the oldest samples are dropped and counted) and the
+next n readings in order from a bounded queue, stream sample k = plant sample k0 + k: a bounded
+wait and padding if the plant is behind, overflow dropped, each counted) and the
 :class:`~flexserve.sim.rtde_server.RobotStateSource` of the RTDE server (the TCP state of the plant
 sample nearest to *now*, so pose and wrench agree in time). Input registers written over RTDE are
 kept; the ``twist`` scenario reads its commanded twist from them.
@@ -63,7 +63,9 @@ def sensor_noise(level: str, seed: int) -> SensorNoise:
 class RigConfig:
     """Where the simulated devices listen and how the plant runs. Ports 0 = any free port (tests).
 
-    http_port None: no calibration web page. twist_register_offset: the ``twist`` scenario reads
+    http_port None: no calibration web page. block_s: plant block length; queue_s: F/T queue bound;
+    wait_s: longest wait for a late plant.
+    twist_register_offset: the ``twist`` scenario reads
     (vx, vy, vz, wx, wy, wz) [m/s, rad/s, base frame] from input_double_register_{offset..offset+5}.
     """
 
@@ -108,9 +110,8 @@ class RigStats:
     produced: int  # samples the plant made
     delivered: int  # samples handed to the NetFT server
     dropped: int  # oldest samples dropped because the server fell behind
-    skipped_at_start: int  # stale samples skipped when the server first asked (aligns it to now)
+    skipped: int  # plant samples not served: before the stream's start, or late ones padded for
     padded: int  # readings repeated because the plant was late beyond the bounded wait
-    skipped_late: int  # late plant samples skipped afterwards: padding stood in for them
     late_blocks: int  # blocks produced after their due time by more than one block
     axial_clips: int  # samples whose axial force was clipped below buckling
     unconverged_blocks: int  # contact solves that hit the Newton iteration limit
@@ -186,8 +187,8 @@ class SimulatedRig:
         )
         self._inputs: dict[str, Any] = {}
         self._counts = collections.Counter[str]()
-        self._served_once = False
-        self._owed = 0  # padded readings whose late plant samples are still to be skipped
+        self._next_index: int | None = None  # plant index of the stream's next sample
+        self._last_reading = (np.zeros(6), np.uint32(0))  # what padding repeats
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._failure: BaseException | None = None
@@ -202,6 +203,8 @@ class SimulatedRig:
             raise RuntimeError("SimulatedRig already started")
         self._t0 = time.monotonic()
         self._produce()  # the first block exists before anyone can ask
+        first = self._history[-1]
+        self._last_reading = (first.wrench_sensor[0].copy(), np.uint32(first.status[0]))
         self._thread = threading.Thread(target=self._run, name="sim-plant", daemon=True)
         self._thread.start()
         if servers:
@@ -278,9 +281,8 @@ class SimulatedRig:
                 produced=self.plant.samples,
                 delivered=c["delivered"],
                 dropped=c["dropped"],
-                skipped_at_start=c["skipped_at_start"],
+                skipped=c["skipped"],
                 padded=c["padded"],
-                skipped_late=c["skipped_late"],
                 late_blocks=c["late_blocks"],
                 axial_clips=self.plant.axial_clip_count,
                 unconverged_blocks=self.plant.unconverged_blocks,
@@ -341,34 +343,40 @@ class SimulatedRig:
     def next_wrenches(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The next n readings (n, 6) [N, N m] and status words (n,), in sample order.
 
-        The first call skips samples older than now (the server starts after the plant). If the
-        plant is late, waits at most ``wait_s``; what is still missing repeats the newest reading
-        (padded), and as many late samples are skipped once they arrive, so the stream stays on the
-        wall clock like a real sensor's (and in time with the RTDE pose) instead of lagging behind.
+        Sample k of the stream is always plant sample k0 + k, with k0 set by the first call so that
+        it ends at *now* (the server starts after the plant): the content runs on the server's own
+        sample clock (ft_sequence) and on the wall clock, in time with the RTDE pose. A late plant
+        is waited for at most ``wait_s``; a sample still missing is padded with the last reading and
+        skipped when it arrives (both counted). Samples lost to queue overflow are padded too.
         """
         deadline = time.monotonic() + self.config.wait_s
         with self._cond:
-            if not self._served_once:
-                self._served_once = True
-                now_index = math.floor(self.plant_time_now_s() * self._rate)
-                self._counts["skipped_at_start"] += self._queue.drop_until(now_index - n + 1)
-            if self._owed and self._queue.size:
-                skipped = self._queue.drop_until(self._queue.head_index + min(self._owed, self._queue.size))
-                self._owed -= skipped
-                self._counts["skipped_late"] += skipped
-            while self._queue.size < n and not self._stop.is_set():
+            if self._next_index is None:
+                self._next_index = math.floor(self.plant_time_now_s() * self._rate) - n + 1
+            start, end = self._next_index, self._next_index + n
+            while True:
+                self._counts["skipped"] += self._queue.drop_until(start)
+                covered = self._queue.head_index + self._queue.size if self._queue.size else start
                 remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._cond.wait(remaining):
+                if covered >= end or self._stop.is_set() or remaining <= 0:
                     break
-            wrench, status = self._queue.pop(n)
+                self._cond.wait(remaining)
+            lead = min(n, self._queue.head_index - start) if self._queue.size else 0  # lost to overflow
+            wrench, status = self._queue.pop(n - lead)
             self._counts["delivered"] += len(status)
-            missing = n - len(status)
-            if missing:
-                self._counts["padded"] += missing
-                self._owed += missing
-                last = self._history[-1]
-                wrench = np.concatenate([wrench, np.tile(last.wrench_sensor[-1], (missing, 1))])
-                status = np.concatenate([status, np.full(missing, last.status[-1], dtype=np.uint32)])
+            self._next_index = end
+            if len(status) < n:
+                self._counts["padded"] += n - len(status)
+                last_wrench = wrench[-1] if len(status) and not lead else self._last_reading[0]
+                last_status = status[-1] if len(status) and not lead else self._last_reading[1]
+                tail = n - lead - len(status)
+                wrench = np.concatenate(
+                    [np.tile(self._last_reading[0], (lead, 1)), wrench, np.tile(last_wrench, (tail, 1))]
+                )
+                status = np.concatenate(
+                    [np.full(lead, self._last_reading[1], np.uint32), status, np.full(tail, last_status, np.uint32)]
+                )
+            self._last_reading = (wrench[-1].copy(), np.uint32(status[-1]))
         return wrench, status
 
     # -- RobotStateSource (the RTDE server's thread) -------------------------------------------------

@@ -4,7 +4,7 @@ Data flow per tick (``update_rate_hz``, 30 Hz by default): drain the subscriptio
 blocks or backs up zenoh: the scene streams are newest-wins, the plot streams small rings that drop
 their oldest), append every sample to the plot histories, then draw the scene and the readouts from
 the NEWEST sample only, all in one ``server.atomic()`` so a tick reaches the browser as one batch
-(users.md pain points 1-3). The loop sleeps to its next tick and never catches up on missed ticks
+(users.md pain points 1-3), flushed at once instead of waiting for Viser's next 1/60 s window. The loop sleeps to its next tick and never catches up on missed ticks
 (a tight loop starves Viser's event loop, stack.md §1.10). Plots refresh at ``PLOT_RATE_HZ``.
 
 A second thread looks for live daemons (liveliness) every ``DISCOVERY_PERIOD_S`` for the robot picker.
@@ -375,8 +375,6 @@ class ViewerApp:
         self.scene.draw(frame, float(panels.exaggeration.value))
         if panels.follow.value:
             self.scene.follow(server.get_clients(), frame)
-        else:
-            self.scene.release_cameras()
         panels.show_readouts(None if estimate is None else Readouts.from_estimate(estimate, reference))
         if plot:
             panels.show_plots(feed.wrench_history, feed.estimate_history, feed.error_history, now_s)

@@ -34,6 +34,10 @@ TRAIL_RGB = (200, 30, 160)
 BACKGROUND_RGB = (255, 255, 255)
 SURFACE_RGB = (170, 200, 225)
 TUBE_SIDES = 12
+#: the surface mesh is drawn this much below its true height, so that the contact trail and frames
+#: lying on it stay visible instead of fighting it in the depth buffer (far below what the eye resolves
+#: next to the 0.8 mm nozzle)
+SURFACE_DRAW_OFFSET_M = 2e-4
 
 # 3-point Gauss-Legendre rule on [-1, 1]: exact for polynomials up to degree 5, here w'(x)^2 (degree 4
 # on each cubic Hermite element), so u(x) below is exact, not a numerical approximation.
@@ -190,7 +194,6 @@ class ToolScene:
         self._scene = server.scene
         self._trail = np.zeros((0, 3))
         self._models: dict[int, BeamModel] = {}
-        self._following: set[int] = set()  # clients whose camera the follow mode has taken over
         scene = server.scene
         scene.set_up_direction("+z")
         scene.configure_default_lights(cast_shadow=False)  # nothing here needs shadows; they cost a pass per frame
@@ -242,13 +245,16 @@ class ToolScene:
         """Draw this surface mesh (vertices, faces) instead of the current one (None: no surface).
 
         Rare (at start and when the daemon reports its reference surface), so the node is re-added.
+        Toon shading: a large surface in PBR shading costs browsers without a GPU several times the
+        frame time of everything else.
         """
         if self.surface is not None:
             self.surface.remove()
             self.surface = None
         if mesh is not None:
             self.surface = self._scene.add_mesh_simple(
-                "/world/surface", *mesh, color=SURFACE_RGB, opacity=0.8, side="double", cast_shadow=False
+                "/world/surface", *mesh, color=SURFACE_RGB, side="double", cast_shadow=False, material="toon3",
+                position=(0.0, 0.0, -SURFACE_DRAW_OFFSET_M),
             )
 
     def model(self, n_dof: int) -> BeamModel:
@@ -305,26 +311,21 @@ class ToolScene:
         return True
 
     def follow(self, clients: dict[int, viser.ClientHandle], frame: SceneFrame) -> None:
-        """Follow-the-tool camera: each client's camera looks at the contact point (else the TCP).
+        """Follow-the-tool camera: each client's camera looks at the contact point (else the TCP)
+        from ``camera_distance_m``, along the viewing direction the user orbits to.
 
-        A camera taken over moves in to ``camera_distance_m`` along its viewing direction; after that
-        it keeps the offset the user orbits or zooms to and is only carried along with the tool.
+        The distance is re-imposed every tick rather than kept from the client's reported camera: the
+        browser echoes its camera with a delay, and an echo of the old pose would undo the move.
         """
         target = frame.contact_point_m if frame.contact_point_m is not None else frame.tcp_position_m
         target = np.asarray(target, dtype=float)
         if not np.all(np.isfinite(target)):
             return
-        for client_id, client in clients.items():
+        for client in clients.values():
             camera = client.camera
             offset = np.asarray(camera.position) - np.asarray(camera.look_at)
-            if client_id not in self._following:
-                norm = np.linalg.norm(offset)
-                offset = self._config.camera_distance_m * (offset / norm if norm > 0 else np.array([0.6, -0.6, 0.5]))
-                self._following.add(client_id)
+            norm = np.linalg.norm(offset)
+            direction = offset / norm if norm > 0 else np.array([0.6, -0.6, 0.5]) / np.linalg.norm([0.6, -0.6, 0.5])
             with client.atomic():  # position first: setting it shifts look_at along (viser CameraHandle)
-                camera.position = target + offset
+                camera.position = target + self._config.camera_distance_m * direction
                 camera.look_at = target
-
-    def release_cameras(self) -> None:
-        """Follow mode off: the cameras are the users' again (the next follow moves them in afresh)."""
-        self._following.clear()

@@ -29,7 +29,8 @@ def record(path: Path, beam: BeamParameters, surface_stiffness_N_m: float, **sce
     """A simulated press-and-release recording; the daemon config knows L (measured), not EI or rhoA."""
     tip_stiffness = 3 * beam.bending_stiffness_Nm2 / beam.length_m**3
     script = PressRelease(beam=beam, **({"depth_m": 2.0 / tip_stiffness} | SHORT | scenario))
-    plant = Plant(script, PlantConfig(beam=beam, contact=ContactParameters(stiffness_N_m=surface_stiffness_N_m)))
+    # coarse axial-force bins: fewer beam discretisations to compute (p stays near 0 in the press)
+    plant = Plant(script, PlantConfig(beam=beam, contact=ContactParameters(stiffness_N_m=surface_stiffness_N_m), axial_resolution_N=0.25))
     default = load_config()
     config = dataclasses.replace(default, beam=dataclasses.replace(default.beam, length_m=beam.length_m))
     write_plant_recording(path, plant, script.duration_s, config, truth=False)

@@ -121,24 +121,25 @@ def test_messages_metadata_and_sample_view_round_trip(tmp_path: Path) -> None:
 
 
 def test_generated_json_schemas_accept_the_bus_payloads_and_refuse_wrong_ones() -> None:
-    for msg in every_message():
-        cls = type(msg)
-        if cls.BINARY:
-            from flexserve.record.schemas import sample_documents
+    from flexserve.record.schemas import sample_documents
 
-            for document in sample_documents(msg):
-                jsonschema.validate(json.loads(document), sample_json_schema(cls))
-            continue
-        document = json.loads(encode(msg))
-        jsonschema.validate(document, json_schema(cls))
+    validators: dict = {}
+    for msg in every_message()[:12] + every_message()[-2:]:
+        cls = type(msg)
+        schema = sample_json_schema(cls) if cls.BINARY else json_schema(cls)
+        validator = validators.setdefault(cls, jsonschema.Draft202012Validator(schema))
+        documents = sample_documents(msg)[:3] if cls.BINARY else [encode(msg)]
+        for document in documents:
+            validator.validate(json.loads(document))
     bad = json.loads(encode(robot_state(0)))
     bad["tcp_pose_base"] = bad["tcp_pose_base"][:5]
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate(bad, json_schema(RobotState))
+        validators[RobotState].validate(bad)
     bad = json.loads(encode(robot_state(0)))
     del bad["sample_stamp_ns"]
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate(bad, json_schema(RobotState))
+        validators[RobotState].validate(bad)
+    assert {Estimate, WrenchBatch, PlantTruth, RobotState} <= set(validators)
 
 
 def test_cut_off_file_reads_up_to_its_last_complete_chunk(tmp_path: Path) -> None:

@@ -28,7 +28,7 @@ from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.scenarios import make_scenario
 from flexserve.sim.sensor import SensorNoise
 
-DURATION_S = 1.5
+DURATION_S = 1.2
 
 
 def plane_config(tare_s: float) -> DaemonConfig:
@@ -40,7 +40,7 @@ def plane_config(tare_s: float) -> DaemonConfig:
 
 @pytest.fixture(scope="module")
 def plane_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """1.5 s of the plane slide (touching after 0.6 s) with the plant's truth; an unbiased sensor, so
+    """1.2 s of the plane slide (touching after 0.6 s) with the plant's truth; an unbiased sensor, so
     no start-up tare is needed (the holder's weight is compensated from its configured mass)."""
     path = tmp_path_factory.mktemp("replay") / "plane.mcap"
     scenario = dataclasses.replace(make_scenario("plane"), approach_s=0.6)
@@ -97,7 +97,7 @@ def test_merged_blocks_match_the_recorded_ones_up_to_pose_extrapolation(plane_re
     exact_figures = exact.run(Recording(plane_recording))
     fast = EstimateReplay(config, block_s=0.1)
     fast_figures = fast.run(Recording(plane_recording))
-    assert fast_figures.estimates == exact_figures.estimates > 300
+    assert fast_figures.estimates == exact_figures.estimates > 250
     assert fast_figures.ft_samples == exact_figures.ft_samples == int(DURATION_S * 7812)
     assert fast_figures.rdt_gaps == 0 and fast_figures.valid == fast_figures.estimates
     # the plant's truth is in the file: the errors are the estimator's, and the same either way

@@ -124,7 +124,7 @@ config_file = "{daemon_zenoh}"
         bus.close()
         if rig is not None:
             rig.close()
-    assert "0 dropped" in lines[-1], lines[-1]
+    assert "drops 0" in lines[-1], lines[-1]
 
     recording = Recording(out)
     assert not recording.truncated  # closed by SIGTERM: a complete file
@@ -132,18 +132,23 @@ config_file = "{daemon_zenoh}"
     first = next(iter(recording.messages({WrenchBatch}))).decode()
     assert first.rdt_sequence[0] == 1  # the daemon's stream from its first record on
     recorded = [m.decode() for m in recording.messages({Estimate})]
-    assert len(recorded) > 300  # ~0.6 s of 500 Hz at the least, after the tare
+    assert sum(len(e.valid) for e in recorded) > 300  # 500 Hz estimates for more than 0.6 s, after the tare
 
     config = config_from_snapshot(recording.config_json(), "live.mcap")
     replay = EstimateReplay(config, block_s=0.0)
     replayed: list[Estimate] = []
     replay.step.messages = _collecting(replay.step.messages, replayed)
     figures = replay.run(recording)
-    assert figures.notes and figures.notes[0].startswith("tared over")
-    # the recorder stopped somewhere between a batch and its estimate: replay may have one more at the end
-    assert len(recorded) <= len(replayed) <= len(recorded) + 2
-    mismatched = [i for i, (a, b) in enumerate(zip(recorded, replayed)) if not same(a, b)]
-    assert not mismatched, f"{len(mismatched)} of {len(recorded)} estimates differ, first at {mismatched[0]}"
+    assert any(note.startswith("tared over") for note in figures.notes)  # the start-up tare, as the daemon did it
+    # every estimate the daemon published (and the recorder got) has its identical twin in the replay
+    by_window = {int(e.sample_stamp_ns[0]): e for e in replayed}
+    twins = [by_window.get(int(e.sample_stamp_ns[0])) for e in recorded]
+    mismatched = [i for i, (a, b) in enumerate(zip(recorded, twins)) if b is None or not same(a, b)]
+    assert not mismatched, (f"{len(mismatched)} of {len(recorded)} estimates differ, first at {mismatched[0]}: "
+                            f"{recorded[mismatched[0]]} vs {twins[mismatched[0]]}")
+    # the daemon publishes estimates with CongestionControl.DROP, so a loaded host may lose a few
+    # on the way; the replay has them all, and at most one block more at the end
+    assert len(recorded) <= len(replayed) <= 1.02 * len(recorded) + 2
 
 
 def _collecting(messages, sink: list):

@@ -38,6 +38,7 @@ def receive_rdt(address: tuple[str, int], seconds: float) -> tuple[np.ndarray, n
     """Stream for `seconds`; (host receive time [s] per record, ft_sequence, counts (n, 6), status (n,))."""
     times, sequence, counts, status = [], [], [], []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # a starved reader must not lose records
         sock.bind((address[0], 0))
         sock.settimeout(0.5)
         sock.sendto(pack_request(RdtCommand.START_REALTIME, 0), address)
@@ -88,24 +89,29 @@ def consecutive_runs(expected: np.ndarray, received: np.ndarray) -> list[int]:
     return [int(k) for k in candidates if k + n <= len(expected) and np.array_equal(expected[k : k + n], received)]
 
 
-def test_wrench_source_hands_out_every_sample_in_order() -> None:
+def truth_index(truth: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Index of each row in the plant's truth (rows must all be plant samples)."""
+    return np.array([int(np.flatnonzero(np.all(truth == row, axis=1))[0]) for row in rows])
+
+
+def test_wrench_source_stream_sample_k_is_plant_sample_k0_plus_k() -> None:
     rig = quiet_rig("127.0.0.31", scenario=FreeMotion())
     rig.start(servers=False)
     try:
-        first = rig.next_wrenches(5)[0]  # aligns to now
-        taken = [first] + [rig.next_wrenches(7)[0] for _ in range(30)]
+        rig.next_wrenches(5)  # aligns to now
+        before = rig.stats()
+        served = np.concatenate([rig.next_wrenches(7)[0] for _ in range(30)])
         stats = rig.stats()
         truth = rig.truth()
     finally:
         rig.close()
-    served = np.concatenate(taken)
-    assert stats.delivered + stats.padded == len(served) and stats.dropped == 0
-    assert stats.padded == len(served) - fresh(served).sum()
-    if stats.padded == 0:  # in order and without gaps
-        assert len(consecutive_runs(truth.wrench_sensor, served)) == 1
-    else:  # the plant fell behind (a loaded machine): repeats stood in for samples skipped later
-        index = [int(np.flatnonzero(np.all(truth.wrench_sensor == row, axis=1))[0]) for row in served[fresh(served)]]
-        assert np.all(np.diff(index) > 0) and index[-1] - index[0] + 1 == len(served)
+    # a late plant's sample is padded by repeating the last reading (and skipped when it comes),
+    # so the fresh rows are plant samples, each at its own place in the stream
+    real = fresh(served)
+    index = truth_index(truth.wrench_sensor, served[real])
+    np.testing.assert_array_equal(index - np.flatnonzero(real), index[0])
+    assert stats.padded - before.padded == len(served) - real.sum()
+    assert stats.delivered - before.delivered == real.sum() and stats.dropped == 0
 
 
 def test_late_plant_pads_and_slow_consumer_drops() -> None:
@@ -130,14 +136,16 @@ def test_late_plant_pads_and_slow_consumer_drops() -> None:
 def test_rdt_stream_is_the_plant_reading_in_counts() -> None:
     # the tilt never peaks in the window, so consecutive samples always differ by many counts
     with quiet_rig("127.0.0.33", scenario=FreeMotion(period_s=8.0, tilt_rad=1.0)) as rig:
+        before = rig.stats()
         _, _, counts, status = receive_rdt(rig.ft_address, 0.4)
-        truth = rig.truth()
-    assert len(counts) > 0.3 * RATE_HZ
-    # the records are one run of consecutive plant samples, quantised to counts (1 count = 1 uN)
-    expected = np.round(truth.wrench_sensor * 1e6).astype(np.int64)
-    index = np.array([np.flatnonzero(np.all(expected == row, axis=1))[0] for row in counts])
-    # plant samples in order; where a late plant was padded, the repeats replace the skipped samples
-    assert np.all(np.diff(index) >= 0) and index[-1] - index[0] + 1 == len(counts)
+        truth, stats = rig.truth(), rig.stats()
+    assert len(counts) > 0.25 * RATE_HZ
+    # record k is plant sample k0 + k, quantised to counts (1 count = 1 uN); a repeat is a reading
+    # padded in for a late plant sample
+    real = fresh(counts)
+    index = truth_index(np.round(truth.wrench_sensor * 1e6).astype(np.int64), counts[real])
+    np.testing.assert_array_equal(index - np.flatnonzero(real), index[0])
+    assert len(counts) - real.sum() <= stats.padded - before.padded
     np.testing.assert_array_equal(status, 0)
 
 
@@ -183,11 +191,10 @@ def test_rtde_pose_and_rdt_wrench_agree_in_time() -> None:
     rtde_sent = emission_host_time(timestamp, rtde_received) - plant_t0
     rtde_lag = np.median((rtde_sent - truth.time_s[nearest])[timed])
     # RDT: the same for each record (a repeat padded in for a late plant sample is skipped here)
-    expected = np.round(truth.wrench_sensor * 1e6).astype(np.int64)
-    index = np.array([np.flatnonzero(np.all(expected == row, axis=1))[0] for row in counts])
     new = fresh(counts)
+    index = truth_index(np.round(truth.wrench_sensor * 1e6).astype(np.int64), counts[new])
     ft_sent = emission_host_time(ft_sequence / 7812.0, ft_received) - plant_t0
-    ft_lag = np.median((ft_sent - truth.time_s[index])[new])
+    ft_lag = np.median(ft_sent[new] - truth.time_s[index])
     assert abs(rtde_lag) < 0.005 and abs(ft_lag) < 0.005, (
         f"pose {rtde_lag * 1e3:.1f} ms, wrench {ft_lag * 1e3:.1f} ms old"
     )

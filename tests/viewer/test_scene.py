@@ -11,6 +11,7 @@ from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, Plane
 from flexserve.model import ToolMount
 from flexserve.viewer.scene import (
     BACKGROUND_RGB,
+    SURFACE_DRAW_OFFSET_M,
     TRAIL_RGB,
     axial_shortening,
     beam_model_for,
@@ -150,6 +151,7 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         scene = ToolScene(server, config, mount, surface)
         membrane = surface.build()
         np.testing.assert_allclose(membrane.height_above(scene.surface.vertices.astype(float)), 0.0, atol=1e-7)
+        np.testing.assert_allclose(scene.surface.position, (0.0, 0.0, -SURFACE_DRAW_OFFSET_M))
         np.testing.assert_allclose(scene.nozzle.position, mount.r_tcp_nozzle_m)
         model = beam_model_for(config.nozzle_length_m, 4)
         q = np.stack(_static_shape(model, 1.0, -0.5))
