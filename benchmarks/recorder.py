@@ -201,7 +201,7 @@ def main() -> None:
                 print(f"  {key:26s} {value}")
         if not args.skip_replay:
             for estimators in (None, ("quasistatic",)):
-                print("\nreplay --estimate (block 0.1 s):")
+                print("\nreplay --estimate (default block, 0.5 s):")
                 for key, value in replay_speed(files[-1], estimators).items():
                     print(f"  {key:26s} {value}")
     print(f"load average at end: {os.getloadavg()[0]:.1f}")

@@ -75,11 +75,11 @@ class Calibration:
         return "\n".join([
             f"[beam]                            # identified by flexserve calibrate from {source}",
             f"length_m = {self.length_m:.6g}                  # measured (not identified)",
-            f"bending_stiffness_Nm2 = {self.bending_stiffness_Nm2:.5g}   # tip stiffness {self.tip_stiffness_N_m:.5g} N/m "
-            f"(press of {self.press_force_span_N:.3g} N over {self.press_displacement_span_m * 1e3:.3g} mm, R^2 {self.press_r2:.5f})",
+            (f"bending_stiffness_Nm2 = {self.bending_stiffness_Nm2:.5g}   # tip stiffness {self.tip_stiffness_N_m:.5g} N/m "
+             f"(press of {self.press_force_span_N:.3g} N over {self.press_displacement_span_m * 1e3:.3g} mm, R^2 {self.press_r2:.5f})"),
             f"density_kg_m3 = {beam.density_kg_m3:.6g}",
-            f"area_m2 = {area:.5g}                # effective: rho*A = {self.mass_per_length_kg_m:.5g} kg/m "
-            f"from f1 = {self.first_frequency_hz:.5g} Hz",
+            (f"area_m2 = {area:.5g}                # effective: rho*A = {self.mass_per_length_kg_m:.5g} kg/m "
+             f"from f1 = {self.first_frequency_hz:.5g} Hz"),
             f"damping_zeta1 = {self.damping_zeta1:.4g}              # half-power bandwidth of the {self.damped_frequency_hz:.5g} Hz peak",
             f"n_elements = {beam.n_elements}",
         ])
@@ -112,7 +112,8 @@ def _load(recording: Recording, config: DaemonConfig) -> _Signals:
     sample_ns = np.concatenate(stamps)
     order = np.argsort(sample_ns, kind="stable")
     sample_ns, wrench = sample_ns[order], np.concatenate(wrenches)[order]
-    robot_ns_a, pose = np.asarray(robot_ns), np.asarray(poses)
+    robot_order = np.argsort(np.asarray(robot_ns), kind="stable")
+    robot_ns_a, pose = np.asarray(robot_ns)[robot_order], np.asarray(poses)[robot_order]
     t0 = int(sample_ns[0])
     t = (sample_ns - t0) * 1e-9
     tr = (robot_ns_a - t0) * 1e-9

@@ -17,7 +17,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from flexserve.bus.schema import _BINARY_HEADER, BINARY_MAGIC, SCHEMA_VERSION, Message, SchemaError, decode
+from flexserve.bus.schema import (
+    _BINARY_HEADER,
+    BINARY_MAGIC,
+    SCHEMA_VERSION,
+    Message,
+    SchemaError,
+    decode,
+)
 
 _HEADER_FIELDS = ("robot_id", "stamp_ns", "schema_version")
 _OWN_MAJOR, _OWN_MINOR = (int(v) for v in SCHEMA_VERSION.split("."))
@@ -74,8 +81,8 @@ def binary_columns(payloads: Sequence[bytes], cls: type[Message]) -> tuple[dict[
         plain = magic == BINARY_MAGIC and type_id == cls.MESSAGE_TYPE_ID and (major, minor) == (_OWN_MAJOR, _OWN_MINOR)
         if not plain or offset + n * bytes_per_sample != len(payload):
             msg = decode(payload, cls)
-            for name in parts:
-                parts[name].append(getattr(msg, name))
+            for name, values in parts.items():
+                values.append(getattr(msg, name))
             for name in _HEADER_FIELDS:
                 header[name].append(getattr(msg, name))
             counts[k] = msg.n_samples

@@ -21,7 +21,12 @@ import numpy as np
 from flexserve.bus.schema import Estimate, ReferenceNormal
 from flexserve.daemon import messages
 from flexserve.daemon.config import DaemonConfig
-from flexserve.daemon.pipeline import EstimationPipeline, PipelineOutput, RobotBlock, SensorBlock
+from flexserve.daemon.pipeline import (
+    EstimationPipeline,
+    PipelineOutput,
+    RobotBlock,
+    SensorBlock,
+)
 from flexserve.daemon.timesync import PoseInterpolator
 from flexserve.devices.rdt import SATURATION_BITS
 
@@ -77,6 +82,11 @@ class EstimationStep:
     @property
     def taring(self) -> bool:
         return self._tare is not None
+
+    @property
+    def tare_remaining_s(self) -> float:
+        """Sensor time still to collect before the tare in progress completes (0 when none) [s]."""
+        return 0.0 if self._tare is None else max(self._tare.remaining_s, 0.0)
 
     def start_tare(self, duration_s: float = TARE_WINDOW_S) -> None:
         """Average the next ``duration_s`` of F/T samples into the bias (the tool must touch nothing)."""

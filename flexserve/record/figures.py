@@ -114,10 +114,10 @@ class ReplayFigures:
         span = self.recorded_s
         rate = (lambda count: f"{count / span:.1f} Hz") if span > 0 else (lambda count: "n/a")
         lines = [
-            f"recorded span {span:.2f} s: {self.ft_samples} F/T samples ({rate(self.ft_samples)}, {self.rdt_gaps} missing by rdt_sequence), "
-            f"{self.robot_states} robot states ({rate(self.robot_states)})",
-            f"estimator {self.primary!r}: {self.estimates} estimates ({rate(self.estimates)}), valid {self.valid / max(self.estimates, 1):.1%}, "
-            f"in contact {self.in_contact / max(self.estimates, 1):.1%}",
+            (f"recorded span {span:.2f} s: {self.ft_samples} F/T samples ({rate(self.ft_samples)}, {self.rdt_gaps} missing by "
+             f"rdt_sequence), {self.robot_states} robot states ({rate(self.robot_states)})"),
+            (f"estimator {self.primary!r}: {self.estimates} estimates ({rate(self.estimates)}), "
+             f"valid {self.valid / max(self.estimates, 1):.1%}, in contact {self.in_contact / max(self.estimates, 1):.1%}"),
         ]
         if self.reasons:
             lines.append("invalid: " + ", ".join(f"{reason} x{count}" for reason, count in self.reasons.most_common()))

@@ -22,7 +22,8 @@ File layout (profile "", library "flexserve <version>"; chunked, zstd-compressed
 Crash safety: the writer closes the chunk in progress when it holds ``chunk_size_bytes`` or is
 ``flush_interval_s`` old, and flushes the file right after, so a killed recorder leaves every
 finished chunk on disk; the reader stops cleanly at the first incomplete record
-(:attr:`Recording.truncated`).
+(:attr:`Recording.truncated`). The reader walks the records itself (MCAP spec layout) and reads
+only chunks, metadata, schemas and channels: messages live in chunks in files this writer makes.
 """
 
 from __future__ import annotations
@@ -34,19 +35,27 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
+from typing import Self
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Footer, Metadata, Schema
+from mcap.records import Channel, Chunk, Metadata, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader, get_chunk_data_stream
+from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 import flexserve
 from flexserve.bus import keys
 from flexserve.bus.client import STREAM_KEYS
-from flexserve.bus.schema import SCHEMA_VERSION, ConfigSnapshot, Message, decode, encode, message_types
+from flexserve.bus.schema import (
+    SCHEMA_VERSION,
+    ConfigSnapshot,
+    Message,
+    decode,
+    encode,
+    message_types,
+)
 from flexserve.record.schemas import (
     BINARY_MESSAGE_ENCODING,
     BINARY_SCHEMA_ENCODING,
@@ -63,8 +72,10 @@ SUMMARY_METADATA = "flexserve.summary"
 SAMPLE_SUFFIX = "/sample"
 SCHEMA_PREFIX = "flexserve."
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")  # MCAP record: opcode, body length
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # MCAP message body: channel id, sequence, log time, publish time
+_CHANNEL_ID = struct.Struct("<H")
 
 #: key suffix (after flexserve/<robot>/) of every message type a recording may hold
 RECORDED_KEYS: dict[type[Message], str] = {**STREAM_KEYS, PlantTruth: TRUTH_KEY}
@@ -101,7 +112,7 @@ class RecordingWriter:
         self.robot_id = robot_id
         self.samples = samples
         self.flush_interval_s = flush_interval_s
-        self._file = open(self.path, "wb")
+        self._file = open(self.path, "wb")  # noqa: SIM115 - the writer's lifetime; closed by close()
         # chunks are closed here (size or age, then the file is flushed), not by the Writer's own size rule
         self.chunk_size_bytes = chunk_size_bytes
         self._writer = Writer(self._file, chunk_size=4 * chunk_size_bytes, compression=compression)
@@ -161,7 +172,11 @@ class RecordingWriter:
                 self._writer.add_message(view, stamp, document, stamp_ns)
                 self._pending_bytes += len(document)
         self._pending_bytes += len(data)
-        if self._pending_bytes >= self.chunk_size_bytes or time.monotonic() - self._last_flush >= self.flush_interval_s:
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        """:meth:`flush` if the chunk in progress is full or older than ``flush_interval_s``."""
+        if self._pending_bytes and (self._pending_bytes >= self.chunk_size_bytes or time.monotonic() - self._last_flush >= self.flush_interval_s):
             self.flush()
 
     def write_config(self, snapshot: ConfigSnapshot) -> None:
@@ -189,28 +204,11 @@ class RecordingWriter:
         finally:
             self._file.close()
 
-    def __enter__(self) -> RecordingWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
-
-
-class _WholeReads:
-    """A file whose short reads (the end of a truncated file) raise EndOfFile, so that the MCAP
-    stream reader stops at the first incomplete record instead of parsing a partial one."""
-
-    def __init__(self, path: Path) -> None:
-        self._file = open(path, "rb", buffering=1 << 20)
-
-    def read(self, size: int = -1) -> bytes:
-        data = self._file.read(size)
-        if size > 0 and len(data) < size:
-            raise EndOfFile()
-        return data
-
-    def close(self) -> None:
-        self._file.close()
 
 
 def _chunk_records(chunk: Chunk, wanted: frozenset[int]) -> Iterator[Schema | Channel | McapMessage]:
@@ -225,8 +223,8 @@ def _chunk_records(chunk: Chunk, wanted: frozenset[int]) -> Iterator[Schema | Ch
         body = offset + _RECORD_HEADER.size
         offset = body + size
         if opcode == Opcode.MESSAGE:
-            channel, sequence, log_time, publish_time = _MESSAGE_HEADER.unpack_from(data, body)
-            if channel in wanted:
+            if _CHANNEL_ID.unpack_from(data, body)[0] in wanted:
+                channel, sequence, log_time, publish_time = _MESSAGE_HEADER.unpack_from(data, body)
                 yield McapMessage(channel, log_time, data[body + _MESSAGE_HEADER.size : offset], publish_time, sequence)
         elif opcode == Opcode.SCHEMA:
             yield Schema.read(ReadDataStream(BytesIO(data[body:offset])))
@@ -293,22 +291,33 @@ class Recording:
         self.robot_id = info.get("robot_id", "")
         self._types = self._channel_types()
 
-    def _records(self) -> Iterator[object]:
-        """Top-level records (chunks unopened) up to the footer or the first incomplete record."""
-        stream = _WholeReads(self.path)
-        try:
-            reader = StreamReader(stream, emit_chunks=True)
-            try:
-                for record in reader.records:
-                    yield record
-                    if isinstance(record, Footer):
-                        return
-            except EndOfFile:
-                self.truncated = True
-            except McapError as error:
-                raise RecordingError(f"{self.path}: not a readable MCAP file ({error})") from None
-        finally:
-            stream.close()
+    def _records(self) -> Iterator[Chunk | Metadata | Schema | Channel]:
+        """The top-level records replay needs (chunks unopened), up to the footer or the first
+        incomplete record; message indexes and the summary's other records are skipped unparsed."""
+        parsers = {Opcode.CHUNK: Chunk, Opcode.METADATA: Metadata, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
+        with open(self.path, "rb", buffering=1 << 20) as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise RecordingError(f"{self.path}: not an MCAP file (no MCAP magic at its start)")
+            while True:
+                header = f.read(_RECORD_HEADER.size)
+                if len(header) < _RECORD_HEADER.size:
+                    self.truncated = True  # a complete file ends with a footer
+                    return
+                opcode, size = _RECORD_HEADER.unpack(header)
+                if opcode == Opcode.FOOTER:
+                    return
+                parser = parsers.get(opcode)
+                if parser is None:
+                    f.seek(size, 1)
+                    continue
+                body = f.read(size)
+                if len(body) < size:
+                    self.truncated = True
+                    return
+                try:
+                    yield parser.read(ReadDataStream(BytesIO(body)))
+                except (EndOfFile, McapError, struct.error, UnicodeDecodeError) as error:
+                    raise RecordingError(f"{self.path}: corrupt {Opcode(opcode).name} record ({error})") from None
 
     def _channel_types(self) -> dict[int, type[Message]]:
         """Channel id -> message class, for the flexserve batch/message channels (not /sample views)."""
@@ -341,9 +350,10 @@ class Recording:
         """
         wanted = frozenset(cid for cid, cls in self._types.items() if types is None or cls in types)
         for record in self._records():
-            inner = _chunk_records(record, wanted) if isinstance(record, Chunk) else [record]
-            for message in inner:
-                if isinstance(message, McapMessage) and message.channel_id in wanted:
+            if not isinstance(record, Chunk):
+                continue
+            for message in _chunk_records(record, wanted):
+                if isinstance(message, McapMessage):
                     yield RecordedMessage(self.channels[message.channel_id].topic, self._types[message.channel_id],
                                           message.log_time, message.publish_time, message.data)
 

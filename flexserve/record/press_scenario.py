@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from scipy.spatial.transform import Rotation
 
 from flexserve.model import BeamParameters, ToolMount

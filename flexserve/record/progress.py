@@ -41,5 +41,5 @@ class ProgressLine:
 def bar(fraction: float) -> str:
     """``[#########.....................]  30%``."""
     fraction = min(max(fraction, 0.0), 1.0)
-    filled = int(round(fraction * BAR_WIDTH))
+    filled = round(fraction * BAR_WIDTH)
     return f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {fraction * 100:3.0f}%"

@@ -29,7 +29,13 @@ import zenoh
 
 from flexserve.bus import keys
 from flexserve.bus.client import STREAM_KEYS, Bus
-from flexserve.bus.schema import ConfigSnapshot, Message, SchemaError, WrenchBatch, decode
+from flexserve.bus.schema import (
+    ConfigSnapshot,
+    Message,
+    SchemaError,
+    WrenchBatch,
+    decode,
+)
 from flexserve.record.columns import binary_columns, json_columns
 from flexserve.record.mcap_io import RECORDED_KEYS, RecordingWriter
 from flexserve.record.progress import ProgressLine
@@ -127,8 +133,11 @@ class Recorder:
                 self.counts.malformed += 1
                 self.counts.last_error = f"{cls.__name__}: {error}"
                 continue
-            if msg.robot_id == self.robot_id:
-                good.append(payload)
+            if msg.robot_id != self.robot_id:
+                self.counts.malformed += 1
+                self.counts.last_error = f"{cls.__name__} of robot_id {msg.robot_id!r} on a key of {self.robot_id!r}"
+                continue
+            good.append(payload)
         return good
 
     def poll(self) -> int:
@@ -137,6 +146,7 @@ class Recorder:
         if self._config is not None and not self.config_written:
             self.writer.write_config(self._config)
             self.config_written = True
+        self.writer.flush_if_due()  # a quiet stream still gets its last chunk onto the disk
         for stream in self._streams:
             payloads = stream.drain()
             if not payloads:

@@ -14,12 +14,13 @@ robot states first at equal stamps) and then
 
 * ``--block-s 0``: processes every recorded batch on its own: the daemon's exact sequence of
   calls, hence the very estimates it published (tests/record/test_roundtrip.py);
-* ``--block-s B`` (default 0.1 s): merges consecutive batches up to B of samples into one pipeline
+* ``--block-s B`` (default 0.5 s): merges consecutive batches up to B of samples into one pipeline
   call, after adding the robot states received up to the last of them. Python's per-call overhead
   goes (the point of replaying at > 50x real time); estimates differ from the live ones only where
-  the daemon had to extrapolate the pose past its newest robot state. The start-up tare is
-  processed batch by batch either way. Output messages are split back along the recorded
-  batches, stamped with their ``stamp_ns``, so the file looks like a live recording.
+  the daemon had to extrapolate the pose past its newest robot state. A tare takes the same
+  batches as live (it ends at the first batch that completes its duration), merged into one call.
+  Output messages are split back along the recorded batches, stamped with their ``stamp_ns``, so
+  the file looks like a live recording.
 
 ``--publish [--rate X]`` republishes every recorded message on its key at the recorded pace (X
 times faster), with a liveliness token and the recorded ``config`` queryable, so the viewer shows a
@@ -39,19 +40,30 @@ from pathlib import Path
 import numpy as np
 
 from flexserve.bus.client import STREAM_KEYS, Bus
-from flexserve.bus.schema import ConfigSnapshot, Estimate, RobotState, SchemaError, WrenchBatch
+from flexserve.bus.schema import (
+    ConfigSnapshot,
+    Estimate,
+    RobotState,
+    SchemaError,
+    WrenchBatch,
+)
 from flexserve.config_loader import ConfigError
 from flexserve.daemon.config import DaemonConfig, load_config
+from flexserve.record.columns import binary_columns, json_columns
 from flexserve.record.configs import config_from_snapshot, config_snapshot
 from flexserve.record.estimation_step import EstimationStep
 from flexserve.record.figures import ReplayFigures
-from flexserve.record.columns import binary_columns, json_columns
-from flexserve.record.mcap_io import RecordedMessage, Recording, RecordingError, RecordingWriter
+from flexserve.record.mcap_io import (
+    RecordedMessage,
+    Recording,
+    RecordingError,
+    RecordingWriter,
+)
 from flexserve.record.progress import ProgressLine, bar
 from flexserve.record.truth import PlantTruth
 
 REORDER_NS = 2_000_000_000
-DEFAULT_BLOCK_S = 0.1
+DEFAULT_BLOCK_S = 0.5
 DEFAULT_ZENOH = Path(__file__).resolve().parents[2] / "web_config" / "zenoh-peer.json5"
 
 
@@ -131,7 +143,7 @@ class EstimateReplay:
     def _check_robot(self, recording: Recording, robot_ids: np.ndarray) -> None:
         others = set(robot_ids.tolist()) - {self.config.robot.id}
         if others:
-            raise RecordingError(f"{recording.path}: holds robot {sorted(others)[0]!r}, the configuration is for {self.config.robot.id!r}")
+            raise RecordingError(f"{recording.path}: holds robot {min(others)!r}, the configuration is for {self.config.robot.id!r}")
 
     def run(self, recording: Recording, writer: RecordingWriter | None = None, progress: ProgressLine | None = None) -> ReplayFigures:
         self.step.prepare()
@@ -148,6 +160,9 @@ class EstimateReplay:
                 if item.message_type is RobotState:
                     r += 1
                     continue
+                if counts[w] == 0:  # an empty batch (the daemon publishes none, but a file may hold one)
+                    w += 1
+                    continue
                 if r > run_start:
                     self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
                     run_start = r
@@ -155,8 +170,7 @@ class EstimateReplay:
                 self._batches.append(_Batch(int(wrench["stamp_ns"][w]), wrench["sample_stamp_ns"][rows], wrench["wrench_sensor"][rows],
                                             wrench["status"][rows], wrench["ft_sequence"][rows], wrench["rdt_sequence"][rows]))
                 w += 1
-                span_ns = int(self._batches[-1].sample_ns[-1]) - int(self._batches[0].sample_ns[0])
-                if self.step.taring or span_ns >= self.block_s * 1e9:
+                if self._full():
                     self._flush(writer)
             if r > run_start:
                 self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
@@ -165,6 +179,16 @@ class EstimateReplay:
                 progress.update(f"replay {bar(done)} {self.figures.recorded_s:.1f} s of samples, {self.figures.estimates} estimates")
         self._flush(writer)
         return self.figures
+
+    def _full(self) -> bool:
+        """Time to run the pipeline on the batches queued: ``block_s`` of samples, or during a tare
+        the samples it still needs (the daemon's tare ends at the same batch either way)."""
+        if self.block_s == 0:
+            return True
+        if self.step.taring:
+            queued = sum(len(b.sample_ns) for b in self._batches)
+            return queued >= self.step.tare_remaining_s * self.config.estimation.sensor_rate_hz - 1e-6
+        return int(self._batches[-1].sample_ns[-1]) - int(self._batches[0].sample_ns[0]) >= self.block_s * 1e9
 
     def _flush(self, writer: RecordingWriter | None) -> None:
         if self._robot:

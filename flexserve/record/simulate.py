@@ -39,7 +39,7 @@ def write_plant_recording(path: str | Path, plant: Plant, duration_s: float, con
     """
     robot_id = config.robot.id
     rate = plant.config.sample_rate_hz
-    n_total = int(round(duration_s * rate))
+    n_total = round(duration_s * rate)
     robot_period_s = 1.0 / robot_rate_hz
     next_robot = 0  # index of the next robot state (at k / robot_rate_hz)
     with RecordingWriter(path, robot_id=robot_id, source="simulation", samples=samples) as writer:

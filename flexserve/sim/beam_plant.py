@@ -15,6 +15,8 @@ import scipy.linalg
 
 from flexserve.model import BeamModel, BeamParameters
 
+MAX_CACHED_DISCRETISATIONS = 512  # p bins kept (each ~15 kB for N = 10)
+
 
 @dataclass(frozen=True)
 class BeamPlantStep:
@@ -54,10 +56,14 @@ class BeamPlant:
         self.x[:] = 0.0
         self.u[:] = 0.0
 
-    def _discretisation(self, p_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def discretisation(self, p_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(Phi, Gamma0, Gamma1, C, D) of the FOH step for p rounded to the cache resolution."""
         key = int(round(p_N / self.p_resolution_N))
-        if key not in self._cache:
+        if key in self._cache:
+            self._cache[key] = self._cache.pop(key)  # most recently used last
+        else:
+            if len(self._cache) >= MAX_CACHED_DISCRETISATIONS:
+                del self._cache[next(iter(self._cache))]  # least recently used
             a, b, c, d = self.model.state_space(key * self.p_resolution_N)
             ns = a.shape[0]
             dt = 1.0 / self.sample_rate_hz
@@ -82,7 +88,7 @@ class BeamPlant:
         states = np.empty((n_samples, 2, 2 * n))
         reactions = np.empty((n_samples, 2, 2))
         for i in range(n_samples):
-            phi, gamma0, gamma1, c, d = self._discretisation(float(p[i]))
+            phi, gamma0, gamma1, c, d = self.discretisation(float(p[i]))
             du = forces[i] - self.u
             self.x = self.x @ phi.T + np.outer(self.u, gamma0) + np.outer(du, gamma1)
             self.u = forces[i].copy()

@@ -166,7 +166,7 @@ class _LiftedBeam:
     """
 
     def __init__(self, beam: BeamPlant, p_N: float, max_block: int) -> None:
-        phi, gamma0, gamma1, c, d = beam._discretisation(p_N)
+        phi, gamma0, gamma1, c, d = beam.discretisation(p_N)
         self.phi_t, self.gamma_a, self.c_t, self.d = phi.T.copy(), gamma0 - gamma1, c.T.copy(), d
         self.responses = np.empty((max_block, phi.shape[0]))
         self.responses[0] = response = gamma1

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from flexserve.bus.client import Bus
-from flexserve.bus.schema import CommandReply, Estimate, Gains, ReferenceNormal, Status, decode
+from flexserve.bus.schema import CommandReply, Estimate, Gains, ReferenceNormal, Status, WrenchBatch, decode
 from flexserve.devices.rdt import RdtStatus
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.netft_server import Axia80Faults
@@ -228,12 +228,17 @@ def test_robot_stream_drop_then_reconnect(harness):
 
 
 def test_slow_subscriber_does_not_stall_the_daemon(harness):
-    slow = harness.bus.subscribe(ROBOT, Estimate, capacity=1)  # never read
+    """A subscriber (its own session, as another process would be) that never reads its queue."""
+    slow_bus = Bus({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{harness.ports['zenoh']}"]},
+                    "scouting": {"multicast": {"enabled": False}}})
     try:
-        time.sleep(1.0)
+        slow_bus.subscribe(ROBOT, WrenchBatch, capacity=1)  # fills at once, then blocks its session
+        slow_bus.subscribe(ROBOT, Estimate, capacity=1)
+        time.sleep(1.5)
         assert harness.latest_status().estimate_rate_hz > 300
+        assert harness.collect(0.5)  # the other subscribers are still served
     finally:
-        slow.close()
+        slow_bus.close()
 
 
 def test_tare_through_queryable(harness):

@@ -26,7 +26,12 @@ from flexserve.bus.schema import (
     WrenchBatch,
     encode,
 )
-from flexserve.record.mcap_io import CONFIG_METADATA, RECORDING_METADATA, Recording, RecordingError, RecordingWriter
+from flexserve.record.mcap_io import (
+    RECORDING_METADATA,
+    Recording,
+    RecordingError,
+    RecordingWriter,
+)
 from flexserve.record.schemas import json_schema, sample_json_schema
 from flexserve.record.truth import PlantTruth
 

@@ -82,13 +82,6 @@ def fresh(rows: np.ndarray) -> np.ndarray:
     return np.append(True, np.any(rows[1:] != rows[:-1], axis=1))
 
 
-def consecutive_runs(expected: np.ndarray, received: np.ndarray) -> list[int]:
-    """Every k where expected[k : k + len(received)] equals received (the weight repeats within a period)."""
-    n = len(received)
-    candidates = np.flatnonzero(np.all(expected == received[0], axis=1))
-    return [int(k) for k in candidates if k + n <= len(expected) and np.array_equal(expected[k : k + n], received)]
-
-
 def truth_index(truth: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Index of each row in the plant's truth (rows must all be plant samples)."""
     return np.array([int(np.flatnonzero(np.all(truth == row, axis=1))[0]) for row in rows])
