@@ -30,10 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="daemon configuration (default: the shipped one)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    parser.add_argument("--control", action="store_true",
+                        help="closed loop: the simulated robot presses the nozzle on the membrane and follows the path")
 
 
 def _busy(kind: int, port: int) -> bool:
     with socket.socket(socket.AF_INET, kind) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the servers do: TIME_WAIT is not "in use"
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
@@ -58,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     children: list[subprocess.Popen] = []
     try:
-        children.append(_child("run", "--config", str(args.config)))
-        children.append(_child("sim", "--scenario", args.scenario, "--seed", str(args.seed), "--ft-port", str(config.ft_sensor.port),
+        children.append(_child("run", "--config", str(args.config), *(["--enable-control"] if args.control else [])))
+        children.append(_child("sim", "--scenario", "twist" if args.control else args.scenario, "--seed", str(args.seed), "--ft-port", str(config.ft_sensor.port),
                                "--http-port", str(config.ft_sensor.http_port), "--rtde-port", str(config.robot_controller.port)))
         children.append(_child("view", "--robot", config.robot.id, "--port", str(args.port)))
         if not _wait_for_daemon(config, stop, children):

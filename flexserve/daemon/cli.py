@@ -17,10 +17,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-id", help="overrides [robot] id")
     parser.add_argument("--ft-host", help="overrides [ft_sensor] host")
     parser.add_argument("--robot-host", help="overrides [robot_controller] host")
+    parser.add_argument("--enable-control", action="store_true",
+                        help="command the robot: sets [control] enabled = true (the robot must run deploy/urscript/flexserve_speedl.script)")
 
 
 def overrides_from(args: argparse.Namespace) -> dict[str, dict[str, object]]:
-    table = {("robot", "id"): args.robot_id, ("ft_sensor", "host"): args.ft_host, ("robot_controller", "host"): args.robot_host}
+    table = {("robot", "id"): args.robot_id, ("ft_sensor", "host"): args.ft_host, ("robot_controller", "host"): args.robot_host,
+             ("control", "enabled"): True if args.enable_control else None}
     out: dict[str, dict[str, object]] = {}
     for (section, key), value in table.items():
         if value is not None:
@@ -47,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
     daemon = Daemon(config)
     print(f"flexserve run: robot {config.robot.id!r}, F/T sensor {config.ft_sensor.host}:{config.ft_sensor.port}, "
           f"controller {config.robot_controller.host}:{config.robot_controller.port}, Zenoh {config.zenoh_config_path()}", flush=True)
+    if config.control.enabled:
+        print("flexserve run: CONTROL ENABLED - the daemon commands the robot through RTDE input registers", flush=True)
     daemon.prepare()
     daemon.run(stop)
     print("flexserve run: stopped", flush=True)

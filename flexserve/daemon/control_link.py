@@ -37,7 +37,9 @@ class ControlSection:
     speed_m_s: float = 0.012
     normal_force_N: float = 2.0
     register_offset: int = 24  # input_double_register_{offset..+5}, input_int_register_{offset, offset+1}
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    # estimates reach the controller 5-50 ms after their sample time in a Python daemon on a busy
+    # 2-core PC; 0.15 s still stops within the robot-side watchdog's 0.1 s plus one block
+    controller: ControllerConfig = field(default_factory=lambda: ControllerConfig(max_estimate_age_s=0.15))
 
     def __post_init__(self) -> None:
         self.reference()  # validates path, speed and force (errors name PathReference's fields)

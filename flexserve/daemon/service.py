@@ -102,6 +102,8 @@ class Daemon:
         self._ft_stale = True
         self._robot_stale = True
         self.published_estimates = 0  # total, for tests and benchmarks
+        self._last_sample_ns = np.iinfo(np.int64).min // 2
+        self.clock_corrections = 0  # F/T sample times moved forward to stay increasing
 
     # --- lifecycle ------------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -243,7 +245,15 @@ class Daemon:
 
     def _process(self, block: WrenchBlock) -> None:
         receive_ns = self._wall(block.receive_time_ns)
-        sample_ns = self.rdt_clock.update(block.ft_sequence, receive_ns)
+        # the clock's fit may move its estimate back by a few ms (first seconds, resets): keep the
+        # sample times increasing by at least half a period, so the time base slews back smoothly
+        fitted_ns = self.rdt_clock.update(block.ft_sequence, receive_ns)
+        min_step = int(0.5e9 / self.config.estimation.sensor_rate_hz)
+        floor = self._last_sample_ns + min_step * (1 + np.arange(len(block)))
+        sample_ns = np.maximum(fitted_ns, floor)
+        sample_ns = np.maximum.accumulate(sample_ns)
+        self.clock_corrections += int(np.count_nonzero(sample_ns != fitted_ns))
+        self._last_sample_ns = int(sample_ns[-1])
         if self.config.publish.raw_wrench:
             self.pub_wrench.put(messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
         self.period.ft_samples += len(block)
@@ -317,6 +327,8 @@ class Daemon:
             notes.append(f"robot controller: {rtde.last_error}")
         if self._tare is not None:
             notes.append("taring: keep the tool free of contact")
+        if self.clock_corrections:
+            notes.append(f"F/T sample times held increasing {self.clock_corrections} times (clock re-fit)")
         if self.control is not None:
             notes.append(self.control.note())
         status = Status(

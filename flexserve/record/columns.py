@@ -77,6 +77,8 @@ def binary_columns(payloads: Sequence[bytes], cls: type[Message]) -> tuple[dict[
     header: dict[str, list] = {name: [] for name in _HEADER_FIELDS}
     counts = np.empty(len(payloads), dtype=np.int64)
     for k, payload in enumerate(payloads):
+        if len(payload) < _BINARY_HEADER.size:
+            raise SchemaError(f"{cls.__name__}: payload of {len(payload)} bytes is shorter than its {_BINARY_HEADER.size}-byte header")
         magic, major, minor, type_id, robot_len, n, offset, stamp_ns = _BINARY_HEADER.unpack_from(payload)
         plain = magic == BINARY_MAGIC and type_id == cls.MESSAGE_TYPE_ID and (major, minor) == (_OWN_MAJOR, _OWN_MINOR)
         if not plain or offset + n * bytes_per_sample != len(payload):

@@ -10,6 +10,7 @@ import numpy as np
 
 from flexserve.bus.schema import Estimate
 from flexserve.estimation.surfaces import MembraneSurface, PlaneSurface
+from flexserve.record.gaps import RdtGaps
 from flexserve.record.truth import PlantTruth
 
 TRUTH_KEEP_S = 0.5  # truth kept behind the newest estimate (estimates trail their samples by ms)
@@ -36,7 +37,7 @@ class ReplayFigures:
     surface: MembraneSurface | PlaneSurface | None = None
     ft_samples: int = 0
     robot_states: int = 0
-    rdt_gaps: int = 0
+    gaps: RdtGaps = field(default_factory=RdtGaps)
     first_ns: int | None = None
     last_ns: int | None = None
     estimates: int = 0
@@ -50,16 +51,12 @@ class ReplayFigures:
     reference_error_deg: list[np.ndarray] = field(default_factory=list)
     _truth: list = field(default_factory=list)
     _truth_arrays: dict = field(default_factory=dict)
-    _last_rdt: int | None = None
 
     def add_samples(self, sample_ns: np.ndarray, rdt_sequence: np.ndarray) -> None:
         self.ft_samples += len(sample_ns)
         self.first_ns = int(sample_ns[0]) if self.first_ns is None else self.first_ns
         self.last_ns = int(sample_ns[-1])
-        sequence = rdt_sequence.astype(np.int64)
-        steps = np.diff(np.concatenate([[self._last_rdt], sequence]) if self._last_rdt is not None else sequence)
-        self.rdt_gaps += int(np.sum(np.where(steps > 1, steps - 1, 0)))  # a restart (step <= 0) is no gap
-        self._last_rdt = int(sequence[-1])
+        self.gaps.add(rdt_sequence)
 
     def add_truth(self, truth: PlantTruth) -> None:
         self._truth.append(truth)
@@ -114,7 +111,7 @@ class ReplayFigures:
         span = self.recorded_s
         rate = (lambda count: f"{count / span:.1f} Hz") if span > 0 else (lambda count: "n/a")
         lines = [
-            (f"recorded span {span:.2f} s: {self.ft_samples} F/T samples ({rate(self.ft_samples)}, {self.rdt_gaps} missing by "
+            (f"recorded span {span:.2f} s: {self.ft_samples} F/T samples ({rate(self.ft_samples)}, {self.gaps.missing} missing by "
              f"rdt_sequence), {self.robot_states} robot states ({rate(self.robot_states)})"),
             (f"estimator {self.primary!r}: {self.estimates} estimates ({rate(self.estimates)}), "
              f"valid {self.valid / max(self.estimates, 1):.1%}, in contact {self.in_contact / max(self.estimates, 1):.1%}"),

@@ -11,8 +11,10 @@ File layout (profile "", library "flexserve <version>"; chunked, zstd-compressed
   the layout (:func:`~flexserve.record.schemas.binary_layout`): lossless, and what replay reads.
   Foxglove cannot decode that, so every sample is also written as one JSON message on
   ``<topic>/sample`` (schema ``flexserve.WrenchBatch.sample``, log time = the sample's own time):
-  Foxglove plots ``/flexserve/ur5e/wrench/raw/sample.wrench_sensor[2]`` at the full 7.8 kHz.
-  Readers that want batches ignore the ``/sample`` channels.
+  a Foxglove plot of its ``wrench_sensor[2]`` (Fz) shows every sample at the full 7.8 kHz. It
+  costs the recorder about as much CPU again as everything else and quadruples the file
+  (benchmarks/recorder.py); ``flexserve record --no-sample-view`` leaves it out. Readers that
+  want batches ignore the ``/sample`` channels.
 * Log time = host wall-clock ns (epoch) at which the recorder received the message (for samples:
   ``sample_stamp_ns``); publish time = the message's ``stamp_ns``.
 * Metadata ``flexserve.recording`` (schema version, robot id, what wrote the file, start time),
@@ -100,8 +102,8 @@ def _major(version: str) -> int:
 class RecordingWriter:
     """Writes flexserve messages into an MCAP file (layout: module docstring). Not thread-safe.
 
-    ``samples``: also write the per-sample JSON view of WrenchBatch (Foxglove plots); costs CPU
-    and file size (benchmarks/recorder.py), never needed by replay.
+    ``samples``: also write the per-sample JSON view of the binary batches (WrenchBatch, PlantTruth)
+    for Foxglove's plots; costs CPU and file size (benchmarks/recorder.py), never read by replay.
     """
 
     def __init__(self, path: str | Path, *, robot_id: str, source: str, samples: bool = True,
@@ -163,6 +165,8 @@ class RecordingWriter:
         """
         name = topic(self.robot_id, cls)
         channel = self._channel(name, cls)
+        if not self._pending_bytes:
+            self._last_flush = time.monotonic()  # the chunk's age counts from its first message
         self._writer.add_message(channel, log_time_ns, data, stamp_ns, self.messages & 0xFFFFFFFF)
         self.messages += 1
         if cls.BINARY and self.samples:
@@ -175,7 +179,7 @@ class RecordingWriter:
         self.flush_if_due()
 
     def flush_if_due(self) -> None:
-        """:meth:`flush` if the chunk in progress is full or older than ``flush_interval_s``."""
+        """:meth:`flush` if the chunk in progress is full or its first message is older than ``flush_interval_s``."""
         if self._pending_bytes and (self._pending_bytes >= self.chunk_size_bytes or time.monotonic() - self._last_flush >= self.flush_interval_s):
             self.flush()
 

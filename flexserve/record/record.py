@@ -37,6 +37,7 @@ from flexserve.bus.schema import (
     decode,
 )
 from flexserve.record.columns import binary_columns, json_columns
+from flexserve.record.gaps import RdtGaps
 from flexserve.record.mcap_io import RECORDED_KEYS, RecordingWriter
 from flexserve.record.progress import ProgressLine
 
@@ -52,33 +53,26 @@ class RecorderCounts:
 
     messages: Counter = field(default_factory=Counter)  # by message type name
     wrench_samples: int = 0
-    rdt_gaps: int = 0  # samples missing by rdt_sequence
-    rdt_restarts: int = 0  # rdt_sequence went back (a new RDT stream request)
+    gaps: RdtGaps = field(default_factory=RdtGaps)  # samples missing by rdt_sequence, RDT restarts
     malformed: int = 0
     last_error: str = ""
     first_sample_ns: int | None = None
     last_sample_ns: int | None = None
-    _last_rdt: int | None = None
 
-    def add_wrench(self, sample_ns: np.ndarray, rdt_sequence: np.ndarray, counts: np.ndarray) -> None:
+    def add_wrench(self, sample_ns: np.ndarray, rdt_sequence: np.ndarray) -> None:
         if not len(sample_ns):
             return
         self.wrench_samples += len(sample_ns)
         self.first_sample_ns = int(sample_ns[0]) if self.first_sample_ns is None else self.first_sample_ns
         self.last_sample_ns = int(sample_ns[-1])
-        sequence = rdt_sequence.astype(np.int64)
-        previous = np.concatenate([[self._last_rdt if self._last_rdt is not None else sequence[0] - 1], sequence[:-1]])
-        step = sequence - previous
-        self.rdt_gaps += int(np.sum(np.where(step > 1, step - 1, 0)))
-        self.rdt_restarts += int(np.sum(step <= 0))
-        self._last_rdt = int(sequence[-1])
+        self.gaps.add(rdt_sequence)
 
     @property
     def duration_s(self) -> float:
         return 0.0 if self.first_sample_ns is None else (self.last_sample_ns - self.first_sample_ns) * 1e-9
 
     def summary(self) -> dict[str, object]:
-        return {"wrench_samples": self.wrench_samples, "drops": self.rdt_gaps, "rdt_restarts": self.rdt_restarts,
+        return {"wrench_samples": self.wrench_samples, "drops": self.gaps.missing, "rdt_restarts": self.gaps.restarts,
                 "malformed": self.malformed, "first_sample_ns": self.first_sample_ns or 0, "last_sample_ns": self.last_sample_ns or 0,
                 **{f"messages.{name}": count for name, count in sorted(self.messages.items())}}
 
@@ -155,7 +149,7 @@ class Recorder:
             log_time = time.time_ns()
             try:  # the cheap check of a whole drain; on any problem, message by message
                 if cls.BINARY:
-                    columns, counts = binary_columns(payloads, cls)
+                    columns, _counts = binary_columns(payloads, cls)
                 else:
                     columns = json_columns(payloads, cls, ("robot_id", "stamp_ns"))
                 if set(columns["robot_id"].tolist()) != {self.robot_id}:
@@ -164,9 +158,9 @@ class Recorder:
                 payloads = self._valid(payloads, cls)
                 if not payloads:
                     continue
-                columns, counts = binary_columns(payloads, cls) if cls.BINARY else (json_columns(payloads, cls, ("robot_id", "stamp_ns")), None)
+                columns = binary_columns(payloads, cls)[0] if cls.BINARY else json_columns(payloads, cls, ("robot_id", "stamp_ns"))
             if cls is WrenchBatch:
-                self.counts.add_wrench(columns["sample_stamp_ns"], columns["rdt_sequence"], counts)
+                self.counts.add_wrench(columns["sample_stamp_ns"], columns["rdt_sequence"])
             for payload, stamp in zip(payloads, columns["stamp_ns"].tolist()):
                 self.writer.write_payload(cls, payload, log_time, stamp)
             self.counts.messages[cls.__name__] += len(payloads)
@@ -177,7 +171,7 @@ class Recorder:
         c = self.counts
         config = "config stored" if self.config_written else "waiting for the daemon's config"
         return (f"recording {c.duration_s:7.1f} s: {c.wrench_samples} samples, {self.writer.bytes_written / 1e6:.1f} MB, "
-                f"drops {c.rdt_gaps}, {c.messages.get('Estimate', 0)} estimates, malformed {c.malformed}; {config}")
+                f"drops {c.gaps.missing}, {c.messages.get('Estimate', 0)} estimates, malformed {c.malformed}; {config}")
 
     def close(self) -> None:
         """Store what is still queued, then end the subscriptions (the caller closes the writer)."""
@@ -255,6 +249,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.close()
     c = recorder.counts
-    print(f"flexserve record: {args.out}: {c.duration_s:.1f} s, {c.wrench_samples} samples, {c.rdt_gaps} dropped, "
+    print(f"flexserve record: {args.out}: {c.duration_s:.1f} s, {c.wrench_samples} samples, {c.gaps.missing} dropped, "
           f"{sum(c.messages.values())} messages, {c.malformed} malformed{'' if recorder.config_written else ', no daemon config received'}")
     return 0

@@ -7,13 +7,10 @@ plant's truth when the file holds :class:`~flexserve.record.truth.PlantTruth`) a
 estimates to a new MCAP (``--out``, default ``IN.estimates.mcap``). The configuration is the one
 stored in the recording unless ``--config`` gives another: that is how other settings are tried.
 
-Order of events. The daemon adds the robot states it has received to its pose buffer before it
-processes each F/T block, and publishes both right away, so their ``stamp_ns`` order is the order
-in which it did the work. Replay restores that order (a 2 s reorder window over the arrival order,
-robot states first at equal stamps) and then
+Replay restores the order in which the daemon did its work (:mod:`.inputs`) and then
 
 * ``--block-s 0``: processes every recorded batch on its own: the daemon's exact sequence of
-  calls, hence the very estimates it published (tests/record/test_roundtrip.py);
+  calls, hence the very estimates it published (tests/record/test_roundtrip_live.py);
 * ``--block-s B`` (default 0.5 s): merges consecutive batches up to B of samples into one pipeline
   call, after adding the robot states received up to the last of them. Python's per-call overhead
   goes (the point of replaying at > 50x real time); estimates differ from the live ones only where
@@ -33,67 +30,24 @@ import argparse
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from flexserve.bus.client import STREAM_KEYS, Bus
-from flexserve.bus.schema import (
-    ConfigSnapshot,
-    Estimate,
-    RobotState,
-    SchemaError,
-    WrenchBatch,
-)
+from flexserve.bus.schema import ConfigSnapshot, Estimate, SchemaError
 from flexserve.config_loader import ConfigError
 from flexserve.daemon.config import DaemonConfig, load_config
-from flexserve.record.columns import binary_columns, json_columns
 from flexserve.record.configs import config_from_snapshot, config_snapshot
 from flexserve.record.estimation_step import EstimationStep
 from flexserve.record.figures import ReplayFigures
-from flexserve.record.mcap_io import (
-    RecordedMessage,
-    Recording,
-    RecordingError,
-    RecordingWriter,
-)
+from flexserve.record.inputs import DecodedWindow, decoded_windows
+from flexserve.record.mcap_io import Recording, RecordingError, RecordingWriter
 from flexserve.record.progress import ProgressLine, bar
-from flexserve.record.truth import PlantTruth
 
-REORDER_NS = 2_000_000_000
 DEFAULT_BLOCK_S = 0.5
 DEFAULT_ZENOH = Path(__file__).resolve().parents[2] / "web_config" / "zenoh-peer.json5"
-
-
-def ordered_windows(recording: Recording, figures: ReplayFigures | None = None) -> Iterator[list[RecordedMessage]]:
-    """Robot states and F/T batches in the daemon's processing order (module docstring), in
-    consecutive windows of a few seconds. MCAP publish time = the message's ``stamp_ns``, so the
-    order is found without decoding; robot states go first at equal stamps (stable sort: file
-    order after that). PlantTruth goes to ``figures`` as it is read.
-    """
-    pending: list[RecordedMessage] = []
-    released_to: int | None = None  # log time up to which everything has been released (minus the window)
-
-    def key(item: RecordedMessage) -> tuple[int, bool]:
-        return item.publish_time_ns, item.message_type is WrenchBatch
-
-    for item in recording.messages({WrenchBatch, RobotState, PlantTruth}):
-        if item.message_type is PlantTruth:
-            if figures is not None:
-                figures.add_truth(item.decode())
-            continue
-        pending.append(item)
-        released_to = item.log_time_ns if released_to is None else released_to
-        if item.log_time_ns - released_to > 2 * REORDER_NS:
-            cutoff = item.log_time_ns - REORDER_NS
-            pending.sort(key=key)
-            split = next((i for i, m in enumerate(pending) if m.publish_time_ns >= cutoff), len(pending))
-            yield pending[:split]
-            pending, released_to = pending[split:], cutoff
-    pending.sort(key=key)
-    yield pending
 
 
 def _split(msg: Estimate, bounds: list[tuple[int, int]]) -> list[Estimate]:
@@ -122,9 +76,6 @@ class _Batch:
     rdt_sequence: np.ndarray
 
 
-_ROBOT_FIELDS = ("robot_id", "sample_stamp_ns", "tcp_pose_base", "tcp_speed_base")
-
-
 @dataclass
 class EstimateReplay:
     """Runs a recording through the daemon's step; ``figures`` fill as it goes."""
@@ -146,39 +97,44 @@ class EstimateReplay:
             raise RecordingError(f"{recording.path}: holds robot {min(others)!r}, the configuration is for {self.config.robot.id!r}")
 
     def run(self, recording: Recording, writer: RecordingWriter | None = None, progress: ProgressLine | None = None) -> ReplayFigures:
+        """Replay ``recording`` (estimates to ``writer`` if given); the figures it produced."""
         self.step.prepare()
-        for window in ordered_windows(recording, self.figures):
-            robot_items = [m.payload for m in window if m.message_type is RobotState]
-            robot = json_columns(robot_items, RobotState, _ROBOT_FIELDS)
-            wrench, counts = binary_columns([m.payload for m in window if m.message_type is WrenchBatch], WrenchBatch)
-            self._check_robot(recording, robot["robot_id"])
-            self._check_robot(recording, wrench["robot_id"])
-            offsets = np.concatenate([[0], np.cumsum(counts)])
-            r = w = 0
-            run_start = 0  # first robot state not yet queued
-            for item in window:
-                if item.message_type is RobotState:
-                    r += 1
-                    continue
-                if counts[w] == 0:  # an empty batch (the daemon publishes none, but a file may hold one)
-                    w += 1
-                    continue
-                if r > run_start:
-                    self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
-                    run_start = r
-                rows = slice(offsets[w], offsets[w + 1])
-                self._batches.append(_Batch(int(wrench["stamp_ns"][w]), wrench["sample_stamp_ns"][rows], wrench["wrench_sensor"][rows],
-                                            wrench["status"][rows], wrench["ft_sequence"][rows], wrench["rdt_sequence"][rows]))
-                w += 1
-                if self._full():
-                    self._flush(writer)
-            if r > run_start:
-                self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
-            if progress is not None and recording.end_ns is not None and window:
-                done = (window[-1].log_time_ns - recording.start_ns) / max(recording.end_ns - recording.start_ns, 1)
+        span_s = 0.0 if recording.end_ns is None else (recording.end_ns - recording.start_ns) * 1e-9
+        for window in decoded_windows(recording):
+            self._consume(recording, window, writer)
+            if progress is not None and span_s > 0:
+                done = (window.log_end_ns - recording.start_ns) * 1e-9 / span_s
                 progress.update(f"replay {bar(done)} {self.figures.recorded_s:.1f} s of samples, {self.figures.estimates} estimates")
         self._flush(writer)
         return self.figures
+
+    def _consume(self, recording: Recording, window: DecodedWindow, writer: RecordingWriter | None) -> None:
+        robot, wrench, counts = window.robot, window.wrench, window.counts
+        self._check_robot(recording, robot["robot_id"])
+        self._check_robot(recording, wrench["robot_id"])
+        for truth in window.truth:
+            self.figures.add_truth(truth)
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        r = w = 0
+        run_start = 0  # first robot state not yet queued
+        for is_wrench in window.is_wrench.tolist():
+            if not is_wrench:
+                r += 1
+                continue
+            if counts[w] == 0:  # an empty batch (the daemon publishes none, but a file may hold one)
+                w += 1
+                continue
+            if r > run_start:
+                self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
+                run_start = r
+            rows = slice(offsets[w], offsets[w + 1])
+            self._batches.append(_Batch(int(wrench["stamp_ns"][w]), wrench["sample_stamp_ns"][rows], wrench["wrench_sensor"][rows],
+                                        wrench["status"][rows], wrench["ft_sequence"][rows], wrench["rdt_sequence"][rows]))
+            w += 1
+            if self._full():
+                self._flush(writer)
+        if r > run_start:
+            self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
 
     def _full(self) -> bool:
         """Time to run the pipeline on the batches queued: ``block_s`` of samples, or during a tare

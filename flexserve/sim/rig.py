@@ -24,6 +24,7 @@ from typing import Any, Self
 
 import numpy as np
 
+from flexserve.control.registers import ExecutorConfig, RegisterExecutor, RegisterLayout
 from flexserve.sim.netft_server import (
     MAX_RDT_RATE_HZ,
     Axia80Faults,
@@ -65,8 +66,10 @@ class RigConfig:
 
     http_port None: no calibration web page. block_s: plant block length; queue_s: F/T queue bound;
     wait_s: longest wait for a late plant.
-    twist_register_offset: the ``twist`` scenario reads
-    (vx, vy, vz, wx, wy, wz) [m/s, rad/s, base frame] from input_double_register_{offset..offset+5}.
+    twist_register_offset: the ``twist`` scenario executes the command path of
+    :mod:`flexserve.control.registers`: (vx, vy, vz, wx, wy, wz) [m/s, rad/s, base frame] in
+    input_double_register_{offset..offset+5}, the watchdog counter and the enable flag in
+    input_int_register_{offset, offset+1}; like a UR running deploy/urscript/flexserve_speedl.script.
     """
 
     scenario: str = "membrane"
@@ -115,7 +118,7 @@ class RigStats:
     late_blocks: int  # blocks produced after their due time by more than one block
     axial_clips: int  # samples whose axial force was clipped below buckling
     unconverged_blocks: int  # contact solves that hit the Newton iteration limit
-    bad_inputs: int  # input-register twists refused (non-finite)
+    watchdog_trips: int  # the twist executor stopped the robot (counter stalled or a non-finite value)
     plant_time_s: float
 
 
@@ -193,6 +196,12 @@ class SimulatedRig:
         self._thread: threading.Thread | None = None
         self._failure: BaseException | None = None
         self._t0 = 0.0
+        # the controller side of the command path: what flexserve_speedl.script does on a real UR,
+        # one cycle per plant block, with the watchdog scaled to ~0.1 s
+        offset = self.config.twist_register_offset
+        cycle_hz = rate / self._block
+        self.executor = RegisterExecutor(ExecutorConfig(rate_hz=cycle_hz, watchdog_cycles=max(2, round(0.1 * cycle_hz))),
+                                         RegisterLayout(double_offset=offset, int_offset=offset))
         self.ft_server: SimulatedAxia80 | None = None
         self.rtde_server: SimulatedURController | None = None
 
@@ -286,7 +295,7 @@ class SimulatedRig:
                 late_blocks=c["late_blocks"],
                 axial_clips=self.plant.axial_clip_count,
                 unconverged_blocks=self.plant.unconverged_blocks,
-                bad_inputs=c["bad_inputs"],
+                watchdog_trips=self.executor.trips,
                 plant_time_s=self.plant.time_s,
             )
 
@@ -327,17 +336,11 @@ class SimulatedRig:
             self._cond.notify_all()
 
     def _apply_twist_command(self, scenario: CommandedTwist) -> None:
-        names = [f"input_double_register_{self.config.twist_register_offset + i}" for i in range(6)]
+        """One cycle of the robot's speedl program over the input registers (watchdog included)."""
         with self._cond:
-            if not any(name in self._inputs for name in names):
-                return
-            values = [float(self._inputs.get(name, 0.0)) for name in names]
-        try:
-            scenario.command(values[:3], values[3:])
-        except ValueError as error:
-            with self._cond:
-                self._counts["bad_inputs"] += 1
-            log.warning("twist scenario: %s", error)
+            registers = dict(self._inputs)
+        executed = self.executor.tick(registers)
+        scenario.command(executed.twist[:3], executed.twist[3:])
 
     # -- WrenchSource (the NetFT server's thread) ----------------------------------------------------
     def next_wrenches(self, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -99,7 +99,7 @@ def test_merged_blocks_match_the_recorded_ones_up_to_pose_extrapolation(plane_re
     fast_figures = fast.run(Recording(plane_recording))
     assert fast_figures.estimates == exact_figures.estimates > 250
     assert fast_figures.ft_samples == exact_figures.ft_samples == int(DURATION_S * 7812)
-    assert fast_figures.rdt_gaps == 0 and fast_figures.valid == fast_figures.estimates
+    assert fast_figures.gaps.missing == 0 and fast_figures.valid == fast_figures.estimates
     # the plant's truth is in the file: the errors are the estimator's, and the same either way
     exact_force = np.sqrt(np.mean(np.concatenate(exact_figures.force_error_N) ** 2))
     fast_force = np.sqrt(np.mean(np.concatenate(fast_figures.force_error_N) ** 2))

@@ -8,6 +8,8 @@ import time
 from dataclasses import replace
 
 import numpy as np
+
+from flexserve.control.registers import RegisterLayout, RegisterWriter
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -194,34 +196,33 @@ def test_rtde_pose_and_rdt_wrench_agree_in_time() -> None:
     assert np.abs(values["actual_TCP_speed"][:, 3:]).max() > 0.3  # the tool was turning
 
 
-def test_twist_scenario_follows_input_registers() -> None:
-    twist = [0.02, -0.01, 0.0, 0.0, 0.0, 0.1]  # (v [m/s], omega [rad/s]) in the base frame
+def test_twist_scenario_executes_the_register_command_path() -> None:
+    """Twist registers + watchdog counter + enable, as the daemon writes them: the TCP moves with the
+    commanded twist (after the executor's acceleration ramp) and stops when the counter stops."""
+    twist = np.array([0.02, -0.01, 0.0, 0.0, 0.0, 0.1])  # (v [m/s], omega [rad/s]) in the base frame
+    layout = RegisterLayout()
+    writer = RegisterWriter(layout)
     with quiet_rig("127.0.0.35", scenario="twist") as rig:
-        names = [f"input_double_register_{24 + i}" for i in range(6)]
         connection = RTDEConnection(*rig.rtde_address)
         try:
             assert connection.negotiate_protocol_version()
-            recipe = connection.setup_inputs(names)
-            connection.send(recipe.encode_data_package(dict(zip(names, twist))))
-            deadline = time.monotonic() + 2.0
-            while rig.inputs.get(names[0]) != 0.02 and time.monotonic() < deadline:
+            recipe = connection.setup_inputs(layout.input_variables)
+            deadline = time.monotonic() + 0.6
+            while time.monotonic() < deadline:  # the daemon sends one command per block
+                connection.send(recipe.encode_data_package(writer.registers(twist, True)))
                 time.sleep(0.01)
-            time.sleep(0.4)
             state = rig.robot_state()
-            truth = rig.truth()
+            moving = rig.truth()
+            time.sleep(0.4)  # no more commands: the watchdog must stop the robot
+            stopped = rig.robot_state()
         finally:
             connection.close()
-    np.testing.assert_allclose(state["actual_TCP_speed"], twist, atol=1e-12)
+    np.testing.assert_allclose(state["actual_TCP_speed"], twist, atol=1e-9)
     assert state["robot_mode"] == 7 and state["safety_mode"] == 1
-    # from the first block after the command on, the plant's TCP moves with exactly that twist
-    moving = np.all(truth.tcp_velocity_m_s == twist[:3], axis=1)
-    assert moving.sum() > 0.2 * RATE_HZ and np.all(moving[np.argmax(moving) :])
-    t, position = truth.time_s[moving], truth.tcp_position_m[moving]
-    np.testing.assert_allclose(position - position[0], np.outer(t - t[0], twist[:3]), atol=1e-12)
-    turned = (
-        Rotation.from_rotvec(truth.tcp_rotvec[moving][-1]) * Rotation.from_rotvec(truth.tcp_rotvec[moving][0]).inv()
-    )
-    np.testing.assert_allclose(turned.as_rotvec(), np.multiply(twist[3:], t[-1] - t[0]), atol=1e-12)
+    recent = moving.time_s > moving.time_s[-1] - 0.2
+    np.testing.assert_allclose(moving.tcp_velocity_m_s[recent], np.tile(twist[:3], (recent.sum(), 1)), atol=1e-9)
+    np.testing.assert_allclose(stopped["actual_TCP_speed"], 0.0, atol=1e-12)
+    assert rig.stats().watchdog_trips == 1
 
 
 def test_config_errors_name_the_key() -> None:
