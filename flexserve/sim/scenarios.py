@@ -395,6 +395,10 @@ class CommandedTwist:
 
 # --- registry --------------------------------------------------------------------------------------
 
+#: The named slides descend this slowly, so that a daemon started with the simulator (``flexserve demo``)
+#: connects and tares while the tool still touches nothing [s].
+STARTUP_APPROACH_S = 3.0
+
 #: The membrane as placed for the scenarios: square corner at (0.40, -0.05), centre (0.45, 0.00).
 MEMBRANE_CENTRE_M = (0.45, 0.0, 0.0)
 PLANE_POINT_M = (0.45, 0.0, 0.0)
@@ -415,13 +419,13 @@ def tilted_plane(tilt_deg: float = 20.0) -> PlaneSurface:
 
 def _plane(**tool: object) -> SurfaceSlide:
     x0, y0, _ = PLANE_POINT_M
-    return SurfaceSlide("plane", tilted_plane(), (x0 - 0.03, y0), (x0 + 0.03, y0), **tool)  # type: ignore[arg-type]
+    return SurfaceSlide("plane", tilted_plane(), (x0 - 0.03, y0), (x0 + 0.03, y0), approach_s=STARTUP_APPROACH_S, **tool)  # type: ignore[arg-type]
 
 
 def _membrane(**tool: object) -> SurfaceSlide:
     x0, y0, _ = MEMBRANE_CENTRE_M
     line_y = y0 - 0.025  # 25 mm from the square's edge at y0 - 50 mm: crosses the high arm of the L
-    return SurfaceSlide("membrane", tabulated_membrane(), (x0 - 0.055, line_y), (x0 + 0.055, line_y), **tool)  # type: ignore[arg-type]
+    return SurfaceSlide("membrane", tabulated_membrane(), (x0 - 0.055, line_y), (x0 + 0.055, line_y), approach_s=STARTUP_APPROACH_S, **tool)  # type: ignore[arg-type]
 
 
 def _twist(**tool: object) -> CommandedTwist:
