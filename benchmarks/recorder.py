@@ -4,14 +4,16 @@ A child process publishes what the daemon does, with the daemon's QoS (Congestio
 a recorder that falls behind loses data instead of stalling the publisher): raw F/T batches of 16
 samples at 7812 Hz (488 messages/s, rdt_sequence 1, 2, 3, ...), robot states at 500 Hz, one
 estimate per 2 ms and a status at 5 Hz, paced on absolute times; it also answers the ``config``
-query. ``flexserve record`` runs in another child process and is stopped with SIGTERM.
+query. ``flexserve record`` runs in another child process and is stopped with SIGTERM. With
+``--block`` the publisher blocks instead of dropping, so a sample missing from the file is then
+the recorder's loss alone (with DROP it may be the publisher's, when it is starved and bursts).
 
 Prints: samples published and found in the file (every rdt_sequence number checked), recorder CPU
 (fraction of one core, from the child's rusage), file size and write throughput, with and
 without the per-sample Foxglove view; then ``replay --estimate`` speed on the recorded file
 (x real time, wall and CPU) with the shipped estimators and with the quasi-static one alone.
 
-    python benchmarks/recorder.py [--seconds 60] [--long] [--skip-no-view] [--skip-replay]
+    python benchmarks/recorder.py [--seconds 60] [--long] [--block] [--skip-no-view] [--skip-replay]
 """
 
 from __future__ import annotations
@@ -46,13 +48,13 @@ from flexserve.bus.schema import ConfigSnapshot, Estimate, RobotState, Status, W
 from flexserve.daemon.config import load_config
 from flexserve.record.configs import config_snapshot
 import dataclasses
-port, seconds, robot = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
+port, seconds, robot, congestion = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
 config = load_config()
 config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, id=robot))
 snapshot = config_snapshot(config)
 rng = np.random.default_rng(0)
 n, rate, robot_rate = 16, 7812.0, 500.0
-drop = zenoh.CongestionControl.DROP
+drop = zenoh.CongestionControl.DROP if congestion == "drop" else zenoh.CongestionControl.BLOCK
 with Bus({"listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}) as bus:
     wrench = bus.publisher(robot, WrenchBatch, congestion_control=drop, priority=zenoh.Priority.DATA_LOW)
     estimate = bus.publisher(robot, Estimate, congestion_control=drop, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
@@ -115,12 +117,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def record_once(folder: Path, seconds: float, sample_view: bool) -> tuple[dict, Path]:
+def record_once(folder: Path, seconds: float, sample_view: bool, congestion: str = "drop") -> tuple[dict, Path]:
     port = free_port()
     client = folder / "client.json5"
     client.write_text(json.dumps({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}))
     out = folder / f"bench-{'view' if sample_view else 'raw'}.mcap"
-    publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(port), str(seconds), ROBOT], stdout=subprocess.PIPE, text=True)
+    publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(port), str(seconds), ROBOT, congestion],
+                                 stdout=subprocess.PIPE, text=True)
     time.sleep(0.5)
     args = [sys.executable, "-c", RECORD, str(out), "--robot", ROBOT, "--zenoh-config", str(client)]
     recorder = subprocess.Popen(args + ([] if sample_view else ["--no-sample-view"]), stderr=subprocess.PIPE, text=True)
@@ -154,7 +157,7 @@ def record_once(folder: Path, seconds: float, sample_view: bool) -> tuple[dict, 
     estimates = sum(1 for _ in recording.messages({Estimate}))
     size = out.stat().st_size
     figures = {
-        "sample view": sample_view, "published samples": published["samples"], "samples in file": len(sequence),
+        "sample view": sample_view, "publisher congestion": congestion, "published samples": published["samples"], "samples in file": len(sequence),
         "missing rdt_sequence": len(missing), "duplicates": duplicate,
         "robot states": f"{robots}/{published['robot_states']}", "estimates": f"{estimates}/{published['estimates']}",
         "config stored": recording.config_json() is not None, "complete file": not recording.truncated,
@@ -187,6 +190,8 @@ def main() -> None:
     parser.add_argument("--long", action="store_true", help="10 minutes")
     parser.add_argument("--skip-no-view", action="store_true", help="only the default (with the per-sample view)")
     parser.add_argument("--skip-replay", action="store_true")
+    parser.add_argument("--block", action="store_true",
+                        help="publish with CongestionControl.BLOCK instead of the daemon's DROP: any loss is then the recorder's")
     args = parser.parse_args()
     seconds = 600.0 if args.long else args.seconds
     print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -194,7 +199,7 @@ def main() -> None:
         runs = [True] if args.skip_no_view else [True, False]
         files = []
         for view in runs:
-            figures, out = record_once(Path(folder), seconds, view)
+            figures, out = record_once(Path(folder), seconds, view, "block" if args.block else "drop")
             files.append(out)
             print(f"\nrecord {seconds:.0f} s at 7812 Hz + 500 Hz:")
             for key, value in figures.items():

@@ -125,7 +125,7 @@ class _RobotFeed:
             self.wrench_history.extend(batch.sample_stamp_ns[-1:] / 1e9, batch.wrench_sensor.mean(axis=0, keepdims=True))
         reference = self.reference_normal(now_s)
         for estimate in self.estimate.drain():
-            if estimate.n_samples == 0:
+            if estimate.n_samples == 0 or not self._is_primary(estimate):
                 continue
             self.latest_estimate = estimate
             time_s = estimate.sample_stamp_ns / 1e9
@@ -136,6 +136,14 @@ class _RobotFeed:
                 error = np.where(estimate.in_contact, angle_between_deg(estimate.normal_world, reference), np.nan)
                 self.error_history.extend(time_s, error[:, None])
         return lost
+
+    def _is_primary(self, estimate: Estimate) -> bool:
+        """The daemon publishes one Estimate per estimator; the scene shows the primary one (it alone
+        carries the contact point and the normal), named by the status key."""
+        primary = self.latest_status.estimator_name if self.latest_status is not None else ""
+        if primary:
+            return estimate.estimator == primary
+        return bool(np.isfinite(estimate.normal_world).any())
 
     def reference_normal(self, now_s: float) -> np.ndarray | None:
         if self.latest_reference is None or now_s - self.latest_reference[1] > REFERENCE_MAX_AGE_S:
