@@ -40,6 +40,7 @@ from flexserve.devices.rtde import RTDEClient
 COMMAND_TIMEOUT_S = 1.5
 READ_TIMEOUT_S = 0.01  # longest wait for F/T records before housekeeping runs anyway
 SENSOR_RETRY_S = 1.0
+NOTE_LIFETIME_S = 10.0  # how long an event stays in the status notes
 TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare
 
 
@@ -89,7 +90,7 @@ class Daemon:
         self.started_mono = time.monotonic()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
         self.period = PeriodStats()
-        self.notes: deque[str] = deque(maxlen=8)
+        self.notes: deque[tuple[float, str]] = deque(maxlen=8)  # (monotonic time, text), see _note
         self.ft: NetFTClient | None = None
         self.control = ControlLink(config.control, self.pipeline.model.buckling_load_N()) if config.control.enabled else None
         rtde_config = config.robot_controller
@@ -159,6 +160,10 @@ class Daemon:
         assert command.reply is not None
         return command.reply
 
+    def _note(self, text: str) -> None:
+        """An event worth telling on the status key (for NOTE_LIFETIME_S)."""
+        self.notes.append((time.monotonic(), text))
+
     def _reply(self, ok: bool, text: str) -> CommandReply:
         return CommandReply(robot_id=self.robot_id, stamp_ns=time.time_ns(), ok=ok, message=text)
 
@@ -176,20 +181,20 @@ class Daemon:
     def _handle(self, command: Command) -> None:
         if command.name == "reset":
             self.pipeline.reset_normal()
-            self.notes.append("normal estimator reset")
+            self._note("normal estimator reset")
             self._finish(command, True, "normal estimator reset; it restarts from the tool axis")
         elif command.name == "gains":
             gains = decode(command.payload or b"", Gains)
             new = dataclasses.replace(self.pipeline.normal_estimator.config, gamma1=gains.gamma1, gamma2=gains.gamma2, beta_per_s=gains.beta)
             self.pipeline.set_normal_gains(new)
-            self.notes.append(f"gains set: gamma1={gains.gamma1:g} gamma2={gains.gamma2:g} beta={gains.beta:g}")
+            self._note(f"gains set: gamma1={gains.gamma1:g} gamma2={gains.gamma2:g} beta={gains.beta:g}")
             self._finish(command, True, f"gamma1={gains.gamma1:g}, gamma2={gains.gamma2:g}, beta={gains.beta:g} 1/s")
         elif command.name == "control":
             if self.control is None:
                 self._finish(command, False, "control is disabled ([control] enabled = false)")
             else:
                 self.control.rearm()
-                self.notes.append("controller re-armed")
+                self._note("controller re-armed")
                 self._finish(command, True, "controller re-armed")
         elif command.name == "tare":
             if self._tare is not None and self._tare.command is not None:
@@ -226,7 +231,7 @@ class Daemon:
             try:
                 client.start()
             except Exception as error:  # noqa: BLE001 - unreachable sensor: retry, say why on status
-                self.notes.append(f"F/T sensor not started: {error}")
+                self._note(f"F/T sensor not started: {error}")
                 return None
             self.ft = client
         return self.ft.read_block(READ_TIMEOUT_S)
@@ -300,14 +305,14 @@ class Daemon:
         wrench, pose = wrench[usable], pose[usable]
         if len(wrench) < 2:
             text = "tare: no usable samples (sensor saturated or robot pose unknown); trying again"
-            self.notes.append(text)
+            self._note(text)
             self._tare = _TareInProgress(TARE_WINDOW_S, tare.command)
             return
         self._tare = None
         n = len(wrench)
         self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
         text = f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N"
-        self.notes.append(text)
+        self._note(text)
         if tare.command is not None:
             self._finish(tare.command, True, text)
 
@@ -320,7 +325,8 @@ class Daemon:
         rtde = self.rtde.status()
         self._ft_stale = ft_health is None or not ft_health.connected
         latency = np.array(p.latency_s) if p.latency_s else np.array([np.nan])
-        notes = list(self.notes)
+        now = time.monotonic()
+        notes = [text for at, text in self.notes if now - at < NOTE_LIFETIME_S]
         if rtde.not_found:
             notes.append("robot controller lacks variables: " + ", ".join(rtde.not_found))
         if rtde.last_error:
