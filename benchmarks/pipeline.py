@@ -24,12 +24,7 @@ import numpy as np
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import Estimate, Status, WrenchBatch
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from flexserve.testing import free_port
 
 
 def cpu_seconds(pid: int) -> float:

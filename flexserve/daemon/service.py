@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from flexserve.bus.client import Bus, MessagePublisher
+from flexserve.bus.client import Bus
 from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, ReferenceNormal, RobotState, Status, WrenchBatch, decode
 from flexserve.daemon import messages
 from flexserve.daemon.config import DaemonConfig

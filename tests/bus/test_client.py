@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -25,14 +24,9 @@ from flexserve.bus.schema import (
     WrenchBatch,
     decode,
 )
+from flexserve.testing import free_port
 
 WAIT_S = 3.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_until(condition, timeout_s: float = WAIT_S) -> bool:
@@ -232,6 +226,7 @@ def test_process_with_callback_queryable_exits_promptly():
 import time
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import CommandReply, Status
+from flexserve.testing import free_port
 with Bus({{"listen": {{"endpoints": ["tcp/127.0.0.1:{free_port()}"]}}}}) as bus:
     bus.serve("ur5e", "cmd/tare", lambda p: CommandReply(robot_id="ur5e", stamp_ns=time.time_ns(), ok=True))
     bus.subscribe("ur5e", Status)

@@ -27,6 +27,7 @@ import pytest
 
 from flexserve.bus import keys
 from flexserve.bus.router import DEFAULT_LISTEN, RouterSettings, describe, router_config
+from flexserve.testing import free_port
 
 KEY = keys.RobotKeys("router-test").key(keys.STATUS)
 TIMEOUT_S = 10.0
@@ -54,12 +55,6 @@ SESSION = textwrap.dedent(
                 time.sleep(0.05)
     """
 )
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 class Child:

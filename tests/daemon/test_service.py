@@ -18,7 +18,15 @@ import numpy as np
 import pytest
 
 from flexserve.bus.client import Bus
-from flexserve.bus.schema import CommandReply, Estimate, Gains, ReferenceNormal, Status, WrenchBatch, decode
+from flexserve.bus.schema import (
+    CommandReply,
+    Estimate,
+    Gains,
+    ReferenceNormal,
+    Status,
+    WrenchBatch,
+    decode,
+)
 from flexserve.devices.rdt import RdtStatus
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.netft_server import Axia80Faults
@@ -26,26 +34,11 @@ from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.rig import RigConfig, SimulatedRig
 from flexserve.sim.rtde_server import RTDEFaults
 from flexserve.sim.scenarios import make_scenario
+from flexserve.testing import free_port, wait_for
 
 ROBOT = "ur5e"
 APPROACH_S = 3.0  # the daemon boots and tares while the tip is still in the air
 PLANE_NORMAL = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class Harness:

@@ -9,7 +9,6 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import time
 from collections.abc import Iterator
@@ -21,6 +20,7 @@ import zenoh
 
 from flexserve import cli
 from flexserve.bus.router import RouterSettings, router_config
+from flexserve.testing import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
@@ -70,12 +70,6 @@ def test_access_control_policies_name_defined_rules_and_subjects() -> None:
     assert rules["call-commands"]["key_exprs"] == ["flexserve/*/cmd/**"]
     everyone = [p for p in acl["policies"] if p["subjects"] == ["anyone"]]
     assert everyone and "call-commands" not in everyone[0]["rules"]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def session_config(mode: str, zid: str, connect: str) -> zenoh.Config:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flexserve import testing
 from flexserve.devices import probe
 from flexserve.devices.probe import (
     Reachability,
@@ -333,9 +334,7 @@ def robot_target(device: SimulatedURController) -> RobotTarget:
 
 
 def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as sock:
-        sock.bind(("127.0.0.4", 0))
-        return sock.getsockname()[1]
+    return testing.free_port(kind, "127.0.0.4")
 
 
 def cli(*argv: str) -> argparse.Namespace:

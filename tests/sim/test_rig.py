@@ -11,7 +11,6 @@ import numpy as np
 
 from flexserve.control.registers import RegisterLayout, RegisterWriter
 import pytest
-from scipy.spatial.transform import Rotation
 
 from flexserve.devices.rdt import RdtCommand, decode_records, pack_request
 from flexserve.devices.rtde import RTDEConnection

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
+
+from flexserve.testing import free_port  # noqa: F401 - re-exported for the viewer tests
 
 CHROMIUM = Path("/usr/bin/chromium")
 #: flags for a headless Chromium that contacts nothing but the page (stack.md §5.6)
@@ -13,12 +14,6 @@ CHROMIUM_FLAGS = (
 )
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 now (zenoh cannot report the port of tcp/127.0.0.1:0)."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 #: values of the GUI inputs whose rows carry the labels (Viser rows: <label> ... <input> in one flex
 #: row), read in one synchronous evaluation so that they come from the same rendered tick
