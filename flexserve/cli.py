@@ -20,6 +20,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "probe": ("flexserve.devices.probe", "check the F/T sensor and the robot controller before the first run"),
     "router": ("flexserve.bus.router", "run a Zenoh router (for subscribers on other hosts)"),
     "view": ("flexserve.viewer.cli", "serve the live 3D viewer in the browser"),
+    "record": ("flexserve.record.record", "record a daemon's streams into an MCAP file (Foxglove opens it)"),
+    "replay": ("flexserve.record.replay", "rerun the estimators on a recording (--estimate) or republish it (--publish)"),
+    "calibrate": ("flexserve.record.calibrate", "identify the nozzle's EI, f1, mass per length and damping from a recording"),
 }
 
 

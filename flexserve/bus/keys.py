@@ -42,6 +42,7 @@ CMD_TARE = "cmd/tare"
 CMD_RESET = "cmd/reset"
 CMD_GAINS = "cmd/gains"
 CMD_CONTROL = "cmd/control"
+SIM_TRUTH = "sim/truth"  # the simulator's plant truth (PlantTruth), for recordings and replay
 
 COMMANDS = ("tare", "reset", "gains", "control")
 

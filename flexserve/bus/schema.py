@@ -500,6 +500,28 @@ class ConfigSnapshot(Message):
     config: dict
 
 
+@message(type_id=64, binary=True)
+class PlantTruth(Message):
+    """What the plant really did at n F/T samples (world = robot base frame; NaN where undefined).
+
+    sample_stamp_ns        (n,)    host time of each sample, the same stamps as the WrenchBatch [ns]
+    tip_force_nozzle_N     (n, 3)  external force on the tip, nozzle frame (-p, f_y, f_z) [N]
+    tip_force_world_N      (n, 3)  the same in the world frame [N]
+    tip_world_m            (n, 3)  tip position [m]
+    contact_point_world_m  (n, 3)  contact point (NaN out of contact) [m]
+    normal_world           (n, 3)  true surface normal under the tip (NaN without a surface)
+    in_contact             (n,)    the surface pushes on the tip
+    """
+
+    sample_stamp_ns: Annotated[np.ndarray, Array(I64, ("n",))]
+    tip_force_nozzle_N: Annotated[np.ndarray, Array(F64, ("n", 3))]
+    tip_force_world_N: Annotated[np.ndarray, Array(F64, ("n", 3))]
+    tip_world_m: Annotated[np.ndarray, Array(F64, ("n", 3))]
+    contact_point_world_m: Annotated[np.ndarray, Array(F64, ("n", 3))]
+    normal_world: Annotated[np.ndarray, Array(F64, ("n", 3))]
+    in_contact: Annotated[np.ndarray, Array(BOOL, ("n",))]
+
+
 # --------------------------------------------------------------------------------------------
 # Codecs
 # --------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from flexserve.bus.schema import (
     ConfigSnapshot,
     Estimate,
     Gains,
+    PlantTruth,
     ReferenceNormal,
     RobotState,
     SchemaError,
@@ -103,6 +104,9 @@ def every_message() -> list:
             notes=("robot stream stale", "tare pending"),
         ),
         Gains(robot_id="ur5e", stamp_ns=STAMP, gamma1=25.0, gamma2=1e5, beta=5.0),
+        PlantTruth(robot_id="ur5e", stamp_ns=STAMP, sample_stamp_ns=np.arange(3) + STAMP, tip_force_nozzle_N=np.ones((3, 3)),
+                   tip_force_world_N=np.ones((3, 3)), tip_world_m=np.zeros((3, 3)), contact_point_world_m=np.full((3, 3), np.nan),
+                   normal_world=np.tile([0.0, 0.0, 1.0], (3, 1)), in_contact=np.array([True, False, True])),
         CommandReply(robot_id="ur5e", stamp_ns=STAMP, ok=False, message="not in contact"),
         ConfigSnapshot(robot_id="ur5e", stamp_ns=STAMP, config={"robot": {"host": "127.0.0.1"}, "rate_hz": 500}),
     ]
