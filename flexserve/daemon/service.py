@@ -31,8 +31,8 @@ from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, 
 from flexserve.daemon import messages
 from flexserve.daemon.config import DaemonConfig
 from flexserve.daemon.control_link import ControlLink
-from flexserve.daemon.pipeline import EstimationPipeline, RobotBlock, SensorBlock
-from flexserve.daemon.timesync import ControllerClock, PoseInterpolator, RdtClock
+from flexserve.daemon.step import EstimationStep
+from flexserve.daemon.timesync import ControllerClock, RdtClock
 from flexserve.devices.netft import NetFTClient, WrenchBlock
 from flexserve.devices.rdt import SATURATION_BITS
 from flexserve.devices.rtde import RTDEClient
@@ -41,7 +41,6 @@ COMMAND_TIMEOUT_S = 1.5
 READ_TIMEOUT_S = 0.01  # longest wait for F/T records before housekeeping runs anyway
 SENSOR_RETRY_S = 1.0
 NOTE_LIFETIME_S = 10.0  # how long an event stays in the status notes
-TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare
 
 
 @dataclass
@@ -52,14 +51,6 @@ class Command:
     payload: bytes | None
     done: threading.Event = field(default_factory=threading.Event)
     reply: CommandReply | None = None
-
-
-@dataclass
-class _TareInProgress:
-    remaining_s: float
-    command: Command | None
-    wrench: list[np.ndarray] = field(default_factory=list)
-    poses: list[np.ndarray] = field(default_factory=list)
 
 
 class PeriodStats:
@@ -81,11 +72,10 @@ class Daemon:
     def __init__(self, config: DaemonConfig) -> None:
         self.config = config
         self.robot_id = config.robot.id
-        self.pipeline = EstimationPipeline(config.pipeline_config())
-        self.surface = config.reference.build()
+        self.step = EstimationStep(config)  # everything after the device clocks; replay runs the same
+        self.pipeline = self.step.pipeline
         self.rdt_clock = RdtClock(config.estimation.sensor_rate_hz)
         self.controller_clock = ControllerClock()
-        self.poses = PoseInterpolator(max_extrapolation_s=config.estimation.robot_stale_after_s)
         self.commands: queue.Queue[Command] = queue.Queue()
         self.started_mono = time.monotonic()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
@@ -97,7 +87,7 @@ class Daemon:
         if self.control is not None:  # the command path: an input recipe on the same connection
             rtde_config = dataclasses.replace(rtde_config, input_variables=self.control.input_variables)
         self.rtde = RTDEClient(rtde_config)
-        self._tare = _TareInProgress(config.estimation.tare_at_start_s, None) if config.estimation.tare_at_start_s > 0 else None
+        self._tare_command: Command | None = None  # a cmd/tare waiting for the tare to finish
         self._next_status = 0.0
         self._next_sensor_try = 0.0
         self._ft_stale = True
@@ -109,10 +99,7 @@ class Daemon:
     # --- lifecycle ------------------------------------------------------------------------------
     def prepare(self) -> None:
         """Slow start-up work before the devices stream (the UIO's designs over the configured p range)."""
-        e = self.config.estimation
-        if "uio" in e.estimators:
-            for p in np.arange(-1.0, e.uio_p_max_N + 1e-9, e.uio_p_grid_step_N):
-                self.pipeline.prepare_uio(float(p))
+        self.step.prepare()
 
     def run(self, stop: threading.Event, bus: Bus | None = None, ready: threading.Event | None = None) -> None:
         """Serve until ``stop`` is set; opens its own Zenoh session unless ``bus`` is given."""
@@ -197,10 +184,11 @@ class Daemon:
                 self._note("controller re-armed")
                 self._finish(command, True, "controller re-armed")
         elif command.name == "tare":
-            if self._tare is not None and self._tare.command is not None:
+            if self.step.taring:
                 self._finish(command, False, "tare: already in progress")
             else:
-                self._tare = _TareInProgress(TARE_WINDOW_S, command)  # answered when done
+                self.step.start_tare()
+                self._tare_command = command  # answered when the tare is done
         else:
             self._finish(command, False, f"unknown command {command.name!r}")
 
@@ -242,7 +230,7 @@ class Daemon:
             return
         receive_ns = self._wall(block.host_monotonic_ns)
         sample_ns = self.controller_clock.update(block.timestamp_s, receive_ns)
-        self.poses.add(sample_ns, block.tcp_pose, block.tcp_speed)
+        self.step.add_robot_states(sample_ns, block.tcp_pose, block.tcp_speed)
         self.period.robot_samples += len(block)
         stamp = time.time_ns()
         for message in messages.robot_states(self.robot_id, stamp, block, receive_ns, sample_ns):
@@ -264,57 +252,27 @@ class Daemon:
         self.period.ft_samples += len(block)
         self.period.status_or |= int(np.bitwise_or.reduce(block.status))
         self.period.saturated |= bool(np.any(block.status & SATURATION_BITS))
-        poses = self.poses.interpolate(sample_ns)
-        self._robot_stale = not bool(poses.valid.all())
-        robot = RobotBlock(poses.tcp_pose_base, np.hstack([poses.linear_velocity_base, poses.angular_velocity_base]), ~poses.valid)
-        sensor = SensorBlock(sample_ns * 1e-9, np.asarray(block.wrench_sensor), np.asarray(block.status))
-        if self._tare is not None:
-            self._collect_tare(sensor, robot)
+        result = self.step.process(sample_ns, block.wrench_sensor, block.status, block.ft_sequence)
+        self._robot_stale = result.robot_stale
+        if result.tare is not None:
+            self._note(result.tare.note)
+            if result.tare.ok and self._tare_command is not None:
+                self._finish(self._tare_command, True, result.tare.note)
+                self._tare_command = None
+        out = result.pipeline
+        if out is None or out.n_samples == 0:
             return
-        out = self.pipeline.process(sensor, robot)
-        if out.n_samples == 0:
-            return
-        stamp = time.time_ns()
-        window_ns = np.rint(out.time_s * 1e9).astype(np.int64)
-        nearest = np.clip(np.searchsorted(sample_ns, window_ns), 0, len(block) - 1)
-        for message in messages.estimates(self.robot_id, stamp, out, window_ns, block.ft_sequence[nearest],
-                                          self.pipeline.models, self.config.mount):
+        estimates, reference = self.step.messages(result, time.time_ns())
+        for message in estimates:
             self.pub_estimate.put(message)
+        if reference is not None:
+            self.pub_reference.put(reference)
         self.published_estimates += out.n_samples
         if self.control is not None:
             self.control.record_send(self.rtde.send_inputs(self.control.step(out, time.time_ns() * 1e-9)))
-        latest = out.n_samples - 1
-        if self.surface is not None and out.in_contact[latest]:
-            self.pub_reference.put(messages.reference_normal(self.robot_id, stamp, self.surface, self.config.reference.surface,
-                                                             out.contact.point_m[latest]))
         self.period.estimates += out.n_samples
         self.period.valid_estimates += int(out.valid.sum())
         self.period.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
-
-    def _collect_tare(self, sensor: SensorBlock, robot: RobotBlock) -> None:
-        tare = self._tare
-        assert tare is not None
-        clean = (sensor.status & SATURATION_BITS) == 0
-        tare.wrench.append(sensor.wrench_sensor[clean])
-        tare.poses.append(robot.tcp_pose[clean])
-        tare.remaining_s -= len(sensor.time_s) / self.config.estimation.sensor_rate_hz
-        if tare.remaining_s > 0:
-            return
-        wrench, pose = np.concatenate(tare.wrench), np.concatenate(tare.poses)
-        usable = np.isfinite(pose).all(axis=1)
-        wrench, pose = wrench[usable], pose[usable]
-        if len(wrench) < 2:
-            text = "tare: no usable samples (sensor saturated or robot pose unknown); trying again"
-            self._note(text)
-            self._tare = _TareInProgress(TARE_WINDOW_S, tare.command)
-            return
-        self._tare = None
-        n = len(wrench)
-        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
-        text = f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N"
-        self._note(text)
-        if tare.command is not None:
-            self._finish(tare.command, True, text)
 
     # --- status -------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
@@ -331,7 +289,7 @@ class Daemon:
             notes.append("robot controller lacks variables: " + ", ".join(rtde.not_found))
         if rtde.last_error:
             notes.append(f"robot controller: {rtde.last_error}")
-        if self._tare is not None:
+        if self.step.taring:
             notes.append("taring: keep the tool free of contact")
         if self.clock_corrections:
             notes.append(f"F/T sample times held increasing {self.clock_corrections} times (clock re-fit)")

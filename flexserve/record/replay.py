@@ -1,7 +1,7 @@
 """``flexserve replay IN.mcap``: rerun the estimators on a recording, or republish it on Zenoh.
 
 ``--estimate`` feeds the recorded raw F/T batches and robot states through
-:class:`~flexserve.record.estimation_step.EstimationStep` (the daemon's own per-block code, no
+:class:`~flexserve.daemon.step.EstimationStep` (the daemon's own per-block code, no
 sockets), as fast as the CPU allows, prints the estimator's figures (and its errors against the
 plant's truth when the file holds :class:`~flexserve.record.truth.PlantTruth`) and writes the
 estimates to a new MCAP (``--out``, default ``IN.estimates.mcap``). The configuration is the one
@@ -40,7 +40,7 @@ from flexserve.bus.schema import ConfigSnapshot, Estimate, SchemaError
 from flexserve.config_loader import ConfigError
 from flexserve.daemon.config import DaemonConfig, load_config
 from flexserve.record.configs import config_from_snapshot, config_snapshot
-from flexserve.record.estimation_step import EstimationStep
+from flexserve.daemon.step import EstimationStep
 from flexserve.record.figures import ReplayFigures
 from flexserve.record.inputs import DecodedWindow, decoded_windows
 from flexserve.record.mcap_io import Recording, RecordingError, RecordingWriter

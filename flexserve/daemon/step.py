@@ -1,15 +1,11 @@
-"""The daemon's per-block work after the device clocks, as one pure object: replay runs exactly this.
+"""The daemon's per-block work after the device clocks, as one object without I/O: replay runs exactly this.
 
-:class:`flexserve.daemon.service.Daemon` reads the devices, maps their counters to host time
-(:mod:`flexserve.daemon.timesync`) and then, for every F/T block, interpolates the robot pose at the
-sample times, tares or runs the pipeline, and turns its output into bus messages. That last part
-is here, with the same order of operations, so that a recording replayed through
-:class:`EstimationStep` gives the estimates the live daemon published (tests/record). It holds no
-sockets and reads no clock: stamps come in as arguments.
-
-Proposed refactor (for the lead): ``Daemon._process`` / ``_collect_tare`` / ``poses`` call this
-object (``add_robot_states`` in ``_read_robot``; ``process`` + ``messages`` in ``_process``;
-``start_tare`` from ``cmd/tare``), and the module moves to ``flexserve/daemon/step.py``.
+:class:`flexserve.daemon.service.Daemon` reads the devices and maps their counters to host time
+(:mod:`flexserve.daemon.timesync`); then, for every F/T block, this step interpolates the robot pose
+at the sample times, tares or runs the pipeline, and turns its output into bus messages. Replay
+(:mod:`flexserve.record.replay`) feeds it recorded blocks, so a recording replayed gives the
+estimates the live daemon published (tests/record). It holds no sockets and reads no clock:
+stamps come in as arguments.
 """
 
 from __future__ import annotations
