@@ -287,8 +287,8 @@ class Daemon:
         notes = [text for at, text in self.notes if now - at < NOTE_LIFETIME_S]
         if rtde.not_found:
             notes.append("robot controller lacks variables: " + ", ".join(rtde.not_found))
-        if rtde.last_error:
-            notes.append(f"robot controller: {rtde.last_error}")
+        if rtde.last_error and rtde.state != "streaming":
+            notes.append(f"robot controller ({rtde.state}): {rtde.last_error}")
         if self.step.taring:
             notes.append("taring: keep the tool free of contact")
         if self.clock_corrections:
