@@ -23,7 +23,6 @@ import dataclasses
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -38,6 +37,7 @@ from flexserve.record.columns import binary_columns
 from flexserve.record.configs import config_from_snapshot
 from flexserve.record.mcap_io import Recording
 from flexserve.record.replay import EstimateReplay
+from flexserve.testing import free_port
 
 ROBOT = "bench"
 PUBLISHER = r"""
@@ -109,12 +109,6 @@ with Bus({"listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}) as bus:
 """
 RECORD = ("import argparse, sys; from flexserve.record import record as r; p = argparse.ArgumentParser(); "
           "r.add_arguments(p); sys.exit(r.run(p.parse_args(sys.argv[1:])))")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def record_once(folder: Path, seconds: float, sample_view: bool, congestion: str = "drop") -> tuple[dict, Path]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import socket
 import threading
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ from flexserve.record.simulate import write_plant_recording
 from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.scenarios import make_scenario
 from flexserve.sim.sensor import SensorNoise
+from flexserve.testing import free_port
 
 DURATION_S = 1.2
 
@@ -129,12 +129,6 @@ def test_cli_estimate_with_another_config_prints_the_figures(plane_recording: Pa
     assert replay_cli.run(argparse.Namespace(recording=plane_recording, estimate=True, publish=False, config=other, out=out,
                                              block_s=0.1, rate=1.0, zenoh_config=None)) == 2
     assert "estimators" in capsys.readouterr().err
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_publish_replays_every_message_on_its_key_with_the_recorded_config(plane_recording: Path) -> None:

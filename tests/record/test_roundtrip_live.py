@@ -29,27 +29,12 @@ from flexserve.record.replay import EstimateReplay
 from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.rig import RigConfig, SimulatedRig
 from flexserve.sim.scenarios import make_scenario
+from flexserve.testing import free_port, wait_for
 
 ROBOT = "ur5e"
 STREAM_S = 2.5
 RECORD = ("import argparse, sys; from flexserve.record import record as r; p = argparse.ArgumentParser(); "
           "r.add_arguments(p); sys.exit(r.run(p.parse_args(sys.argv[1:])))")
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def fields_but_stamp(msg: Estimate) -> dict:
