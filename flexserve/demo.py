@@ -22,6 +22,7 @@ from flexserve.bus.client import Bus
 from flexserve.daemon.config import DEFAULT_CONFIG, load_config
 
 STARTUP_TIMEOUT_S = 60.0
+VIEWER_STARTUP_S = 2.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,11 +63,14 @@ def run(args: argparse.Namespace) -> int:
     children: list[subprocess.Popen] = []
     try:
         children.append(_child("run", "--config", str(args.config), *(["--enable-control"] if args.control else [])))
-        if not _wait_for_daemon(config, stop, children):  # it tares on its first samples: start the robot after it
+        children.append(_child("view", "--robot", config.robot.id, "--port", str(args.port)))
+        # the daemon tares on its first samples and the viewer's start-up loads both cores for a
+        # moment: start the (simulated) robot once both are up
+        if not _wait_for_daemon(config, stop, children):
             return 1
+        time.sleep(VIEWER_STARTUP_S)
         children.append(_child("sim", "--scenario", "twist" if args.control else args.scenario, "--seed", str(args.seed), "--ft-port", str(config.ft_sensor.port),
                                "--http-port", str(config.ft_sensor.http_port), "--rtde-port", str(config.robot_controller.port)))
-        children.append(_child("view", "--robot", config.robot.id, "--port", str(args.port)))
         print(f"\nflexserve demo: open http://127.0.0.1:{args.port} in a browser (Ctrl-C stops everything)\n", flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):

@@ -69,11 +69,19 @@ class ControlLink:
     def input_variables(self) -> tuple[str, ...]:
         return self.section.layout.input_variables
 
-    def step(self, out: PipelineOutput, now_s: float) -> dict[str, float | int]:
-        """Registers to send after this block (one command per block: the newest estimate's)."""
+    def step(self, out: PipelineOutput, now_s: float) -> dict[str, float | int] | None:
+        """Registers to send after this block (one command per block: the newest estimate's).
+
+        Until the first fresh estimate arrives (the backlog of the start-up, a tare) nothing is
+        sent and nothing latches; from then on a stale estimate is a stop like any other.
+        """
+        max_age = self.section.controller.max_estimate_age_s
         for row in control_inputs(out):
+            if self.last is None and now_s - row.time_s > max_age:
+                continue
             self.last = self.controller.step(row, now_s=now_s)
-        assert self.last is not None
+        if self.last is None:
+            return None
         return self.writer.registers(self.last.twist, self.last.active)
 
     def stop(self, reason: str) -> dict[str, float | int]:

@@ -269,7 +269,9 @@ class Daemon:
             self.pub_reference.put(reference)
         self.published_estimates += out.n_samples
         if self.control is not None:
-            self.control.record_send(self.rtde.send_inputs(self.control.step(out, time.time_ns() * 1e-9)))
+            registers = self.control.step(out, time.time_ns() * 1e-9)
+            if registers is not None:
+                self.control.record_send(self.rtde.send_inputs(registers))
         self.period.estimates += out.n_samples
         self.period.valid_estimates += int(out.valid.sum())
         self.period.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
