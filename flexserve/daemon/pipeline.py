@@ -134,6 +134,7 @@ class EstimationPipeline:
             if "uio" in config.estimators
             else None
         )
+        self._compression_limit_N = config.max_compression_fraction * self.model.buckling_load_N()
         self.models = {name: model for name, (model, _) in self._decimated.items()}
         if self._uio is not None:
             self.models["uio"] = self._uio.model
@@ -229,7 +230,7 @@ class EstimationPipeline:
         return DeflectionEstimate(q=q, qdot=qdot, tip_deflection_m=q[:, :, -2], tip_force_N=columns[:, 4 * n_dof :], axial_force_N=p)
 
     def _invalid_reasons(self, status: np.ndarray, stale: np.ndarray, non_finite: np.ndarray, p: np.ndarray) -> tuple[str, ...]:
-        limit = self.config.max_compression_fraction * self.model.buckling_load_N()
+        limit = self._compression_limit_N
         reasons = []
         for saturated, is_stale, bad, axial in zip(status & SATURATION_BITS != 0, stale, non_finite, p):
             reasons.append(
