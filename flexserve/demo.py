@@ -62,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     children: list[subprocess.Popen] = []
     try:
-        children.append(_child("run", "--config", str(args.config), *(["--enable-control"] if args.control else [])))
+        # closed loop: the default estimator alone, so the daemon keeps up on two shared cores
+        control = ["--enable-control", "--estimators", "quasistatic"] if args.control else []
+        children.append(_child("run", "--config", str(args.config), *control))
         children.append(_child("view", "--robot", config.robot.id, "--port", str(args.port)))
         # the daemon tares on its first samples and the viewer's start-up loads both cores for a
         # moment: start the (simulated) robot once both are up

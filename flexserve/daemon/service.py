@@ -269,7 +269,10 @@ class Daemon:
             self.pub_reference.put(reference)
         self.published_estimates += out.n_samples
         if self.control is not None:
-            registers = self.control.step(out, time.time_ns() * 1e-9)
+            # the estimate's age is how long its newest data has been in the daemon: measured from the
+            # datagram's arrival, so a re-fit of the sensor clock cannot make fresh data look stale
+            in_daemon_s = (time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9
+            registers = self.control.step(out, float(out.time_s[-1]) + in_daemon_s)
             if registers is not None:
                 self.control.record_send(self.rtde.send_inputs(registers))
         self.period.estimates += out.n_samples

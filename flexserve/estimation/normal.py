@@ -22,8 +22,9 @@ Hemisphere: the law converges to +n* or -n*, whichever hemisphere n(0) lies in (
 normal points out of the surface towards the tool, so start from minus the nozzle axis in world,
 ``-R_tcp R_tcp_nozzle e_x`` (:func:`flexserve.estimation.contact.nozzle_axis_world`).
 
-Adaptation (L1, L2 and n) is frozen on samples out of contact, not sliding (|pdot_c| below
-``min_sliding_speed_mps``) or with a non-finite input (those are counted); the estimate is held.
+Adaptation (L1, L2 and n) is frozen on samples out of contact, not sliding (the part of pdot_c
+across the current estimate below ``min_sliding_speed_mps``: pressing along n is not sliding) or
+with a non-finite input (those are counted); the estimate is held.
 The caller resets the estimator when the tool meets a new surface.
 """
 
@@ -184,6 +185,11 @@ class NormalEstimator:
         L1, L2, normal = state.L1, state.L2, state.normal
         normals = np.empty_like(velocity)
         for k in range(velocity.shape[0]):
+            # sliding means moving along the surface: the speed across the current estimate counts,
+            # not the pressing speed along it (which would tilt n towards the tangent plane)
+            along = velocity[k] @ normal
+            if adapt[k] and speed_sq[k] - along * along < cfg.min_sliding_speed_mps**2:
+                adapt[k] = False
             if adapt[k]:
                 L1 = decay * L1 + d_L1[k]
                 L2 = decay * L2 + d_L2[k]
