@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"flexserve sim: stopped after {stats.plant_time_s:.1f} s of plant time; "
             f"{stats.delivered} F/T samples served, {stats.dropped} dropped, {stats.padded} padded, "
-            f"{stats.late_blocks} late blocks, {stats.axial_clips} axial clips"
+            f"{stats.late_blocks} late blocks, {stats.axial_clips} axial clips, {stats.watchdog_trips} twist-watchdog trips"
         )
         return 0
     except OSError as error:  # e.g. a port in use
