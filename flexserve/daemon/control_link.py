@@ -9,6 +9,9 @@ estimate) holds until ``cmd/control`` re-arms it.
 
 from __future__ import annotations
 
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,49 +57,83 @@ class ControlSection:
 
 
 class ControlLink:
-    """Runs the controller on each pipeline output and keeps what the status key reports."""
+    """Runs the controller on each pipeline output; a sender thread streams its newest command.
+
+    The robot's watchdog must see a live daemon, not the jitter of the estimation loop: the
+    sender writes the newest command at ``SEND_RATE_HZ`` (advancing the watchdog counter each time)
+    and replaces it by a stop when the loop has not renewed it for ``max_estimate_age_s``. A dead
+    or hung daemon process stops the counter, and the robot stops by itself.
+    """
+
+    SEND_RATE_HZ = 250.0
 
     def __init__(self, section: ControlSection, buckling_load_N: float) -> None:
         self.section = section
-        self._buckling_load_N = buckling_load_N
         self.controller = ParallelForcePositionController(section.controller, section.reference(), buckling_load_N)
         self.writer = RegisterWriter(section.layout)
         self.last: ControlCommand | None = None
         self.commands_sent = 0
         self.send_failures = 0
+        self._lock = threading.Lock()
+        self._latest: tuple[np.ndarray, bool, float] | None = None  # twist, active, monotonic time
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     @property
     def input_variables(self) -> tuple[str, ...]:
         return self.section.layout.input_variables
 
-    def step(self, out: PipelineOutput, now_s: float) -> dict[str, float | int] | None:
-        """Registers to send after this block (one command per block: the newest estimate's).
+    def start(self, send: Callable[[dict[str, float | int]], bool]) -> None:
+        """Start streaming commands through ``send`` (e.g. ``RTDEClient.send_inputs``)."""
+        self._thread = threading.Thread(target=self._stream, args=(send,), name="control-sender", daemon=True)
+        self._thread.start()
+
+    def close(self, send: Callable[[dict[str, float | int]], bool]) -> None:
+        """Latch a stop, end the sender, and send one last zero-twist, disabled command."""
+        self.controller.stop("daemon stopping")
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        with self._lock:
+            send(self.writer.registers(np.zeros(6), False))
+
+    def step(self, out: PipelineOutput, now_s: float) -> None:
+        """Run the controller over this block's estimates; the sender picks up the newest command.
 
         Until the first fresh estimate arrives (the backlog of the start-up, a tare) nothing is
-        sent and nothing latches; from then on a stale estimate is a stop like any other.
+        commanded and nothing latches; from then on a stale estimate is a stop like any other.
         """
         max_age = self.section.controller.max_estimate_age_s
         for row in control_inputs(out):
             if self.last is None and now_s - row.time_s > max_age:
                 continue
             self.last = self.controller.step(row, now_s=now_s)
-        if self.last is None:
-            return None
-        return self.writer.registers(self.last.twist, self.last.active)
-
-    def stop(self, reason: str) -> dict[str, float | int]:
-        """Latch a stop and return the zero-twist, disabled registers to send."""
-        self.controller.stop(reason)
-        return self.writer.registers(np.zeros(6), False)
+        if self.last is not None:
+            with self._lock:
+                self._latest = (self.last.twist.copy(), self.last.active, time.monotonic())
 
     def rearm(self) -> None:
         """Clear a latched stop; the new writer's first command has enable = 0, as the executor needs."""
         self.controller.reset()
-        self.writer = RegisterWriter(self.section.layout, first_counter=self.writer.counter)
+        with self._lock:
+            self.writer = RegisterWriter(self.section.layout, first_counter=self.writer.counter)
 
-    def record_send(self, ok: bool) -> None:
-        self.commands_sent += int(ok)
-        self.send_failures += int(not ok)
+    def _stream(self, send: Callable[[dict[str, float | int]], bool]) -> None:
+        period = 1.0 / self.SEND_RATE_HZ
+        hold_s = self.section.controller.max_estimate_age_s
+        next_send = time.monotonic()
+        while not self._stop.wait(max(0.0, next_send - time.monotonic())):
+            next_send += period
+            with self._lock:
+                if self._latest is None:
+                    continue
+                twist, active, at = self._latest
+                if time.monotonic() - at > hold_s:
+                    twist, active = np.zeros(6), False
+                registers = self.writer.registers(twist, active)
+            ok = send(registers)
+            self.commands_sent += int(ok)
+            self.send_failures += int(not ok)
 
     @property
     def active(self) -> bool:

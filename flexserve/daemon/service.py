@@ -108,13 +108,15 @@ class Daemon:
         try:
             self._declare(bus)
             self.rtde.start()
+            if self.control is not None:
+                self.control.start(self.rtde.send_inputs)
             if ready is not None:
                 ready.set()
             while not stop.is_set():
                 self._step()
         finally:
             if self.control is not None:
-                self.rtde.send_inputs(self.control.stop("daemon stopping"))
+                self.control.close(self.rtde.send_inputs)
             if self.ft is not None:
                 self.ft.close()  # sends the RDT stop command
             self.rtde.close()
@@ -272,9 +274,7 @@ class Daemon:
             # the estimate's age is how long its newest data has been in the daemon: measured from the
             # datagram's arrival, so a re-fit of the sensor clock cannot make fresh data look stale
             in_daemon_s = (time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9
-            registers = self.control.step(out, float(out.time_s[-1]) + in_daemon_s)
-            if registers is not None:
-                self.control.record_send(self.rtde.send_inputs(registers))
+            self.control.step(out, float(out.time_s[-1]) + in_daemon_s)
         self.period.estimates += out.n_samples
         self.period.valid_estimates += int(out.valid.sum())
         self.period.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
