@@ -8,6 +8,8 @@ so there is one definition of each setting.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -140,3 +142,8 @@ def load_config(path: Path | None = None, overrides: dict[str, dict[str, Any]] |
     except ValueError as error:
         raise ConfigError(f"{path.name}: [estimation] {error}") from None
     return replace(config, source=str(path))
+
+
+def config_snapshot(config: DaemonConfig) -> dict[str, Any]:
+    """Plain JSON data of a configuration: the ``config`` queryable's answer, stored in recordings."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=lambda o: getattr(o, "name", str(o))))

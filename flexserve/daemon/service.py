@@ -16,7 +16,6 @@ Quality of service, per key (all on loopback peer-to-peer or through a router):
 from __future__ import annotations
 
 import dataclasses
-import json
 import queue
 import threading
 import time
@@ -29,7 +28,7 @@ import zenoh
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, ReferenceNormal, RobotState, Status, WrenchBatch, decode
 from flexserve.daemon import messages
-from flexserve.daemon.config import DaemonConfig
+from flexserve.daemon.config import DaemonConfig, config_snapshot
 from flexserve.daemon.control_link import ControlLink
 from flexserve.daemon.step import EstimationStep
 from flexserve.daemon.timesync import ControllerClock, RdtClock
@@ -133,12 +132,8 @@ class Daemon:
         self.pub_status = bus.publisher(rid, Status, congestion_control=drop, priority=zenoh.Priority.DATA_HIGH)
         for name in ("tare", "reset", "gains", "control"):
             bus.serve(rid, f"cmd/{name}", lambda payload, name=name: self._submit(name, payload))
-        bus.serve(rid, "config", lambda _payload: ConfigSnapshot(robot_id=rid, stamp_ns=time.time_ns(), config=self.config_dict()))
+        bus.serve(rid, "config", lambda _payload: ConfigSnapshot(robot_id=rid, stamp_ns=time.time_ns(), config=config_snapshot(self.config)))
         bus.declare_alive(rid)
-
-    def config_dict(self) -> dict:
-        """The effective configuration as plain JSON-able data."""
-        return json.loads(json.dumps(dataclasses.asdict(self.config), default=lambda o: getattr(o, "name", str(o))))
 
     # --- commands (called on zenoh's threads) ------------------------------------------------------
     def _submit(self, name: str, payload: bytes | None) -> CommandReply:

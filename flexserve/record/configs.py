@@ -3,17 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import typing
 from typing import Any
 
 from flexserve.config_loader import from_mapping
-from flexserve.daemon.config import DaemonConfig
+from flexserve.daemon.config import DaemonConfig, config_snapshot
 
-
-def config_snapshot(config: DaemonConfig) -> dict[str, Any]:
-    """Plain JSON data of a configuration, as ``Daemon.config_dict`` answers the ``config`` query."""
-    return json.loads(json.dumps(dataclasses.asdict(config), default=lambda o: getattr(o, "name", str(o))))
+__all__ = ["config_from_snapshot", "config_snapshot"]
 
 
 def _settings_only(cls: type, data: dict[str, Any]) -> dict[str, Any]:
