@@ -11,9 +11,7 @@ delivery of the estimate here (p50, p99). All on 127.0.0.1.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,7 +22,7 @@ import numpy as np
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import Estimate, Status, WrenchBatch
-from flexserve.testing import free_port
+from flexserve.testing import write_loopback_daemon_config
 
 
 def cpu_seconds(pid: int) -> float:
@@ -45,19 +43,12 @@ def main() -> None:
     parser.add_argument("--estimators", default="quasistatic")
     parser.add_argument("--scenario", default="membrane")
     args = parser.parse_args()
-    ports = {"ft": free_port(socket.SOCK_DGRAM), "http": free_port(), "rtde": free_port(), "zenoh": free_port()}
-    tmp = Path(tempfile.mkdtemp(prefix="flexserve-bench-"))
-    (tmp / "zenoh.json5").write_text(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]},
-                                                 "scouting": {"multicast": {"enabled": False}}}))
-    estimators = ", ".join(f'"{e}"' for e in args.estimators.split(","))
-    (tmp / "flexserve.toml").write_text(
-        f"[ft_sensor]\nport = {ports['ft']}\nhttp_port = {ports['http']}\n[robot_controller]\nport = {ports['rtde']}\n"
-        f"[estimation]\nestimators = [{estimators}]\nholder_mass_kg = 0.2\nholder_com_sensor_m = [0.0, 0.0, 0.04]\n"
-        f"[zenoh]\nconfig_file = \"{tmp / 'zenoh.json5'}\"\n")
+    loopback = write_loopback_daemon_config(Path(tempfile.mkdtemp(prefix="flexserve-bench-")), tuple(args.estimators.split(",")), "membrane")
+    ports = loopback.ports
     sim = subprocess.Popen([sys.executable, "-m", "flexserve", "sim", "--scenario", args.scenario, "--ft-port", str(ports["ft"]),
                             "--http-port", str(ports["http"]), "--rtde-port", str(ports["rtde"])], stdout=subprocess.DEVNULL)
-    daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(tmp / "flexserve.toml")], stdout=subprocess.DEVNULL)
-    bus = Bus({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]}, "scouting": {"multicast": {"enabled": False}}})
+    daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(loopback.config_file)], stdout=subprocess.DEVNULL)
+    bus = Bus(loopback.zenoh_client)
     try:
         estimates = bus.subscribe("ur5e", Estimate, capacity=65536)
         wrench = bus.subscribe("ur5e", WrenchBatch, capacity=65536)

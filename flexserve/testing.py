@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -26,3 +29,37 @@ def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: fl
             return value
         time.sleep(poll_s)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@dataclass(frozen=True)
+class LoopbackDaemon:
+    """Free loopback ports for a simulated rig and a daemon, and the daemon's config file for them."""
+
+    ports: dict[str, int]  # ft (udp), http, rtde, zenoh
+    config_file: Path
+
+    @property
+    def zenoh_client(self) -> dict:
+        """A Zenoh session config that connects to the daemon's listener."""
+        return {"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{self.ports['zenoh']}"]},
+                "scouting": {"multicast": {"enabled": False}}}
+
+
+def write_loopback_daemon_config(folder: Path, estimators: tuple[str, ...] = ("quasistatic",), surface: str = "plane") -> LoopbackDaemon:
+    """``flexserve.toml`` + Zenoh JSON5 in ``folder`` for `flexserve run` against a rig on free 127.0.0.1 ports.
+
+    The holder is the simulator's (0.2 kg at 40 mm), so the daemon's gravity compensation matches the plant.
+    """
+    ports = {"ft": free_port(socket.SOCK_DGRAM), "http": free_port(), "rtde": free_port(), "zenoh": free_port()}
+    zenoh_file = folder / "zenoh.json5"
+    zenoh_file.write_text(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]},
+                                      "scouting": {"multicast": {"enabled": False}}}))
+    config_file = folder / "flexserve.toml"
+    config_file.write_text(
+        f"[ft_sensor]\nport = {ports['ft']}\nhttp_port = {ports['http']}\n"
+        f"[robot_controller]\nport = {ports['rtde']}\n"
+        f"[estimation]\nestimators = {json.dumps(list(estimators))}\nholder_mass_kg = 0.2\nholder_com_sensor_m = [0.0, 0.0, 0.04]\n"
+        f"[reference]\nsurface = \"{surface}\"\n"
+        f"[zenoh]\nconfig_file = \"{zenoh_file}\"\n"
+    )
+    return LoopbackDaemon(ports, config_file)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -34,7 +33,7 @@ from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.rig import RigConfig, SimulatedRig
 from flexserve.sim.rtde_server import RTDEFaults
 from flexserve.sim.scenarios import make_scenario
-from flexserve.testing import free_port, wait_for
+from flexserve.testing import wait_for, write_loopback_daemon_config
 
 ROBOT = "ur5e"
 APPROACH_S = 3.0  # the daemon boots and tares while the tip is still in the air
@@ -43,30 +42,11 @@ PLANE_NORMAL = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])
 
 class Harness:
     def __init__(self, tmp: Path) -> None:
-        self.ports = {"ft": free_port(socket.SOCK_DGRAM), "http": free_port(), "rtde": free_port(), "zenoh": free_port()}
-        zenoh_file = tmp / "zenoh.json5"
-        zenoh_file.write_text(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{self.ports['zenoh']}"]},
-                                          "scouting": {"multicast": {"enabled": False}}}))
-        self.config_file = tmp / "flexserve.toml"
-        self.config_file.write_text(f"""
-[ft_sensor]
-port = {self.ports['ft']}
-http_port = {self.ports['http']}
-[robot_controller]
-port = {self.ports['rtde']}
-[estimation]
-estimators = ["quasistatic"]
-holder_mass_kg = 0.2
-holder_com_sensor_m = [0.0, 0.0, 0.04]
-[reference]
-surface = "plane"
-[zenoh]
-config_file = "{zenoh_file}"
-""")
+        self.loopback = loopback = write_loopback_daemon_config(tmp)
+        self.ports, self.config_file = loopback.ports, loopback.config_file
         self.daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(self.config_file)],
                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.bus = Bus({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{self.ports['zenoh']}"]},
-                        "scouting": {"multicast": {"enabled": False}}})
+        self.bus = Bus(loopback.zenoh_client)
         self.rig: SimulatedRig | None = None
         self.estimates = self.bus.subscribe(ROBOT, Estimate, capacity=4096)
         self.status = self.bus.subscribe(ROBOT, Status, capacity=256)
@@ -222,8 +202,7 @@ def test_robot_stream_drop_then_reconnect(harness):
 
 def test_slow_subscriber_does_not_stall_the_daemon(harness):
     """A subscriber (its own session, as another process would be) that never reads its queue."""
-    slow_bus = Bus({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{harness.ports['zenoh']}"]},
-                    "scouting": {"multicast": {"enabled": False}}})
+    slow_bus = Bus(harness.loopback.zenoh_client)
     try:
         slow_bus.subscribe(ROBOT, WrenchBatch, capacity=1)  # fills at once, then blocks its session
         slow_bus.subscribe(ROBOT, Estimate, capacity=1)

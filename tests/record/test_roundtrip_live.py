@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -29,7 +28,7 @@ from flexserve.record.replay import EstimateReplay
 from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.rig import RigConfig, SimulatedRig
 from flexserve.sim.scenarios import make_scenario
-from flexserve.testing import free_port, wait_for
+from flexserve.testing import wait_for, write_loopback_daemon_config
 
 ROBOT = "ur5e"
 STREAM_S = 2.5
@@ -48,29 +47,10 @@ def same(a: Estimate, b: Estimate) -> bool:
 
 
 def test_a_recorded_live_run_replays_to_the_estimates_the_daemon_published(tmp_path: Path) -> None:
-    ports = {"ft": free_port(socket.SOCK_DGRAM), "http": free_port(), "rtde": free_port(), "zenoh": free_port()}
-    daemon_zenoh = tmp_path / "zenoh.json5"
-    daemon_zenoh.write_text(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]},
-                                        "scouting": {"multicast": {"enabled": False}}}))
+    loopback = write_loopback_daemon_config(tmp_path)
+    ports, config_file = loopback.ports, loopback.config_file
     client_zenoh = tmp_path / "client.json5"
-    client_zenoh.write_text(json.dumps({"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{ports['zenoh']}"]},
-                                        "scouting": {"multicast": {"enabled": False}}}))
-    config_file = tmp_path / "flexserve.toml"
-    config_file.write_text(f"""
-[ft_sensor]
-port = {ports['ft']}
-http_port = {ports['http']}
-[robot_controller]
-port = {ports['rtde']}
-[estimation]
-estimators = ["quasistatic"]
-holder_mass_kg = 0.2
-holder_com_sensor_m = [0.0, 0.0, 0.04]
-[reference]
-surface = "plane"
-[zenoh]
-config_file = "{daemon_zenoh}"
-""")
+    client_zenoh.write_text(json.dumps(loopback.zenoh_client))
     out = tmp_path / "live.mcap"
     daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(config_file)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
