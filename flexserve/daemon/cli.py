@@ -17,6 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-id", help="overrides [robot] id")
     parser.add_argument("--ft-host", help="overrides [ft_sensor] host")
     parser.add_argument("--robot-host", help="overrides [robot_controller] host")
+    parser.add_argument("--ft-rate", type=float, metavar="HZ",
+                        help="overrides [estimation] sensor_rate_hz: the RDT output rate the sensor is set to")
     parser.add_argument("--estimators", help="overrides [estimation] estimators, comma-separated (the first is primary), e.g. quasistatic")
     parser.add_argument("--enable-control", action="store_true",
                         help="command the robot: sets [control] enabled = true (the robot must run deploy/urscript/flexserve_speedl.script)")
@@ -24,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def overrides_from(args: argparse.Namespace) -> dict[str, dict[str, object]]:
     table = {("robot", "id"): args.robot_id, ("ft_sensor", "host"): args.ft_host, ("robot_controller", "host"): args.robot_host,
-             ("control", "enabled"): True if args.enable_control else None,
+             ("control", "enabled"): True if args.enable_control else None, ("estimation", "sensor_rate_hz"): args.ft_rate,
              ("estimation", "estimators"): args.estimators.split(",") if args.estimators else None}
     out: dict[str, dict[str, object]] = {}
     for (section, key), value in table.items():

@@ -51,7 +51,7 @@ class EstimationSection:
     holder_mass_kg: float = 0.0  # 0 disables holder gravity compensation
     holder_com_sensor_m: tuple[float, float, float] = (0.0, 0.0, 0.02)
     tare_at_start_s: float = 0.3  # tare over this long after the first samples (tool must touch nothing); 0 = no
-    robot_stale_after_s: float = 0.05  # F/T samples further than this from a robot sample are "stale"
+    robot_stale_after_s: float = 0.05  # F/T samples past the newest robot state, or in a gap between two, this long are "stale"
     uio_p_grid_step_N: float = 0.25  # the UIO's design grid; its designs are made at start over [-p, p_max]
     uio_p_max_N: float = 5.0
 

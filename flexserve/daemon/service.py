@@ -26,12 +26,22 @@ import numpy as np
 import zenoh
 
 from flexserve.bus.client import Bus
-from flexserve.bus.schema import CommandReply, ConfigSnapshot, Estimate, Gains, ReferenceNormal, RobotState, Status, WrenchBatch, decode
+from flexserve.bus.schema import (
+    CommandReply,
+    ConfigSnapshot,
+    Estimate,
+    Gains,
+    ReferenceNormal,
+    RobotState,
+    Status,
+    WrenchBatch,
+    decode,
+)
 from flexserve.daemon import messages
 from flexserve.daemon.config import DaemonConfig, config_snapshot
 from flexserve.daemon.control_link import ControlLink
 from flexserve.daemon.step import EstimationStep
-from flexserve.daemon.timesync import ControllerClock, RdtClock
+from flexserve.daemon.timesync import ControllerClock, RdtClock, hold_increasing
 from flexserve.devices.netft import NetFTClient, WrenchBlock
 from flexserve.devices.rdt import SATURATION_BITS
 from flexserve.devices.rtde import RTDEClient
@@ -73,7 +83,7 @@ class Daemon:
         self.robot_id = config.robot.id
         self.step = EstimationStep(config)  # everything after the device clocks; replay runs the same
         self.pipeline = self.step.pipeline
-        self.rdt_clock = RdtClock(config.estimation.sensor_rate_hz)
+        self.rdt_clock = RdtClock(config.ft_sensor.internal_rate_hz)  # ft_sequence ticks, not records
         self.controller_clock = ControllerClock()
         self.commands: queue.Queue[Command] = queue.Queue()
         self.started_mono = time.monotonic()
@@ -94,6 +104,7 @@ class Daemon:
         self.published_estimates = 0  # total, for tests and benchmarks
         self._last_sample_ns = np.iinfo(np.int64).min // 2
         self.clock_corrections = 0  # F/T sample times moved forward to stay increasing
+        self._rate_mismatch = ""  # the sensor's reported RDT rate disagrees with the configuration
 
     # --- lifecycle ------------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -219,6 +230,7 @@ class Daemon:
                 self._note(f"F/T sensor not started: {error}")
                 return None
             self.ft = client
+            self._rate_mismatch = sensor_rate_note(client.settings.rdt_rate_hz, self.config.estimation.sensor_rate_hz)
         return self.ft.read_block(READ_TIMEOUT_S)
 
     def _read_robot(self) -> None:
@@ -235,13 +247,9 @@ class Daemon:
 
     def _process(self, block: WrenchBlock) -> None:
         receive_ns = self._wall(block.receive_time_ns)
-        # the clock's fit may move its estimate back by a few ms (first seconds, resets): keep the
-        # sample times increasing by at least half a period, so the time base slews back smoothly
+        # sample times at least half a period apart, even where the clock's fit moved back
         fitted_ns = self.rdt_clock.update(block.ft_sequence, receive_ns)
-        min_step = int(0.5e9 / self.config.estimation.sensor_rate_hz)
-        floor = self._last_sample_ns + min_step * (1 + np.arange(len(block)))
-        sample_ns = np.maximum(fitted_ns, floor)
-        sample_ns = np.maximum.accumulate(sample_ns)
+        sample_ns = hold_increasing(fitted_ns, self._last_sample_ns, int(0.5e9 / self.config.estimation.sensor_rate_hz))
         self.clock_corrections += int(np.count_nonzero(sample_ns != fitted_ns))
         self._last_sample_ns = int(sample_ns[-1])
         if self.config.publish.raw_wrench:
@@ -291,6 +299,8 @@ class Daemon:
             notes.append(f"robot controller ({rtde.state}): {rtde.last_error}")
         if self.step.taring:
             notes.append("taring: keep the tool free of contact")
+        if self._rate_mismatch:
+            notes.append(self._rate_mismatch)
         if self.clock_corrections:
             notes.append(f"F/T sample times held increasing {self.clock_corrections} times (clock re-fit)")
         if self.control is not None:
@@ -316,6 +326,14 @@ class Daemon:
         self.pub_status.put(status)
         self.period = PeriodStats()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
+
+
+def sensor_rate_note(reported_hz: float | None, configured_hz: float) -> str:
+    """A status note if the sensor's RDT output rate (from its web page) is not the configured one ("" if it is or is unknown)."""
+    if reported_hz is None or abs(reported_hz / configured_hz - 1.0) < 0.01:
+        return ""
+    return (f"the F/T sensor reports an RDT output rate of {reported_hz:g} Hz but [estimation] sensor_rate_hz = "
+            f"{configured_hz:g}: estimates are mistimed; set sensor_rate_hz (or `flexserve run --ft-rate`)")
 
 
 def _seconds(ns: int | None) -> float:

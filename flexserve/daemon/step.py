@@ -64,7 +64,8 @@ class EstimationStep:
         self.robot_id = config.robot.id
         self.pipeline = EstimationPipeline(config.pipeline_config())
         self.surface = config.reference.build()
-        self.poses = PoseInterpolator(max_extrapolation_s=config.estimation.robot_stale_after_s)
+        stale_s = config.estimation.robot_stale_after_s  # one bound for a missing and a late robot state
+        self.poses = PoseInterpolator(max_gap_s=stale_s, max_extrapolation_s=stale_s)
         start = config.estimation.tare_at_start_s
         self._tare: _Tare | None = _Tare(start) if start > 0 else None
 

@@ -300,6 +300,20 @@ class SequenceClock:
         self._n_residuals += len(residual)
 
 
+def hold_increasing(sample_ns: np.ndarray, last_ns: int, min_step_ns: int) -> np.ndarray:
+    """``sample_ns`` moved forward where needed so that each time is at least ``min_step_ns`` after
+    the one before it (and the first after ``last_ns``): s_i = max(t_i, s_(i-1) + min_step).
+
+    A clock's fit may move its estimate back by a few ms (first seconds, resets); held times slew
+    back onto the fit at the rate the step leaves, and no two samples share a time.
+    """
+    offsets = min_step_ns * np.arange(len(sample_ns), dtype=np.int64)
+    lowered = np.asarray(sample_ns, dtype=np.int64) - offsets
+    if len(lowered):
+        lowered[0] = max(int(lowered[0]), int(last_ns) + int(min_step_ns))
+    return np.maximum.accumulate(lowered) + offsets
+
+
 class RdtClock(SequenceClock):
     """Host times of ATI RDT records from their ``ft_sequence`` (u32, wraps) and arrival times.
 

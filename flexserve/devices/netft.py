@@ -18,6 +18,7 @@ datagrams from any other source.
 from __future__ import annotations
 
 import collections
+import math
 import select
 import socket
 import threading
@@ -66,6 +67,7 @@ class NetFTClientConfig:
     http_port: int = 80  # sensor web server (netftapi2.xml)
     bind_host: str = "127.0.0.1"  # local address of the client socket
     bind_port: int = 0
+    internal_rate_hz: float = 7812.0  # the rate ft_sequence advances at: the internal sample rate, whatever the RDT output rate
     calibration: Calibration | None = None  # None: read from the sensor over HTTP (ATI's advice)
     start_command: RdtCommand = RdtCommand.START_REALTIME
     http_timeout_s: float = 2.0
@@ -83,6 +85,8 @@ class NetFTClientConfig:
             raise ValueError(f"NetFTClientConfig.bind_port: {self.bind_port} is not a port number 0..65535")
         if self.start_command not in START_COMMANDS:
             raise ValueError(f"NetFTClientConfig.start_command: {self.start_command!r} is not a start command")
+        if not (math.isfinite(self.internal_rate_hz) and self.internal_rate_hz > 0):
+            raise ValueError(f"NetFTClientConfig.internal_rate_hz: {self.internal_rate_hz!r} must be a finite rate > 0 Hz")
         for name in ("http_timeout_s", "silence_timeout_s", "max_backoff_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"NetFTClientConfig.{name}: must be > 0 s")

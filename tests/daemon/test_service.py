@@ -26,6 +26,7 @@ from flexserve.bus.schema import (
     WrenchBatch,
     decode,
 )
+from flexserve.daemon.service import sensor_rate_note
 from flexserve.devices.rdt import RdtStatus
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.netft_server import Axia80Faults
@@ -234,3 +235,9 @@ def test_config_error_names_the_key(tmp_path):
     typo.write_text("[normal]\ngama1 = 3.0\n")
     result = subprocess.run([sys.executable, "-m", "flexserve", "run", "--config", str(typo)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "gama1" in result.stderr
+
+
+def test_a_sensor_rate_other_than_the_configured_one_is_told_on_status():
+    assert sensor_rate_note(7812.0, 7812.0) == "" and sensor_rate_note(None, 7812.0) == ""
+    note = sensor_rate_note(3906.0, 7812.0)
+    assert "3906 Hz" in note and "sensor_rate_hz = 7812" in note and "--ft-rate" in note

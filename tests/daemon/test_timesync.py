@@ -12,6 +12,7 @@ from flexserve.daemon.timesync import (
     ControllerClock,
     PoseInterpolator,
     RdtClock,
+    hold_increasing,
 )
 
 T0_NS = 1_765_612_800_000_000_000  # host epoch time of the first sample
@@ -268,3 +269,33 @@ def test_buffer_rejects_old_states_and_keeps_capacity():
     assert interpolator.rejected == 2
     with pytest.raises(ValueError, match="tcp_pose_base"):
         interpolator.add(stamps[:3], pose[:2], speed[:3])
+
+
+def test_rdt_clock_at_a_lower_output_rate_counts_internal_ticks():
+    """At a 1953 Hz RDT output rate ft_sequence still advances at the 7812 Hz internal rate (4 ticks a
+    record): the clock's nominal rate is the tick rate, and the records come out 0.512 ms apart."""
+    rng = np.random.default_rng(8)
+    seq, arrival_ns, t_true = rdt_stream(rng, 2.0, 7812.0, seq0=5)
+    every_fourth = slice(None, None, 4)
+    clock = RdtClock(nominal_rate_hz=7812.0)
+    stamps = feed(clock, seq[every_fourth], arrival_ns[every_fourth], block=4)
+    error_s = (stamps - T0_NS) * 1e-9 - t_true[every_fourth]
+    assert clock.resets == 0
+    assert np.median(np.diff(stamps)) == pytest.approx(4e9 / 7812.0, rel=1e-4)
+    assert np.abs(error_s[t_true[every_fourth] > 1.0]).max() < 10e-6
+
+
+def test_hold_increasing_moves_times_forward_by_at_least_the_step():
+    """A fit that jumps back 3 ms inside a block: every later time is held one step after the one
+    before (no two samples share a time) until the fit is ahead again; the first follows last_ns."""
+    period = 500_000
+    fitted = T0_NS + period * np.arange(12, dtype=np.int64)
+    fitted[4:] -= 3_000_000
+    held = hold_increasing(fitted, last_ns=T0_NS - period, min_step_ns=period // 2)
+    assert np.all(np.diff(held) >= period // 2)
+    assert np.all(held >= fitted) and held[0] == fitted[0]
+    np.testing.assert_array_equal(held[:4], fitted[:4])
+    np.testing.assert_array_equal(held[4:], held[3] + (period // 2) * np.arange(1, 9))  # still behind the held line
+    again = hold_increasing(fitted[:2], last_ns=int(fitted[1]), min_step_ns=period // 2)
+    np.testing.assert_array_equal(again, fitted[1] + (period // 2) * np.array([1, 2]))
+    assert hold_increasing(np.zeros(0, np.int64), 0, 1).shape == (0,)
