@@ -11,6 +11,12 @@ import sys
 # (a 42 x 42 matrix exponential is ~28x slower with it here). Set before numpy is first imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+# Every flexserve process has I/O threads on a 0.13-2 ms cycle (RDT datagrams, RTDE packages, the
+# plant's blocks) beside a busy numpy thread. CPython hands the GIL to a waiting thread only after
+# the switch interval (5 ms by default): the simulated Axia80 then sends in bursts and falls ~30 %
+# short of 7812 Hz, and the closed loop gains that much delay. 0.5 ms keeps both on time here.
+GIL_SWITCH_INTERVAL_S = 5e-4
+
 # subcommand -> (module with add_arguments(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("flexserve.demo", "simulated devices + daemon + viewer in one command; open the printed URL"),
@@ -43,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     selected = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(selected).parse_args(argv)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     try:
         return int(args.run(args) or 0)
     except KeyboardInterrupt:
