@@ -202,7 +202,8 @@ def _table(results: dict[str, TipForceFigures], membrane: dict, closed_loop: dic
         f"{'flexserve':<26}{membrane['mean_deg']:>12.2f}{membrane['std_deg']:>12.2f}{membrane['max_deg']:>12.2f}",
         f"{'paper (experiment)':<26}{PAPER_MEMBRANE['mean_deg']:>12.2f}{PAPER_MEMBRANE['std_deg']:>12.2f}{'< 15':>12}",
         "",
-        f"Closed loop - force/position control along the membrane line, set point {closed_loop['force_setpoint_N']:g} N",
+        f"Closed loop - force/position control along the membrane line, set point {closed_loop['force_setpoint_N']:g} N, "
+        f"{closed_loop['speed_mm_s']:g} mm/s, {closed_loop['transport_delay_ms']:g} ms transport delay",
         f"  normal force error RMS {closed_loop['force_rms_error_N']:.3f} N, max {closed_loop['force_max_error_N']:.3f} N "
         f"(5 mm inside the edges: {closed_loop['force_rms_error_interior_N']:.3f} / {closed_loop['force_max_error_interior_N']:.3f} N)",
         f"  path error in the tangent plane RMS {closed_loop['path_rms_error_mm']:.3f} mm, max {closed_loop['path_max_error_mm']:.3f} mm",

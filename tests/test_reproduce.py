@@ -11,7 +11,8 @@ from flexserve.reproduce import membrane_normal_experiment
 class _Figures:
     figures = {"force_setpoint_N": 2.0, "force_rms_error_N": 0.1, "force_max_error_N": 0.2, "force_rms_error_interior_N": 0.05,
                "force_max_error_interior_N": 0.1, "path_rms_error_mm": 0.1, "path_max_error_mm": 0.2, "normal_mean_error_deg": 4.0,
-               "normal_max_error_deg": 9.0, "time_in_contact_s": 9.0, "contact_fraction": 1.0, "path_completed": True}
+               "normal_max_error_deg": 9.0, "time_in_contact_s": 9.0, "contact_fraction": 1.0, "path_completed": True,
+               "speed_mm_s": 8.0, "transport_delay_ms": 14.0}
 
 
 CLOSED_LOOP = _Figures()  # the closed loop has its own tests (tests/control); here only the report's shape

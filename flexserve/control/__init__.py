@@ -19,7 +19,7 @@ from flexserve.control.controller import (
     ParallelForcePositionController,
     control_inputs,
 )
-from flexserve.control.reference import PathPoint, PathReference
+from flexserve.control.reference import DEFAULT_PATH_SPEED_M_S, PathPoint, PathReference
 from flexserve.control.registers import (
     ExecutorConfig,
     ExecutorOutput,
@@ -33,6 +33,7 @@ from flexserve.control.registers import (
 )
 
 __all__ = [
+    "DEFAULT_PATH_SPEED_M_S",
     "ControlCommand",
     "ControlInput",
     "ControllerConfig",

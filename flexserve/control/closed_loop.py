@@ -18,6 +18,7 @@ plant. The same code serves the tests and ``flexserve reproduce``'s closed-loop 
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,7 +52,13 @@ from flexserve.sim.scenarios import (
     rigid_tip_offset_tcp_m,
 )
 
-__all__ = ["ClosedLoop", "LoopConfig", "LoopTrace", "commanded_twist_above"]
+__all__ = ["LIVE_DELAY_CYCLES", "ClosedLoop", "LoopConfig", "LoopTrace", "commanded_twist_above"]
+
+#: The live loop's transport delay in 500 Hz cycles, ~14 ms, as its parts add up on this 2-core
+#: machine: F/T arrival to published estimate ~3 ms (the status key's latency), the estimation
+#: block's centre 1 ms before its end, the command sender's 4 ms period 2 ms, the robot's register
+#: read (the simulated rig's 4 ms plant block) 2 ms and the block it drives 2 ms, on average.
+LIVE_DELAY_CYCLES = 7
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,9 @@ class LoopConfig:
 
     pipeline None: the default pipeline with the plant's holder mass (the daemon's configuration).
     tare_s: the robot stands still out of contact this long first; the pipeline tares on it.
+    delay_cycles: control cycles between the registers written and the robot reading them (the
+        transport of the live loop: estimate publication, RTDE and the ``speedl`` program's cycle);
+        0 = the robot reads them in the same cycle.
     """
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -67,6 +77,11 @@ class LoopConfig:
     plant: PlantConfig = field(default_factory=PlantConfig)
     pipeline: PipelineConfig | None = None
     tare_s: float = 0.05
+    delay_cycles: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.delay_cycles, bool) or not isinstance(self.delay_cycles, int) or self.delay_cycles < 0:
+            raise ValueError(f"LoopConfig.delay_cycles = {self.delay_cycles!r}: must be an integer >= 0")
 
     def pipeline_config(self) -> PipelineConfig:
         if self.pipeline is not None:
@@ -136,6 +151,7 @@ class ClosedLoop:
         self.executor = RegisterExecutor(config.executor)
         self.writer = RegisterWriter()
         self.registers: dict[str, float | int] = {}
+        self._in_transit: collections.deque[dict[str, float | int]] = collections.deque()
         self.cycles = 0
         self._records: list[tuple] = []
         self._tare()
@@ -166,7 +182,9 @@ class ClosedLoop:
                 command = self.controller.step(row, now_s=float(block.time_s[-1]))
         if command is not None and send:
             self.registers.update(self.writer.registers(command.twist, command.active))
-        executed = self.executor.tick(self.registers)
+        self._in_transit.append(dict(self.registers))
+        delivered = self._in_transit.popleft() if len(self._in_transit) > self.config.delay_cycles else {}
+        executed = self.executor.tick(delivered)
         self.scenario.command(executed.twist[:3], executed.twist[3:])
         self.cycles += 1
         self._record(block, output, command, executed)

@@ -53,10 +53,13 @@ Mode = Literal["approach", "contact", "stopped"]
 class ControllerConfig:
     """Gains and limits (SI units), validated (errors name the field).
 
-    Default force gains: the loop s^2 + k kp s + k ki is critically damped (40 rad/s) on the simulated
-    2e4 N/m contact and slower where the nozzle's bending adds compliance (k ~ 4e3 N/m at 40 deg);
-    a stiffer surface needs kp and ki scaled by 1/k (the loop has ~5 ms of delay). Limits are UR-like
-    but conservative; the axial force limit is half the buckling load.
+    Default force gains: the loop s^2 + k kp s + k ki is critically damped (20 rad/s) on the simulated
+    2e4 N/m contact and slower where the nozzle's bending adds compliance (k ~ 4e3 N/m at 40 deg).
+    They are set by the loop's transport delay, not by the contact: k (kp s + ki) e^(-s tau) / s^2
+    crosses over at 41 rad/s with 76 deg of phase margin, a delay margin of 32 ms, against the live
+    loop's ~15 ms (estimation block, daemon, RTDE, the robot's 2 ms cycle); twice these gains (40 rad/s)
+    leave 16 ms and the live loop oscillates into the force limit. A stiffer surface needs kp and ki
+    scaled by 1/k. Limits are UR-like but conservative; the axial force limit is half the buckling load.
 
     force_kp_m_per_N_s: proportional gain of the force loop [(m/s)/N].
     force_ki_m_per_N_s2: integral gain of the force loop [(m/s)/(N s)].
@@ -78,8 +81,8 @@ class ControllerConfig:
     rate_hz: the step rate (the estimation rate); the integral and the acceleration use 1 / rate_hz.
     """
 
-    force_kp_m_per_N_s: float = 4.0e-3
-    force_ki_m_per_N_s2: float = 8.0e-2
+    force_kp_m_per_N_s: float = 2.0e-3
+    force_ki_m_per_N_s2: float = 2.0e-2
     max_normal_speed_m_s: float = 0.01
     approach_speed_m_s: float = 0.003
     path_gain_per_s: float = 5.0
@@ -353,7 +356,7 @@ class ParallelForcePositionController:
         if s.previous_time_s is not None:
             gap = estimate.time_s - s.previous_time_s
             if gap <= 0:
-                return "estimate time not increasing"
+                return f"estimate time not increasing ({gap * 1e3:.3f} ms after the last)"
             if gap > cfg.max_estimate_age_s:
                 return f"estimate gap of {gap * 1e3:.1f} ms"
         if now_s is not None and now_s - estimate.time_s > cfg.max_estimate_age_s:

@@ -1,7 +1,7 @@
 """The closed-loop experiment for ``flexserve reproduce``: press 2 N and follow a path on the plane or the membrane.
 
 The robot starts out of contact 1 mm above the path's start, approaches, presses, follows a straight
-path at 12 mm/s with the force along the estimated normal, and the figures compare with the
+path at 8 mm/s with the force along the estimated normal, and the figures compare with the
 plant's truth:
 
 * normal force tracking: the true force along the true normal minus the set point (RMS, max; and
@@ -24,12 +24,13 @@ from typing import Literal
 import numpy as np
 
 from flexserve.control.closed_loop import (
+    LIVE_DELAY_CYCLES,
     ClosedLoop,
     LoopConfig,
     LoopTrace,
     commanded_twist_above,
 )
-from flexserve.control.reference import PathReference
+from flexserve.control.reference import DEFAULT_PATH_SPEED_M_S, PathReference
 from flexserve.estimation.surfaces import (
     MembraneConfig,
     MembraneSurface,
@@ -91,7 +92,7 @@ def closed_loop_experiment(
     seed: int = 0,
     start_offset_m: float = 0.0,
     path_length_m: float | None = None,
-    speed_m_s: float = 0.012,
+    speed_m_s: float = DEFAULT_PATH_SPEED_M_S,
     force_N: float = 2.0,
     settle_s: float = 0.5,
     config: LoopConfig | None = None,
@@ -99,10 +100,11 @@ def closed_loop_experiment(
     """Run the closed loop offline until the path is done (or a stop) and compute the figures.
 
     start_offset_m / path_length_m: the part of the path to follow (default: all of it, 110 mm on the
-    membrane, ~10 s simulated; 60 mm on the plane).
-    ``config`` None: the defaults with Axia80-class noise seeded by ``seed``.
+    membrane, ~14 s simulated at 8 mm/s; 60 mm on the plane).
+    ``config`` None: the defaults with Axia80-class noise seeded by ``seed`` and the live loop's
+    transport delay (:data:`~flexserve.control.closed_loop.LIVE_DELAY_CYCLES`).
     """
-    config = config if config is not None else LoopConfig(plant=PlantConfig(noise=SensorNoise(seed=seed)))
+    config = config if config is not None else LoopConfig(plant=PlantConfig(noise=SensorNoise(seed=seed)), delay_cycles=LIVE_DELAY_CYCLES)
     scenario, reference = _setup(surface, start_offset_m, path_length_m, speed_m_s, force_N, config)
     loop = ClosedLoop(scenario, reference, config)
     max_cycles = round((3.0 + 1.5 * reference.length_m / speed_m_s) * config.controller.rate_hz)
@@ -118,7 +120,9 @@ def closed_loop_experiment(
         if done_at is not None and loop.cycles >= done_at + round(0.1 * config.controller.rate_hz):
             break
     trace = loop.trace()
-    return _figures(trace, reference, surface, settle_s, config.controller.rate_hz, done_at is not None)
+    result = _figures(trace, reference, surface, settle_s, config.controller.rate_hz, done_at is not None)
+    result.figures.update(speed_mm_s=1e3 * speed_m_s, transport_delay_ms=1e3 * config.delay_cycles / config.controller.rate_hz)
+    return result
 
 
 def _figures(trace: LoopTrace, reference: PathReference, surface: Surface, settle_s: float, rate_hz: float,

@@ -43,6 +43,12 @@ def _unit3(name: str, value: tuple[float, float, float]) -> np.ndarray:
     return array / norm
 
 
+#: Feed speed of the shadow along the path [m/s]. At 8 mm/s the creases where the membrane meets its
+#: flat base (slope steps of 20-40 deg) push the force at most ~2.5 N over the 2 N set point with the
+#: live loop's ~15 ms delay; at 12 mm/s (the paper's Fig. 9 pace) ~4 N, near the 6 N stop.
+DEFAULT_PATH_SPEED_M_S = 0.008
+
+
 @dataclass(frozen=True)
 class PathReference:
     """Path and force set point for the contact point (see the module docstring).
@@ -56,7 +62,7 @@ class PathReference:
     """
 
     waypoints_m: tuple[tuple[float, float, float], ...]
-    speed_m_s: float = 0.012
+    speed_m_s: float = DEFAULT_PATH_SPEED_M_S
     normal_force_N: float = 2.0
     projection_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     tool_rotvec: tuple[float, float, float] | None = None

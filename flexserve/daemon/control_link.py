@@ -18,6 +18,7 @@ import numpy as np
 
 from flexserve.control import (
     ControlCommand,
+    DEFAULT_PATH_SPEED_M_S,
     ControllerConfig,
     ParallelForcePositionController,
     PathReference,
@@ -37,7 +38,7 @@ class ControlSection:
 
     enabled: bool = False
     path_m: tuple[tuple[float, float, float], ...] = MEMBRANE_LINE_M  # waypoints of the contact point, base frame
-    speed_m_s: float = 0.012
+    speed_m_s: float = DEFAULT_PATH_SPEED_M_S
     normal_force_N: float = 2.0
     register_offset: int = 24  # input_double_register_{offset..+5}, input_int_register_{offset, offset+1}
     # estimates reach the controller 5-50 ms after their sample time in a Python daemon on a busy

@@ -2,7 +2,8 @@
 estimation pipeline → controller → input registers with the watchdog counter → RegisterExecutor → plant.
 
 Bounds stated here, judged against the plant's truth (true normal force along the true normal):
-on the 20 deg plane and on the membrane's 20-40 deg slope, after 0.5 s of settling, RMS force error
+on the 20 deg plane and on the membrane's 20-40 deg slope, with the live loop's 14 ms transport delay
+(and on the plane with twice that), after 0.5 s of settling, RMS force error
 < 0.3 N at a 2 N set point (max < 0.5 N), path (cross-track) error < 0.3 mm. Lift-off over a 2 mm
 step down and re-contact (RMS < 0.3 N again 0.4 s later); a 0.5 mm step up (an obstacle) drives the
 force past the 6 N limit and stops the robot; a stale robot stream, stalled estimates and a lost
@@ -16,10 +17,12 @@ import copy
 import numpy as np
 import pytest
 
-from flexserve.control.closed_loop import ClosedLoop, LoopConfig, commanded_twist_above
+from flexserve.control.closed_loop import LIVE_DELAY_CYCLES, ClosedLoop, LoopConfig, commanded_twist_above
 from flexserve.control.experiment import closed_loop_experiment
 from flexserve.control.reference import PathReference
 from flexserve.estimation.surfaces import angle_between_deg
+from flexserve.sim.plant import PlantConfig
+from flexserve.sim.sensor import SensorNoise
 
 X0 = 0.45
 STEP_UP_M = 0.0005
@@ -151,6 +154,15 @@ def test_plane_tracking() -> None:
     assert f["normal_mean_error_deg"] < 2.0  # adapted from the tool axis, 20 deg off at contact
     tilt = angle_between_deg(result.trace.normal_estimate[-1], [0.0, 0.0, 1.0])
     assert tilt == pytest.approx(20.0, abs=1.0)
+
+
+def test_plane_tracking_keeps_its_margin_at_twice_the_live_delay() -> None:
+    """The force gains leave a 32 ms delay margin on the stiff contact: at 2 x 14 ms it still tracks."""
+    config = LoopConfig(plant=PlantConfig(noise=SensorNoise(seed=0)), delay_cycles=2 * LIVE_DELAY_CYCLES)
+    f = closed_loop_experiment("plane", path_length_m=0.02, config=config).figures
+    assert f["transport_delay_ms"] == pytest.approx(28.0)
+    assert f["path_completed"] and f["stop_reason"] == ""
+    assert f["force_rms_error_N"] < 0.3 and f["force_max_error_N"] < 0.5
 
 
 def test_membrane_tracking_while_the_normal_turns() -> None:

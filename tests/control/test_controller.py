@@ -93,10 +93,11 @@ def test_force_loop_on_a_spring_matches_the_pi_law_and_the_continuous_closed_loo
     I+ = I + dt e (e = f_d - f); and close to the continuous loop f' = k u, whose step response is
     (k kp s + k ki) / (s^2 + k kp s + k ki). Acceleration limit raised so the loop stays linear."""
     config = replace(ControllerConfig(), max_acceleration_m_s2=100.0)
+    steps = 300  # 0.6 s: 12 time constants of the 20 rad/s loop
     c = controller(config, speed_m_s=1e-6)
     k, kp, ki, f_d = 2.0e4, config.force_kp_m_per_N_s, config.force_ki_m_per_N_s2, 2.0
     penetration, forces = 0.0, []
-    for i in range(150):
+    for i in range(steps):
         force = k * max(penetration, 0.0)
         command = c.step(estimate(i * DT, force=(0.0, 0.0, force)))
         forces.append(force)
@@ -104,11 +105,11 @@ def test_force_loop_on_a_spring_matches_the_pi_law_and_the_continuous_closed_loo
     # the PI law as a discrete linear system, state (f, I), input f_d
     a = np.array([[1.0 - k * DT * kp, k * DT * ki], [-DT, 1.0]])
     b = np.array([[k * DT * kp], [DT]])
-    _, law, _ = signal.dlsim((a, b, np.array([[1.0, 0.0]]), np.zeros((1, 1)), DT), np.full(150, f_d))
+    _, law, _ = signal.dlsim((a, b, np.array([[1.0, 0.0]]), np.zeros((1, 1)), DT), np.full(steps, f_d))
     np.testing.assert_allclose(forces, law[:, 0], atol=1e-9)
-    t = np.arange(150) * DT
-    _, continuous, _ = signal.lsim(([k * kp, k * ki], [1.0, k * kp, k * ki]), np.full(150, f_d), t)
-    assert np.max(np.abs(np.array(forces) - continuous)) < 0.1  # O(omega dt) = 8 % of the transient
+    t = np.arange(steps) * DT
+    _, continuous, _ = signal.lsim(([k * kp, k * ki], [1.0, k * kp, k * ki]), np.full(steps, f_d), t)
+    assert np.max(np.abs(np.array(forces) - continuous)) < 0.1  # O(omega dt) = 4 % of the transient
     assert forces[-1] == pytest.approx(f_d, abs=0.01)
 
 
