@@ -23,6 +23,12 @@ from flexserve.daemon.config import DEFAULT_CONFIG, load_config
 
 STARTUP_TIMEOUT_S = 60.0
 VIEWER_STARTUP_S = 2.0
+#: The closed loop sets the simulated Axia80 to 3906 Hz, one of its RDT rates. At 7812 Hz the physics
+#: plant, the two simulated devices and the daemon need ~1.7 of two cores: any hiccup makes the
+#: plant fall behind real time, which the loop sees as delay, and it stops on an estimate gap or
+#: presses too hard (measured here: 1 run in 2). At 3906 Hz the plant keeps real time (0 padded
+#: samples in 12 s runs) and the estimates stay at 500 Hz.
+CONTROL_FT_RATE_HZ = 3906.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     children: list[subprocess.Popen] = []
     try:
         # closed loop: the default estimator alone, so the daemon keeps up on two shared cores
-        control = ["--enable-control", "--estimators", "quasistatic"] if args.control else []
+        rate = ["--ft-rate", str(CONTROL_FT_RATE_HZ)] if args.control else []
+        control = ["--enable-control", "--estimators", "quasistatic", *rate] if args.control else []
         children.append(_child("run", "--config", str(args.config), *control))
         children.append(_child("view", "--robot", config.robot.id, "--port", str(args.port)))
         # the daemon tares on its first samples and the viewer's start-up loads both cores for a
@@ -71,8 +78,9 @@ def run(args: argparse.Namespace) -> int:
         if not _wait_for_daemon(config, stop, children):
             return 1
         time.sleep(VIEWER_STARTUP_S)
-        children.append(_child("sim", "--scenario", "twist" if args.control else args.scenario, "--seed", str(args.seed), "--ft-port", str(config.ft_sensor.port),
-                               "--http-port", str(config.ft_sensor.http_port), "--rtde-port", str(config.robot_controller.port)))
+        children.append(_child("sim", "--scenario", "twist" if args.control else args.scenario, "--seed", str(args.seed), *rate,
+                               "--ft-port", str(config.ft_sensor.port), "--http-port", str(config.ft_sensor.http_port),
+                               "--rtde-port", str(config.robot_controller.port)))
         print(f"\nflexserve demo: open http://127.0.0.1:{args.port} in a browser (Ctrl-C stops everything)\n", flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):

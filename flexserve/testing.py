@@ -45,10 +45,13 @@ class LoopbackDaemon:
                 "scouting": {"multicast": {"enabled": False}}}
 
 
-def write_loopback_daemon_config(folder: Path, estimators: tuple[str, ...] = ("quasistatic",), surface: str = "plane") -> LoopbackDaemon:
+def write_loopback_daemon_config(folder: Path, estimators: tuple[str, ...] = ("quasistatic",), surface: str = "plane",
+                                 control: bool = False, sensor_rate_hz: float = 7812.0) -> LoopbackDaemon:
     """``flexserve.toml`` + Zenoh JSON5 in ``folder`` for `flexserve run` against a rig on free 127.0.0.1 ports.
 
     The holder is the simulator's (0.2 kg at 40 mm), so the daemon's gravity compensation matches the plant.
+    control: enable the closed loop (the shipped [control] path across the membrane).
+    sensor_rate_hz: the RDT output rate of the rig's sensor.
     """
     ports = {"ft": free_port(socket.SOCK_DGRAM), "http": free_port(), "rtde": free_port(), "zenoh": free_port()}
     zenoh_file = folder / "zenoh.json5"
@@ -58,8 +61,10 @@ def write_loopback_daemon_config(folder: Path, estimators: tuple[str, ...] = ("q
     config_file.write_text(
         f"[ft_sensor]\nport = {ports['ft']}\nhttp_port = {ports['http']}\n"
         f"[robot_controller]\nport = {ports['rtde']}\n"
-        f"[estimation]\nestimators = {json.dumps(list(estimators))}\nholder_mass_kg = 0.2\nholder_com_sensor_m = [0.0, 0.0, 0.04]\n"
+        f"[estimation]\nsensor_rate_hz = {sensor_rate_hz}\nestimators = {json.dumps(list(estimators))}\n"
+        "holder_mass_kg = 0.2\nholder_com_sensor_m = [0.0, 0.0, 0.04]\n"
         f"[reference]\nsurface = \"{surface}\"\n"
         f"[zenoh]\nconfig_file = \"{zenoh_file}\"\n"
+        + ("[control]\nenabled = true\n" if control else "")
     )
     return LoopbackDaemon(ports, config_file)

@@ -14,6 +14,7 @@ kept; the ``twist`` scenario reads its commanded twist from them.
 from __future__ import annotations
 
 import collections
+import itertools
 import logging
 import math
 import threading
@@ -299,10 +300,15 @@ class SimulatedRig:
                 plant_time_s=self.plant.time_s,
             )
 
-    def truth(self) -> PlantBlock:
-        """The plant's truth over the last ``history_s`` (for tests and the viewer's reference)."""
+    def truth(self, seconds: float | None = None) -> PlantBlock:
+        """The plant's truth over the last ``seconds`` (None: ``history_s``), for tests and the viewer's reference.
+
+        Whole blocks (the window is rounded up to one); short windows are cheap to poll.
+        """
         with self._cond:
-            return PlantBlock.concatenate(list(self._history))
+            count = len(self._history) if seconds is None else max(1, math.ceil(seconds / self.config.block_s))
+            blocks = list(itertools.islice(reversed(self._history), count))
+        return PlantBlock.concatenate(blocks[::-1])
 
     def plant_time_now_s(self) -> float:
         """The plant time that corresponds to the present moment."""
