@@ -1,8 +1,11 @@
 """The daemon configuration: shipped file loads as it is; every bad value is refused naming its key."""
 
+import argparse
+
 import pytest
 
 from flexserve.config_loader import ConfigError
+from flexserve.daemon.cli import add_arguments, overrides_from
 from flexserve.daemon.config import load_config
 
 
@@ -54,3 +57,18 @@ def test_missing_file_is_a_clear_error(tmp_path):
 def test_overrides_from_the_command_line(tmp_path):
     config = load_config(write(tmp_path, "[robot]\nid = 'cell1'\n"), {"ft_sensor": {"host": "192.0.2.7"}})
     assert config.robot.id == "cell1" and config.ft_sensor.host == "192.0.2.7"
+
+
+def test_command_line_flags_map_onto_their_keys(tmp_path):
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--ft-rate", "3906", "--enable-control", "--estimators", "quasistatic", "--robot-id", "cell2"])
+    config = load_config(write(tmp_path, ""), overrides_from(args))
+    assert config.estimation.sensor_rate_hz == 3906.0 and config.control.enabled
+    assert config.estimation.estimators == ("quasistatic",) and config.robot.id == "cell2"
+    assert not load_config(write(tmp_path, ""), overrides_from(parser.parse_args([]))).control.enabled  # off unless asked
+
+
+def test_internal_rate_error_names_the_key(tmp_path):
+    with pytest.raises(ConfigError, match="internal_rate_hz"):
+        load_config(write(tmp_path, "[ft_sensor]\ninternal_rate_hz = 0.0\n"))
