@@ -87,16 +87,35 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
     raise ConfigError(f"{key} = {value!r}: expected {_describe(tp)}")
 
 
-def from_mapping(cls: type[T], data: Mapping[str, Any], section: str) -> T:
-    """Instantiate dataclass ``cls`` from ``data`` (a TOML table); defaults fill what is absent."""
+def _default(field: dataclasses.Field) -> Any:
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return None if field.default is dataclasses.MISSING else field.default
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], section: str, base: T | None = None) -> T:
+    """Instantiate dataclass ``cls`` from ``data`` (a TOML table); defaults fill what is absent.
+
+    base: the instance whose values fill what is absent instead of the class defaults. A nested
+    table overrides its field's default *instance* key by key (a section's own defaults for a
+    nested dataclass, e.g. [control.controller], survive setting one of its keys).
+    """
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"{section}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(fields))}")
-    kwargs = {name: _convert(f"{section}.{name}", value, hints[name]) for name, value in data.items()}
+    kwargs = {}
+    for name, value in data.items():
+        key, tp = f"{section}.{name}", hints[name]
+        if dataclasses.is_dataclass(tp) and isinstance(value, Mapping):
+            default = getattr(base, name) if base is not None else _default(fields[name])
+            if isinstance(default, tp):
+                kwargs[name] = from_mapping(tp, value, key, default)
+                continue
+        kwargs[name] = _convert(key, value, tp)
     try:
-        return cls(**kwargs)
+        return cls(**kwargs) if base is None else dataclasses.replace(base, **kwargs)
     except ConfigError:
         raise
     except (ValueError, TypeError) as error:

@@ -72,3 +72,13 @@ def test_command_line_flags_map_onto_their_keys(tmp_path):
 def test_internal_rate_error_names_the_key(tmp_path):
     with pytest.raises(ConfigError, match="internal_rate_hz"):
         load_config(write(tmp_path, "[ft_sensor]\ninternal_rate_hz = 0.0\n"))
+
+
+def test_a_nested_table_keeps_its_sections_defaults(tmp_path):
+    """[control] gives its controller a 0.15 s estimate age (ControllerConfig's own is 0.05 s):
+    setting one gain in [control.controller] must not bring back the class default of the others."""
+    config = load_config(write(tmp_path, "[control.controller]\nforce_kp_m_per_N_s = 1e-3\n"))
+    assert config.control.controller.force_kp_m_per_N_s == 1e-3
+    assert config.control.controller.max_estimate_age_s == load_config(write(tmp_path, "")).control.controller.max_estimate_age_s == 0.15
+    with pytest.raises(ConfigError, match="force_kp_m_per_N_s"):
+        load_config(write(tmp_path, "[control.controller]\nforce_kp_m_per_N_s = -1.0\n"))
