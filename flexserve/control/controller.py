@@ -57,8 +57,8 @@ class ControllerConfig:
     2e4 N/m contact and slower where the nozzle's bending adds compliance (k ~ 4e3 N/m at 40 deg).
     They are set by the loop's transport delay, not by the contact: k (kp s + ki) e^(-s tau) / s^2
     crosses over at 41 rad/s with 76 deg of phase margin, a delay margin of 32 ms, against the live
-    loop's ~15 ms (estimation block, daemon, RTDE, the robot's 2 ms cycle); twice these gains (40 rad/s)
-    leave 16 ms and the live loop oscillates into the force limit. A stiffer surface needs kp and ki
+    loop's ~14 ms (closed_loop.LIVE_DELAY_CYCLES: estimation block, daemon, RTDE, the robot's cycle);
+    twice these gains (40 rad/s) leave 16 ms and the live loop oscillates into the force limit. A stiffer surface needs kp and ki
     scaled by 1/k. Limits are UR-like but conservative; the axial force limit is half the buckling load.
 
     force_kp_m_per_N_s: proportional gain of the force loop [(m/s)/N].

@@ -45,7 +45,8 @@ def _unit3(name: str, value: tuple[float, float, float]) -> np.ndarray:
 
 #: Feed speed of the shadow along the path [m/s]. At 8 mm/s the creases where the membrane meets its
 #: flat base (slope steps of 20-40 deg) push the force at most ~2.5 N over the 2 N set point with the
-#: live loop's ~15 ms delay; at 12 mm/s (the paper's Fig. 9 pace) ~4 N, near the 6 N stop.
+#: live loop's ~14 ms delay (closed_loop.LIVE_DELAY_CYCLES); at 12 mm/s (the paper's Fig. 9 pace)
+#: ~4 N over, near the 6 N stop.
 DEFAULT_PATH_SPEED_M_S = 0.008
 
 
