@@ -37,7 +37,7 @@ from flexserve.sim.contact import (
     ContactState,
     contact_force,
 )
-from flexserve.sim.scenarios import Scenario, make_scenario
+from flexserve.sim.scenarios import Scenario, TcpMotion, make_scenario
 from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
 
 #: Axia80-M20 calibration SI-500-20 (protocols.md §1.5): Fx, Fy, Fz [N], Tx, Ty, Tz [N m].
@@ -212,7 +212,7 @@ class Plant:
         self.max_axial_force_N = cfg.max_axial_fraction * self.model.buckling_load_N()
         self.samples = 0  # samples produced so far; sample k is at time k / rate
         self.axial_clip_count = 0
-        self.unconverged_blocks = 0  # contact solves that hit max_newton_iterations
+        self.unconverged_blocks = 0  # contact solves that hit max_newton_iterations (re-solved in halves)
         self._p = 0.0  # axial force at the last sample
         self._force_rate = np.zeros(2)  # transverse tip force change per sample at the end of the last block
         self._R_tcp_nozzle = cfg.mount.R_tcp_nozzle
@@ -239,14 +239,22 @@ class Plant:
         chunk = self.config.max_block_samples
         if n > chunk:
             return PlantBlock.concatenate([self.step(min(chunk, n - start)) for start in range(0, n, chunk)])
-        cfg, model, beam = self.config, self.model, self.beam
-        t = (self.samples + 1 + np.arange(n)) / cfg.sample_rate_hz
+        t = (self.samples + 1 + np.arange(n)) / self.config.sample_rate_hz
         motion = self.scenario.motion(t)
+        prescribed = self.scenario.tip_force_nozzle_N(t)
+        external = np.zeros((n, 3)) if prescribed is None else np.asarray(prescribed, dtype=float)
+        return self._solve_block(t, motion, external)
+
+    def _solve_block(self, t: np.ndarray, motion: TcpMotion, external: np.ndarray) -> PlantBlock:
+        """The samples at times ``t`` for this TCP motion and prescribed tip force; commits the state.
+
+        A contact solve that does not converge (an impact, a crease) is done again as two half
+        blocks, down to single samples, rather than carrying an unconverged force into the state.
+        """
+        cfg, model, beam, n = self.config, self.model, self.beam, len(t)
         R_tcp = Rotation.from_rotvec(motion.rotvec).as_matrix()
         R_wn = R_tcp @ self._R_tcp_nozzle
         lever_root = R_tcp @ self._r_tcp_nozzle  # TCP -> nozzle root, world
-        prescribed = self.scenario.tip_force_nozzle_N(t)
-        external = np.zeros((n, 3)) if prescribed is None else np.asarray(prescribed, dtype=float)
         surface = self.scenario.surface
         lifted = self._lifted()
         free = lifted.free_response(beam.x, beam.u, n)
@@ -267,7 +275,10 @@ class Plant:
                 motion.angular_velocity_rad_s,
                 external,
             )
-            force_nozzle, U, contact = self._solve_contact(block)
+            force_nozzle, U, contact, converged = self._solve_contact(block)
+            if not converged and n > 1:
+                halves = (slice(None, n // 2), slice(n // 2, None))
+                return PlantBlock.concatenate([self._solve_block(t[h], _rows(motion, h), external[h]) for h in halves])
         X = free + np.matmul(U[None], H).transpose(1, 0, 2)
         self._force_rate = U[:, -1] - (U[:, -2] if n > 1 else beam.u)
         beam.x, beam.u = X[:, -1].copy(), U[:, -1].copy()
@@ -316,13 +327,14 @@ class Plant:
             status=status_bits(wrench_true, cfg),
         )
 
-    def _solve_contact(self, block: _ContactBlock) -> tuple[np.ndarray, np.ndarray, ContactState]:
+    def _solve_contact(self, block: _ContactBlock) -> tuple[np.ndarray, np.ndarray, ContactState, bool]:
         """Newton on the block's transverse tip forces U (2, B), with backtracking.
 
         The guess extrapolates the last force linearly. A correction below ``accept_N`` is taken
         without another evaluation (the next one would be ~its square); larger steps are halved
         until the residual drops (the regularised friction is tanh-like: full steps can overshoot).
-        Returns the nozzle-frame forces (B, 3) = (-p, f_y, f_z), U, and the contact state.
+        Returns the nozzle-frame forces (B, 3) = (-p, f_y, f_z), U, the contact state and whether
+        the solve converged within ``max_newton_iterations``.
         """
         accept_N = 1e-3
         n = block.free.shape[1]
@@ -330,12 +342,12 @@ class Plant:
         residual, jacobian, force, state = block.evaluate(U)
         for _ in range(self.config.max_newton_iterations):
             if jacobian is None:  # out of contact everywhere: no stiffness, the step is exact
-                return force, U + residual, state
+                return force, U + residual, state, True
             dU = np.linalg.solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
             size = float(np.max(np.abs(dU)))
             if size < accept_N:
                 force[:, 0] += np.einsum("kpj,pj->k", block.d_axial, dU)  # axial force, to first order
-                return force, U + dU, state
+                return force, U + dU, state, True
             norm, step = float(np.max(np.abs(residual))), 1.0
             trial = block.evaluate(U + dU)
             while np.max(np.abs(trial[0])) >= norm and step > 0.05:
@@ -344,7 +356,11 @@ class Plant:
             U = U + step * dU
             residual, jacobian, force, state = trial
         self.unconverged_blocks += 1
-        return force, U, state
+        return force, U, state, False
+
+
+def _rows(motion: TcpMotion, rows: slice) -> TcpMotion:
+    return TcpMotion(motion.position_m[rows], motion.rotvec[rows], motion.velocity_m_s[rows], motion.angular_velocity_rad_s[rows])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
