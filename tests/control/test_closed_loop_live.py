@@ -58,7 +58,11 @@ def test_presses_and_follows_the_membrane_then_stops_when_the_daemon_dies(tmp_pa
         wait_for(lambda: rig.truth(0.02).in_contact.all(), 30.0, "the tool to touch down")
         touched = time.monotonic()
         # settle, and cross the crease onto the membrane 5 mm on
-        wait_for(lambda: rig.truth(0.0).tip_world_m[-1, 0] > start_x + JUDGED_FROM_M, 10.0, "the tool to slide onto the membrane")
+        try:
+            wait_for(lambda: rig.truth(0.0).tip_world_m[-1, 0] > start_x + JUDGED_FROM_M, 10.0, "the tool to slide onto the membrane")
+        except AssertionError as error:
+            last = status.recv(1.0)
+            raise AssertionError(f"{error}: {rig.stats()}, notes {last and last.notes}") from None
         judged_from = rig.truth(0.0).time_s[-1]
         time.sleep(JUDGED_S)
         truth = rig.truth()
