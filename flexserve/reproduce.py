@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flexserve.daemon.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
+from flexserve.core.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
+from flexserve.devices.rdt import is_saturated
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.sim.sensor import SensorNoise
 from flexserve.sim.tip_force_test import TipForceRun, TipForceTest, relative_rms_error_pct, run_tip_force_test
@@ -51,7 +52,7 @@ def run_pipeline_on_tip_force(run: TipForceRun, config: PipelineConfig) -> tuple
     n = run.time_s.shape[0]
     pose = np.tile([0.4, 0.1, 0.3, np.pi, 0.0, 0.0], (n, 1))  # tool pointing down, as on the robot
     robot = RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, dtype=bool))
-    sensor = SensorBlock(run.time_s, run.wrench_sensor, np.zeros(n, dtype=np.uint32))
+    sensor = SensorBlock(run.time_s, run.wrench_sensor, np.zeros(n, dtype=np.uint32), np.zeros(n, dtype=bool))
     pipeline = EstimationPipeline(config)
     pipeline.tare(_rows(sensor, run.rest), _rows(robot, run.rest))
     outputs = [pipeline.process(_rows(sensor, slice(s, s + BLOCK_SAMPLES)), _rows(robot, slice(s, s + BLOCK_SAMPLES)))
@@ -113,7 +114,7 @@ def membrane_normal_experiment(seed: int = 0, transient_s: float = 0.5) -> Membr
     tare_blocks: list[tuple[SensorBlock, RobotBlock]] | None = []
     while plant.time_s < slide_end:
         b = plant.step(BLOCK_SAMPLES)
-        sensor = SensorBlock(b.time_s, b.wrench_sensor, b.status)
+        sensor = SensorBlock(b.time_s, b.wrench_sensor, b.status, is_saturated(b.status))
         robot = RobotBlock(np.hstack([b.tcp_position_m, b.tcp_rotvec]),
                            np.hstack([b.tcp_velocity_m_s, b.tcp_angular_velocity_rad_s]), np.zeros(len(b), bool))
         if tare_blocks is not None:  # the approach starts out of contact: tare over its first 0.5 s
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, object] = {name: vars(f) for name, f in results.items()}
     membrane = membrane_normal_experiment(seed=args.seed)
     report["normal_membrane"] = membrane.figures
-    from flexserve.control.experiment import closed_loop_experiment
+    from flexserve.experiments.control_experiment import closed_loop_experiment
 
     report["closed_loop_membrane"] = closed_loop_experiment("membrane", seed=args.seed).figures
     report["paper"] = {"normal_membrane": PAPER_MEMBRANE, "fig6": "UIO tip deflection and force 'almost identical' (no figure)"}

@@ -31,7 +31,7 @@ def test_membrane_normal_error_within_the_papers_experiment(membrane):
 
 def test_json_output_has_the_documented_members(capsys, monkeypatch, membrane):
     monkeypatch.setattr("flexserve.reproduce.membrane_normal_experiment", lambda seed: membrane)
-    monkeypatch.setattr("flexserve.control.experiment.closed_loop_experiment", lambda surface, seed: CLOSED_LOOP)
+    monkeypatch.setattr("flexserve.experiments.control_experiment.closed_loop_experiment", lambda surface, seed: CLOSED_LOOP)
     assert main(["reproduce", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     for key in ("uio_noise_free", "uio_noisy", "robust_noisy"):
@@ -47,6 +47,6 @@ def test_json_output_has_the_documented_members(capsys, monkeypatch, membrane):
 def test_plots_are_written(tmp_path, monkeypatch, membrane):
     pytest.importorskip("matplotlib")
     monkeypatch.setattr("flexserve.reproduce.membrane_normal_experiment", lambda seed: membrane)
-    monkeypatch.setattr("flexserve.control.experiment.closed_loop_experiment", lambda surface, seed: CLOSED_LOOP)
+    monkeypatch.setattr("flexserve.experiments.control_experiment.closed_loop_experiment", lambda surface, seed: CLOSED_LOOP)
     assert main(["reproduce", "--plots", str(tmp_path)]) == 0
     assert {p.name for p in tmp_path.iterdir()} == {"fig6_tip_force.png", "fig9_membrane_normal.png"}

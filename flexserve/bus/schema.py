@@ -47,7 +47,7 @@ Little-endian throughout::
     24      L bytes   robot_id (ASCII), then zero padding up to D
     D       arrays, each n x (row size), C order, in this order:
             i64[n]    host_receive_ns   (host wall-clock arrival of the datagram) [ns]
-            i64[n]    sample_stamp_ns   (reconstructed sample time, :mod:`flexserve.daemon.timesync`) [ns]
+            i64[n]    sample_stamp_ns   (reconstructed sample time, :mod:`flexserve.core.timesync`) [ns]
             f64[n,6]  wrench_sensor     (Fx, Fy, Fz [N], Tx, Ty, Tz [N m]), sensor frame
             u32[n]    rdt_sequence
             u32[n]    ft_sequence
@@ -321,7 +321,7 @@ class WrenchBatch(Message):
     """n raw F/T samples of one read block, as received (after counts -> SI, before tare).
 
     host_receive_ns (n,)    host wall-clock arrival of each record's datagram [ns]
-    sample_stamp_ns (n,)    reconstructed sample time (:class:`flexserve.daemon.timesync.RdtClock`) [ns]
+    sample_stamp_ns (n,)    reconstructed sample time (:class:`flexserve.core.timesync.RdtClock`) [ns]
     wrench_sensor   (n, 6)  (Fx, Fy, Fz [N], Tx, Ty, Tz [N m]) in the sensor frame
     rdt_sequence    (n,)    RDT record counter (restarts with each stream request)
     ft_sequence     (n,)    sensor's internal sample counter (u32, wraps)
@@ -424,7 +424,7 @@ class Status(Message):
 
     Rates over the last status period [Hz] (``ft_rate_fit_hz``: the sensor's sample rate as fitted
     by the RDT clock); counters are totals since start. ``*_time_offset_s``: host wall-clock time
-    of the device counter's zero (its boot, :attr:`flexserve.daemon.timesync.SequenceClock.offset_ns`)
+    of the device counter's zero (its boot, :attr:`flexserve.core.timesync.SequenceClock.offset_ns`)
     [s since the epoch]; it drifts if the device and host clocks disagree. Jitter: arrival minus
     fitted sample time, p50/p99 [s]. Latency: F/T datagram arrival -> estimate published [s].
     sensor_status_last / _or: the last status word and the OR of all words since the last Status.

@@ -6,9 +6,9 @@
   estimate) with :class:`ControllerConfig`, :class:`ControlInput`, :class:`ControlCommand`;
 * :mod:`~flexserve.control.registers`: the RTDE input-register protocol (:class:`RegisterLayout`,
   :class:`RegisterWriter`) and :class:`RegisterExecutor`, the robot's speedl loop over it;
-* :mod:`~flexserve.control.closed_loop` / :mod:`~flexserve.control.experiment`: the loop offline with
-  the simulated plant, and the figures of ``flexserve reproduce``'s closed-loop row (these two import
-  the simulator and the pipeline; the three above import neither).
+The loop offline with the simulated plant, and the figures of ``flexserve reproduce``'s closed-loop row,
+are in :mod:`flexserve.experiments` (they import the simulator and the pipeline; this package imports
+neither).
 """
 
 from flexserve.control.controller import (

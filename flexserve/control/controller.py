@@ -138,7 +138,7 @@ class ControlInput:
 
 
 def control_inputs(output: Any) -> list[ControlInput]:
-    """The rows of a :class:`flexserve.daemon.pipeline.PipelineOutput` as controller inputs, in order."""
+    """The rows of a :class:`flexserve.core.pipeline.PipelineOutput` as controller inputs, in order."""
     axial = output.estimates[output.primary].axial_force_N
     return [
         ControlInput(

@@ -18,7 +18,8 @@ from typing import Any, Literal
 from flexserve.bus.keys import validate_robot_id
 from flexserve.config_loader import ConfigError, from_mapping
 from flexserve.daemon.control_link import ControlSection
-from flexserve.daemon.pipeline import EstimatorName, PipelineConfig
+from flexserve.core.pipeline import EstimatorName, PipelineConfig
+from flexserve.core.step import StepConfig
 from flexserve.devices.netft import NetFTClientConfig
 from flexserve.devices.rtde import RTDEClientConfig
 from flexserve.estimation.normal import NormalEstimatorConfig
@@ -40,7 +41,7 @@ class RobotSection:
 
 @dataclass(frozen=True)
 class EstimationSection:
-    """How raw samples become estimates (see :class:`flexserve.daemon.pipeline.PipelineConfig`)."""
+    """How raw samples become estimates (see :class:`flexserve.core.pipeline.PipelineConfig`)."""
 
     estimators: tuple[EstimatorName, ...] = ("quasistatic", "uio")  # the first is primary; also "kalman"
     sensor_rate_hz: float = 7812.0  # the Axia80's RDT output rate (nominal; the real one is measured)
@@ -116,6 +117,14 @@ class DaemonConfig:
             uio=UIOConfig(sample_rate_hz=e.sensor_rate_hz, p_grid_step_N=e.uio_p_grid_step_N, p_max_N=e.uio_p_max_N),
             contact_force_threshold_N=e.contact_force_threshold_N, holder_mass_kg=e.holder_mass_kg,
             holder_com_sensor_m=e.holder_com_sensor_m,
+        )
+
+    def step_config(self) -> StepConfig:
+        e = self.estimation
+        return StepConfig(
+            pipeline=self.pipeline_config(), surface=self.reference.build(), surface_name=self.reference.surface,
+            robot_stale_after_s=e.robot_stale_after_s, tare_at_start_s=e.tare_at_start_s,
+            uio_p_grid_step_N=e.uio_p_grid_step_N, uio_p_max_N=e.uio_p_max_N,
         )
 
     def zenoh_config_path(self) -> Path:

@@ -26,7 +26,7 @@ from flexserve.control import (
     RegisterWriter,
     control_inputs,
 )
-from flexserve.daemon.pipeline import PipelineOutput
+from flexserve.core.pipeline import PipelineOutput
 
 # The straight line across the simulated membrane at y = 25 mm from its edge (the paper's Fig. 8 path).
 MEMBRANE_LINE_M = ((0.395, -0.025, 0.0), (0.505, -0.025, 0.0))

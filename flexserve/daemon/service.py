@@ -37,13 +37,13 @@ from flexserve.bus.schema import (
     WrenchBatch,
     decode,
 )
-from flexserve.daemon import messages
+from flexserve.bus import messages
 from flexserve.daemon.config import DaemonConfig, config_snapshot
 from flexserve.daemon.control_link import ControlLink
-from flexserve.daemon.step import EstimationStep
-from flexserve.daemon.timesync import ControllerClock, RdtClock, hold_increasing
+from flexserve.core.step import EstimationStep
+from flexserve.core.timesync import ControllerClock, RdtClock, hold_increasing
 from flexserve.devices.netft import NetFTClient, WrenchBlock
-from flexserve.devices.rdt import SATURATION_BITS
+from flexserve.devices.rdt import SATURATION_BITS, is_saturated
 from flexserve.devices.rtde import RTDEClient
 
 COMMAND_TIMEOUT_S = 1.5
@@ -81,7 +81,7 @@ class Daemon:
     def __init__(self, config: DaemonConfig) -> None:
         self.config = config
         self.robot_id = config.robot.id
-        self.step = EstimationStep(config)  # everything after the device clocks; replay runs the same
+        self.step = EstimationStep(config.step_config())  # everything after the device clocks; replay runs the same
         self.pipeline = self.step.pipeline
         self.rdt_clock = RdtClock(config.ft_sensor.internal_rate_hz)  # ft_sequence ticks, not records
         self.controller_clock = ControllerClock()
@@ -257,7 +257,7 @@ class Daemon:
         self.period.ft_samples += len(block)
         self.period.status_or |= int(np.bitwise_or.reduce(block.status))
         self.period.saturated |= bool(np.any(block.status & SATURATION_BITS))
-        result = self.step.process(sample_ns, block.wrench_sensor, block.status, block.ft_sequence)
+        result = self.step.process(sample_ns, block.wrench_sensor, block.status, is_saturated(block.status), block.ft_sequence)
         self._robot_stale = result.robot_stale
         if result.tare is not None:
             self._note(result.tare.note)
@@ -267,7 +267,7 @@ class Daemon:
         out = result.pipeline
         if out is None or out.n_samples == 0:
             return
-        estimates, reference = self.step.messages(result, time.time_ns())
+        estimates, reference = messages.step_messages(self.robot_id, time.time_ns(), result, self.step, self.config.mount)
         for message in estimates:
             self.pub_estimate.put(message)
         if reference is not None:

@@ -1,7 +1,7 @@
 """``flexserve replay IN.mcap``: rerun the estimators on a recording, or republish it on Zenoh.
 
 ``--estimate`` feeds the recorded raw F/T batches and robot states through
-:class:`~flexserve.daemon.step.EstimationStep` (the daemon's own per-block code, no
+:class:`~flexserve.core.step.EstimationStep` (the daemon's own per-block code, no
 sockets), as fast as the CPU allows, prints the estimator's figures (and its errors against the
 plant's truth when the file holds :class:`~flexserve.record.truth.PlantTruth`) and writes the
 estimates to a new MCAP (``--out``, default ``IN.estimates.mcap``). The configuration is the one
@@ -36,11 +36,13 @@ from pathlib import Path
 import numpy as np
 
 from flexserve.bus.client import STREAM_KEYS, Bus
-from flexserve.bus.schema import ConfigSnapshot, Estimate, SchemaError
+from flexserve.bus.schema import ConfigSnapshot, Estimate, ReferenceNormal, SchemaError
 from flexserve.config_loader import ConfigError
 from flexserve.daemon.config import DaemonConfig, load_config
 from flexserve.record.configs import config_from_snapshot, config_snapshot
-from flexserve.daemon.step import EstimationStep
+from flexserve.bus import messages
+from flexserve.core.step import EstimationStep, StepOutput
+from flexserve.devices.rdt import is_saturated
 from flexserve.record.figures import ReplayFigures
 from flexserve.record.inputs import DecodedWindow, decoded_windows
 from flexserve.record.mcap_io import Recording, RecordingError, RecordingWriter
@@ -86,7 +88,7 @@ class EstimateReplay:
     def __post_init__(self) -> None:
         if not self.block_s >= 0:
             raise ValueError(f"block_s = {self.block_s!r}: must be >= 0 (0 = as recorded)")
-        self.step = EstimationStep(self.config)
+        self.step = EstimationStep(self.config.step_config())
         self.figures = ReplayFigures(self.config.estimation.estimators[0], self.step.surface)
         self._batches: list[_Batch] = []
         self._robot: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (sample ns, pose, speed) runs
@@ -136,6 +138,10 @@ class EstimateReplay:
         if r > run_start:
             self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
 
+    def messages(self, out: StepOutput, stamp_ns: int) -> tuple[list[Estimate], ReferenceNormal | None]:
+        """The bus messages of one step, as the daemon builds them."""
+        return messages.step_messages(self.config.robot.id, stamp_ns, out, self.step, self.config.mount)
+
     def _full(self) -> bool:
         """Time to run the pipeline on the batches queued: ``block_s`` of samples, or during a tare
         the samples it still needs (the daemon's tare ends at the same batch either way)."""
@@ -156,11 +162,12 @@ class EstimateReplay:
         batches, self._batches = self._batches, []
         sample_ns = np.concatenate([b.sample_ns for b in batches])
         self.figures.add_samples(sample_ns, np.concatenate([b.rdt_sequence for b in batches]))
-        out = self.step.process(sample_ns, np.concatenate([b.wrench for b in batches]),
-                                np.concatenate([b.status for b in batches]), np.concatenate([b.ft_sequence for b in batches]))
+        status = np.concatenate([b.status for b in batches])
+        out = self.step.process(sample_ns, np.concatenate([b.wrench for b in batches]), status, is_saturated(status),
+                                np.concatenate([b.ft_sequence for b in batches]))
         if out.tare is not None:
             self.figures.notes.append(out.tare.note)
-        estimates, reference = self.step.messages(out, batches[-1].stamp_ns)
+        estimates, reference = self.messages(out, batches[-1].stamp_ns)
         self.figures.add_estimates(estimates)
         if writer is not None:
             if len(batches) > 1:

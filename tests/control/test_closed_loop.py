@@ -17,8 +17,8 @@ import copy
 import numpy as np
 import pytest
 
-from flexserve.control.closed_loop import LIVE_DELAY_CYCLES, ClosedLoop, LoopConfig, commanded_twist_above
-from flexserve.control.experiment import closed_loop_experiment
+from flexserve.experiments.closed_loop import LIVE_DELAY_CYCLES, ClosedLoop, LoopConfig, commanded_twist_above
+from flexserve.experiments.control_experiment import closed_loop_experiment
 from flexserve.control.reference import PathReference
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.plant import PlantConfig

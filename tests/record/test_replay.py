@@ -10,14 +10,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from flexserve.devices.rdt import is_saturated
 import pytest
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import Estimate, RobotState, WrenchBatch, decode
-from flexserve.daemon import messages
+from flexserve.bus import messages
 from flexserve.daemon.config import DaemonConfig, load_config
-from flexserve.daemon.pipeline import EstimationPipeline, RobotBlock, SensorBlock
-from flexserve.daemon.timesync import PoseInterpolator
+from flexserve.core.pipeline import EstimationPipeline, RobotBlock, SensorBlock
+from flexserve.core.timesync import PoseInterpolator
 from flexserve.record import replay as replay_cli
 from flexserve.record.configs import config_from_snapshot
 from flexserve.record.mcap_io import Recording
@@ -63,7 +65,7 @@ def reference_estimates(recording: Recording, config: DaemonConfig) -> list[Esti
             poses.add(np.array([msg.sample_stamp_ns]), msg.tcp_pose_base[None], msg.tcp_speed_base[None])
             continue
         pose = poses.interpolate(msg.sample_stamp_ns)
-        result = pipeline.process(SensorBlock(msg.sample_stamp_ns * 1e-9, msg.wrench_sensor, msg.status),
+        result = pipeline.process(SensorBlock(msg.sample_stamp_ns * 1e-9, msg.wrench_sensor, msg.status, is_saturated(msg.status)),
                                   RobotBlock(pose.tcp_pose_base, np.hstack([pose.linear_velocity_base, pose.angular_velocity_base]), ~pose.valid))
         if result.n_samples:
             window_ns = np.rint(result.time_s * 1e9).astype(np.int64)

@@ -102,7 +102,7 @@ def test_a_recorded_live_run_replays_to_the_estimates_the_daemon_published(tmp_p
     config = config_from_snapshot(recording.config_json(), "live.mcap")
     replay = EstimateReplay(config, block_s=0.0)
     replayed: list[Estimate] = []
-    replay.step.messages = _collecting(replay.step.messages, replayed)
+    replay.messages = _collecting(replay.messages, replayed)
     figures = replay.run(recording)
     assert any(note.startswith("tared over") for note in figures.notes)  # the start-up tare, as the daemon did it
     # every estimate the daemon published (and the recorder got) has its identical twin in the replay
@@ -117,7 +117,7 @@ def test_a_recorded_live_run_replays_to_the_estimates_the_daemon_published(tmp_p
 
 
 def _collecting(messages, sink: list):
-    """Wrap EstimationStep.messages to keep what it returns (the replay's estimates, unsplit)."""
+    """Wrap EstimateReplay.messages to keep what it returns (the replay's estimates, unsplit)."""
 
     def wrapped(step, stamp_ns):
         estimates, reference = messages(step, stamp_ns)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from flexserve.daemon.timesync import (
+from flexserve.core.timesync import (
     ClockConfig,
     ControllerClock,
     PoseInterpolator,

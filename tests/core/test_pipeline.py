@@ -1,9 +1,11 @@
 """The block pipeline end to end on the fine plant: tare, mapping, decimation, estimators, validity."""
 
 import numpy as np
+
+from flexserve.devices.rdt import is_saturated
 import pytest
 
-from flexserve.daemon.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
+from flexserve.core.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
 from flexserve.reproduce import run_pipeline_on_tip_force
 from flexserve.devices.rdt import RdtStatus
 from flexserve.sim.sensor import SensorNoise
@@ -64,7 +66,7 @@ def test_uio_beside_the_default_noise_free():
 
 
 def _static_blocks(n, wrench, status=0, stale=False):
-    sensor = SensorBlock(np.arange(n) / 7812.0, np.tile(wrench, (n, 1)), np.full(n, status, np.uint32))
+    sensor = SensorBlock(np.arange(n) / 7812.0, np.tile(wrench, (n, 1)), np.full(n, status, np.uint32), is_saturated(np.full(n, status, np.uint32)))
     robot = RobotBlock(np.tile([0.4, 0.0, 0.2, np.pi, 0, 0], (n, 1)), np.zeros((n, 6)), np.full(n, stale))
     return sensor, robot
 
@@ -103,8 +105,8 @@ def test_holder_gravity_is_compensated_across_orientations():
     n = 160
     robot_down = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, down], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
     robot_tilted = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, tilted], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
-    pipeline.tare(SensorBlock(np.zeros(n), readings[0], np.zeros(n, np.uint32)), robot_down)
-    out = pipeline.process(SensorBlock(np.arange(n) / 7812, readings[1], np.zeros(n, np.uint32)), robot_tilted)
+    pipeline.tare(SensorBlock(np.zeros(n), readings[0], np.zeros(n, np.uint32), np.zeros(n, bool)), robot_down)
+    out = pipeline.process(SensorBlock(np.arange(n) / 7812, readings[1], np.zeros(n, np.uint32), np.zeros(n, bool)), robot_tilted)
     assert np.abs(out.estimates["quasistatic"].tip_force_N).max() < 1e-9
     assert abs(np.linalg.norm(readings[1][0, :3] - bias[:3]) - 0.05 * 9.80665) < 1e-9
 

@@ -4,7 +4,7 @@ Per 500 Hz control cycle (:meth:`ClosedLoop.tick`):
 
 1. the plant (:class:`~flexserve.sim.scenarios.CommandedTwist` scenario) produces the F/T samples of
    one estimation window (15 or 16 at 7812 Hz, aligned with the pipeline's decimator);
-2. the :class:`~flexserve.daemon.pipeline.EstimationPipeline` turns them into one estimate;
+2. the :class:`~flexserve.core.pipeline.EstimationPipeline` turns them into one estimate;
 3. the controller steps on it and the command is encoded into the input registers with the
    watchdog counter (:class:`~flexserve.control.registers.RegisterWriter`), as the daemon would send
    them over RTDE;
@@ -37,7 +37,8 @@ from flexserve.control.registers import (
     RegisterExecutor,
     RegisterWriter,
 )
-from flexserve.daemon.pipeline import (
+from flexserve.devices.rdt import is_saturated
+from flexserve.core.pipeline import (
     EstimationPipeline,
     PipelineConfig,
     RobotBlock,
@@ -166,7 +167,7 @@ class ClosedLoop:
     def _blocks(b: PlantBlock, stale: bool) -> tuple[SensorBlock, RobotBlock]:
         robot = RobotBlock(np.hstack([b.tcp_position_m, b.tcp_rotvec]),
                            np.hstack([b.tcp_velocity_m_s, b.tcp_angular_velocity_rad_s]), np.full(len(b), stale))
-        return SensorBlock(b.time_s, b.wrench_sensor, b.status), robot
+        return SensorBlock(b.time_s, b.wrench_sensor, b.status, is_saturated(b.status)), robot
 
     def tick(self, robot_stale: bool = False, estimates: bool = True, send: bool = True) -> ControlCommand | None:
         """One control cycle; the flags inject faults (see the module docstring). Returns the

@@ -23,7 +23,7 @@ from typing import Literal
 
 import numpy as np
 
-from flexserve.control.closed_loop import (
+from flexserve.experiments.closed_loop import (
     LIVE_DELAY_CYCLES,
     ClosedLoop,
     LoopConfig,
@@ -102,7 +102,7 @@ def closed_loop_experiment(
     start_offset_m / path_length_m: the part of the path to follow (default: all of it, 110 mm on the
     membrane, ~14 s simulated at 8 mm/s; 60 mm on the plane).
     ``config`` None: the defaults with Axia80-class noise seeded by ``seed`` and the live loop's
-    transport delay (:data:`~flexserve.control.closed_loop.LIVE_DELAY_CYCLES`).
+    transport delay (:data:`~flexserve.experiments.closed_loop.LIVE_DELAY_CYCLES`).
     """
     config = config if config is not None else LoopConfig(plant=PlantConfig(noise=SensorNoise(seed=seed)), delay_cycles=LIVE_DELAY_CYCLES)
     scenario, reference = _setup(surface, start_offset_m, path_length_m, speed_m_s, force_N, config)

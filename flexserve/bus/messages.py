@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from flexserve.bus.schema import Estimate, ReferenceNormal, RobotState, WrenchBatch
-from flexserve.daemon.pipeline import PipelineOutput
+from flexserve.core.pipeline import PipelineOutput
+from flexserve.core.step import EstimationStep, StepOutput
 from flexserve.devices.netft import WrenchBlock
 from flexserve.devices.rtde import RTDEBlock
 from flexserve.estimation.contact import contact_force_world, contact_point
-from flexserve.estimation.surfaces import MembraneSurface, PlaneSurface
 from flexserve.model import BeamModel, ToolMount
 
 
@@ -64,10 +64,15 @@ def estimates(
     return messages
 
 
-def reference_normal(
-    robot_id: str, stamp_ns: int, surface: MembraneSurface | PlaneSurface, name: str, contact_point_world: np.ndarray
-) -> ReferenceNormal:
-    """The known surface's normal under the (estimated) contact point."""
-    x, y = np.asarray(contact_point_world, float)[:2]
-    normal = np.asarray(surface.normal(np.array([x]), np.array([y])), float).reshape(3)
-    return ReferenceNormal(robot_id=robot_id, stamp_ns=stamp_ns, surface=name, contact_point_world=contact_point_world, normal_world=normal)
+def step_messages(robot_id: str, stamp_ns: int, step: StepOutput, estimation: EstimationStep, mount: ToolMount,
+                  ) -> tuple[list[Estimate], ReferenceNormal | None]:
+    """The Estimate of each estimator and, in contact on a known surface, the reference normal."""
+    out = step.pipeline
+    if out is None or out.n_samples == 0:
+        return [], None
+    batch = estimates(robot_id, stamp_ns, out, step.window_ns, step.window_ft_sequence, estimation.pipeline.models, mount)
+    reference = None
+    if step.reference_normal_world is not None:
+        reference = ReferenceNormal(robot_id=robot_id, stamp_ns=stamp_ns, surface=estimation.config.surface_name,
+                                    contact_point_world=out.contact.point_m[-1], normal_world=step.reference_normal_world)
+    return batch, reference

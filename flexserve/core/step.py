@@ -1,8 +1,9 @@
 """The daemon's per-block work after the device clocks, as one object without I/O: replay runs exactly this.
 
 :class:`flexserve.daemon.service.Daemon` reads the devices and maps their counters to host time
-(:mod:`flexserve.daemon.timesync`); then, for every F/T block, this step interpolates the robot pose
-at the sample times, tares or runs the pipeline, and turns its output into bus messages. Replay
+(:mod:`flexserve.core.timesync`); then, for every F/T block, this step interpolates the robot pose
+at the sample times, tares or runs the pipeline, and evaluates the known surface's reference normal
+under the contact point. :mod:`flexserve.bus.messages` turns its output into bus messages. Replay
 (:mod:`flexserve.record.replay`) feeds it recorded blocks, so a recording replayed gives the
 estimates the live daemon published (tests/record). It holds no sockets and reads no clock:
 stamps come in as arguments.
@@ -14,19 +15,35 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexserve.bus.schema import Estimate, ReferenceNormal
-from flexserve.daemon import messages
-from flexserve.daemon.config import DaemonConfig
-from flexserve.daemon.pipeline import (
+from flexserve.core.pipeline import (
     EstimationPipeline,
+    PipelineConfig,
     PipelineOutput,
     RobotBlock,
     SensorBlock,
 )
-from flexserve.daemon.timesync import PoseInterpolator
-from flexserve.devices.rdt import SATURATION_BITS
+from flexserve.core.timesync import PoseInterpolator
+from flexserve.estimation.surfaces import MembraneSurface, PlaneSurface
 
 TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare (as the daemon)
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """What the step needs besides the pipeline's own configuration.
+
+    ``surface`` is the known part under the tool (None on an unknown one), ``surface_name`` its name
+    in messages; ``robot_stale_after_s`` bounds both a missing and a late robot state [s];
+    ``tare_at_start_s`` of force-free data is averaged into the bias first (0 = no tare at start).
+    """
+
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    surface: MembraneSurface | PlaneSurface | None = None
+    surface_name: str = "none"
+    robot_stale_after_s: float = 0.05
+    tare_at_start_s: float = 0.3
+    uio_p_grid_step_N: float = 0.25
+    uio_p_max_N: float = 5.0
 
 
 @dataclass
@@ -54,26 +71,26 @@ class StepOutput:
     window_ft_sequence: np.ndarray
     robot_stale: bool
     tare: TareOutcome | None = None
+    reference_normal_world: np.ndarray | None = None  # (3,) under the newest contact point, on a known surface
 
 
 class EstimationStep:
     """Robot states and F/T blocks (host-time stamped) in, pipeline outputs and messages out."""
 
-    def __init__(self, config: DaemonConfig) -> None:
+    def __init__(self, config: StepConfig) -> None:
         self.config = config
-        self.robot_id = config.robot.id
-        self.pipeline = EstimationPipeline(config.pipeline_config())
-        self.surface = config.reference.build()
-        stale_s = config.estimation.robot_stale_after_s  # one bound for a missing and a late robot state
+        self.pipeline = EstimationPipeline(config.pipeline)
+        self.surface = config.surface
+        stale_s = config.robot_stale_after_s  # one bound for a missing and a late robot state
         self.poses = PoseInterpolator(max_gap_s=stale_s, max_extrapolation_s=stale_s)
-        start = config.estimation.tare_at_start_s
+        start = config.tare_at_start_s
         self._tare: _Tare | None = _Tare(start) if start > 0 else None
 
     def prepare(self) -> None:
         """The UIO's designs over the configured axial-force range (slow; before streaming)."""
-        e = self.config.estimation
-        if "uio" in e.estimators:
-            for p in np.arange(-1.0, e.uio_p_max_N + 1e-9, e.uio_p_grid_step_N):
+        c = self.config
+        if "uio" in c.pipeline.estimators:
+            for p in np.arange(-1.0, c.uio_p_max_N + 1e-9, c.uio_p_grid_step_N):
                 self.pipeline.prepare_uio(float(p))
 
     @property
@@ -93,41 +110,35 @@ class EstimationStep:
         """RTDE states at host times [epoch ns] (ControllerClock), in arrival order."""
         self.poses.add(sample_ns, tcp_pose, tcp_speed)
 
-    def process(self, sample_ns: np.ndarray, wrench_sensor: np.ndarray, status: np.ndarray, ft_sequence: np.ndarray) -> StepOutput:
-        """One F/T block at host times ``sample_ns`` [epoch ns] (RdtClock): tare or estimate."""
+    def process(self, sample_ns: np.ndarray, wrench_sensor: np.ndarray, status: np.ndarray, saturated: np.ndarray,
+                ft_sequence: np.ndarray) -> StepOutput:
+        """One F/T block at host times ``sample_ns`` [epoch ns] (RdtClock): tare or estimate.
+
+        ``status`` are the sensor's status words, ``saturated`` (n,) bool which of them report saturation.
+        """
         poses = self.poses.interpolate(sample_ns)
         robot_stale = not bool(poses.valid.all())
         robot = RobotBlock(poses.tcp_pose_base, np.hstack([poses.linear_velocity_base, poses.angular_velocity_base]), ~poses.valid)
-        sensor = SensorBlock(sample_ns * 1e-9, np.asarray(wrench_sensor), np.asarray(status))
+        sensor = SensorBlock(sample_ns * 1e-9, np.asarray(wrench_sensor), np.asarray(status), np.asarray(saturated, bool))
         none = np.zeros(0, np.int64)
         if self._tare is not None:
             return StepOutput(None, none, none.astype(np.uint32), robot_stale, self._collect_tare(sensor, robot))
         out = self.pipeline.process(sensor, robot)
         window_ns = np.rint(out.time_s * 1e9).astype(np.int64)
         nearest = np.clip(np.searchsorted(sample_ns, window_ns), 0, len(sample_ns) - 1)
-        return StepOutput(out, window_ns, np.asarray(ft_sequence)[nearest], robot_stale)
-
-    def messages(self, step: StepOutput, stamp_ns: int) -> tuple[list[Estimate], ReferenceNormal | None]:
-        """The Estimate of each estimator and, in contact on a known surface, the reference normal."""
-        out = step.pipeline
-        if out is None or out.n_samples == 0:
-            return [], None
-        estimates = messages.estimates(self.robot_id, stamp_ns, out, step.window_ns, step.window_ft_sequence,
-                                       self.pipeline.models, self.config.mount)
-        latest = out.n_samples - 1
         reference = None
-        if self.surface is not None and out.in_contact[latest]:
-            reference = messages.reference_normal(self.robot_id, stamp_ns, self.surface, self.config.reference.surface,
-                                                  out.contact.point_m[latest])
-        return estimates, reference
+        if self.surface is not None and out.n_samples and out.in_contact[-1]:
+            x, y = out.contact.point_m[-1, :2]
+            reference = np.asarray(self.surface.normal(np.array([x]), np.array([y])), float).reshape(3)
+        return StepOutput(out, window_ns, np.asarray(ft_sequence)[nearest], robot_stale, reference_normal_world=reference)
 
     def _collect_tare(self, sensor: SensorBlock, robot: RobotBlock) -> TareOutcome | None:
         tare = self._tare
         assert tare is not None
-        clean = (sensor.status & SATURATION_BITS) == 0
+        clean = ~sensor.saturated
         tare.wrench.append(sensor.wrench_sensor[clean])
         tare.poses.append(robot.tcp_pose[clean])
-        tare.remaining_s -= len(sensor.time_s) / self.config.estimation.sensor_rate_hz
+        tare.remaining_s -= len(sensor.time_s) / self.config.pipeline.sensor_rate_hz
         if tare.remaining_s > 0:
             return None
         wrench, pose = np.concatenate(tare.wrench), np.concatenate(tare.poses)
@@ -138,5 +149,5 @@ class EstimationStep:
             return TareOutcome(False, "tare: no usable samples (sensor saturated or robot pose unknown); trying again")
         self._tare = None
         n = len(wrench)
-        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
+        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32), np.zeros(n, bool)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
         return TareOutcome(True, f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N")

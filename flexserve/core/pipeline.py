@@ -20,7 +20,6 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flexserve.devices.rdt import SATURATION_BITS
 from flexserve.estimation.contact import ContactKinematics, contact_kinematics
 from flexserve.estimation.decimation import Decimator
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
@@ -74,11 +73,13 @@ class PipelineConfig:
 
 @dataclass(frozen=True)
 class SensorBlock:
-    """n raw F/T samples: times [s] (any monotonic epoch), wrench (n, 6) sensor frame, status bits (n,)."""
+    """n raw F/T samples: times [s] (any monotonic epoch), wrench (n, 6) sensor frame, the sensor's status
+    words (n,) and whether each sample is saturated (n,) bool (the device layer knows which bits say so)."""
 
     time_s: np.ndarray
     wrench_sensor: np.ndarray
     status: np.ndarray
+    saturated: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -187,7 +188,8 @@ class EstimationPipeline:
         finite = np.isfinite(wrench).all(axis=1) & np.isfinite(robot.tcp_pose).all(axis=1)
         columns = [root_reaction.reshape(n, 4), axial_force[:, None], robot.tcp_pose[:, :3],
                    Rotation.from_rotvec(robot.tcp_pose[:, 3:]).as_matrix().reshape(n, 9), robot.tcp_speed,
-                   robot.stale[:, None].astype(float), (~finite)[:, None].astype(float)]
+                   robot.stale[:, None].astype(float), (~finite)[:, None].astype(float),
+                   np.asarray(sensor.saturated, bool)[:, None].astype(float)]
         full_rate: dict[str, DeflectionEstimate] = {}
         if self._uio is not None:
             full_rate["uio"] = self._uio.update(np.where(finite[:, None, None], root_reaction, 0.0), np.where(finite, axial_force, 0.0))
@@ -198,12 +200,12 @@ class EstimationPipeline:
         v = block.values
         q_m, p = v[:, :4].reshape(k, 2, 2), v[:, 4]
         tcp_pose = np.hstack([v[:, 5:8], Rotation.from_matrix(v[:, 8:17].reshape(k, 3, 3)).as_rotvec()]) if k else np.zeros((0, 6))
-        tcp_speed, stale, non_finite = v[:, 17:23], v[:, 23] > 0, v[:, 24] > 0
+        tcp_speed, stale, non_finite, saturated = v[:, 17:23], v[:, 23] > 0, v[:, 24] > 0, v[:, 25] > 0
         estimates: dict[str, DeflectionEstimate] = {}
         q_m, p_clean = np.where(non_finite[:, None, None], 0.0, q_m), np.where(non_finite, 0.0, p)
         for name in config.estimators:
             if name == "uio":
-                estimates[name] = self._decimated_uio(v[:, 25:], p)
+                estimates[name] = self._decimated_uio(v[:, 26:], p)
             else:
                 estimates[name] = self._decimated[name][1](q_m, p_clean)
         primary = estimates[config.estimators[0]]
@@ -212,7 +214,7 @@ class EstimationPipeline:
         force_magnitude = np.linalg.norm(np.column_stack([primary.axial_force_N, primary.tip_force_N]), axis=1)
         in_contact = force_magnitude > config.contact_force_threshold_N
         status = block.flags if block.flags is not None else np.zeros(k, np.int64)
-        reasons = self._invalid_reasons(status, stale, non_finite, p)
+        reasons = self._invalid_reasons(saturated, stale, non_finite, p)
         valid = np.array([r == "" for r in reasons], dtype=bool)
         normals = self._normals(contact, in_contact & valid)
         return PipelineOutput(
@@ -229,10 +231,10 @@ class EstimationPipeline:
         qdot = columns[:, 2 * n_dof : 4 * n_dof].reshape(k, 2, n_dof)
         return DeflectionEstimate(q=q, qdot=qdot, tip_deflection_m=q[:, :, -2], tip_force_N=columns[:, 4 * n_dof :], axial_force_N=p)
 
-    def _invalid_reasons(self, status: np.ndarray, stale: np.ndarray, non_finite: np.ndarray, p: np.ndarray) -> tuple[str, ...]:
+    def _invalid_reasons(self, saturated: np.ndarray, stale: np.ndarray, non_finite: np.ndarray, p: np.ndarray) -> tuple[str, ...]:
         limit = self._compression_limit_N
         reasons = []
-        for saturated, is_stale, bad, axial in zip(status & SATURATION_BITS != 0, stale, non_finite, p):
+        for saturated, is_stale, bad, axial in zip(saturated, stale, non_finite, p):
             reasons.append(
                 "sensor saturated" if saturated
                 else "non-finite input" if bad
