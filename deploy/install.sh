@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Install flexserve on the robot PC: a venv under the prefix with the package from this checkout,
-# a dedicated service user, the configuration under /etc/flexserve and the systemd units.
+# a dedicated service user, the configuration under /etc/flexserve, this install's certificates
+# under /etc/flexserve/pki (mutual TLS for the daemon, the router and operators; docs/security.md)
+# and the systemd units.
 #
 # Idempotent: re-running upgrades the package and the units and never overwrites a configuration
 # file you edited (the new shipped version is written next to it as <name>.dist).
@@ -13,7 +15,9 @@ UNITDIR=/etc/systemd/system
 SERVICE_USER=flexserve
 PYTHON=python3
 LAN_ADDRESS=""
-PLACEHOLDER_ADDRESS=192.0.2.10   # the listen address shipped in deploy/zenoh-router.json5
+PLACEHOLDER_ADDRESS=192.0.2.10   # the LAN address shipped in deploy/zenoh-*.json5
+SHIPPED_CONFDIR=/etc/flexserve   # the paths written in the shipped units and Zenoh files
+DAEMON_ZENOH=zenoh-daemon.json5  # the daemon's Zenoh file on the robot PC (mTLS listener)
 DRY_RUN=0
 ENABLE=1
 WITH_VIEWER=0
@@ -27,7 +31,8 @@ usage: $0 [options]
   --user NAME          service user, created if missing (default $SERVICE_USER)
   --python EXE         Python >= 3.11 for the venv (default $PYTHON)
   --lan-address ADDR   the robot PC's IPv4 address on the subscribers' LAN, written into
-                       zenoh-router.json5 (default: leave the placeholder $PLACEHOLDER_ADDRESS)
+                       the Zenoh files and the certificates (default: leave the placeholder
+                       $PLACEHOLDER_ADDRESS)
   --with-viewer        also enable flexserve-viewer.service
   --no-enable          install the units but do not enable them
   --dry-run            print what would be done, change nothing
@@ -83,19 +88,27 @@ run() {
 # render_unit NAME: the shipped unit with this installation's paths and user, on stdout
 render_unit() {
     sed -e "s#/opt/flexserve#${PREFIX}#g" \
-        -e "s#/etc/flexserve#${CONFDIR}#g" \
+        -e "s#${SHIPPED_CONFDIR}#${CONFDIR}#g" \
         -e "s#^User=flexserve\$#User=${SERVICE_USER}#" \
         -e "s#^Group=flexserve\$#Group=${SERVICE_USER}#" \
         "$SRC/deploy/$1"
 }
 
-# render_config FILE: a shipped config file, with the LAN address filled in where it applies
+# render_config FILE: a shipped config file for this install: the deploy Zenoh files with this
+# confdir and the LAN address, the daemon's configuration naming the mTLS Zenoh file
 render_config() {
-    if [ -n "$LAN_ADDRESS" ] && [ "$(basename "$1")" = zenoh-router.json5 ]; then
-        sed -e "s#${PLACEHOLDER_ADDRESS//./\\.}#${LAN_ADDRESS}#g" "$1"
-    else
-        cat "$1"
-    fi
+    case "$(basename "$1")" in
+        zenoh-*.json5)
+            if [ "$(dirname "$1")" = "$SRC/deploy" ]; then
+                sed -e "s#${SHIPPED_CONFDIR}/#${CONFDIR}/#g" \
+                    -e "s#${PLACEHOLDER_ADDRESS//./\\.}#${LAN_ADDRESS:-$PLACEHOLDER_ADDRESS}#g" "$1"
+            else
+                cat "$1"
+            fi ;;
+        flexserve.toml)
+            sed -e "s#^config_file = \"zenoh-peer.json5\"#config_file = \"${DAEMON_ZENOH}\"#" "$1" ;;
+        *) cat "$1" ;;
+    esac
 }
 
 STAGING=$(mktemp -d -t flexserve-install.XXXXXX)
@@ -108,7 +121,10 @@ install_config() {
     dest="$CONFDIR/$name"
     staged="$STAGING/$name"
     render_config "$1" >"$staged"
-    if [ "$DRY_RUN" -eq 1 ] && ! cmp -s "$staged" "$1"; then
+    if [ "$name" = flexserve.toml ] && ! grep -q "^config_file = \"${DAEMON_ZENOH}\"" "$staged"; then
+        die "$1: no [zenoh] config_file = \"zenoh-peer.json5\" line to point at $DAEMON_ZENOH"
+    fi
+    if [ "$DRY_RUN" -eq 1 ] && [ -n "$LAN_ADDRESS" ] && grep -q "${PLACEHOLDER_ADDRESS//./\\.}" "$1"; then
         note "    ($name with $LAN_ADDRESS in place of $PLACEHOLDER_ADDRESS)"
     fi
     if [ ! -e "$dest" ]; then
@@ -141,17 +157,23 @@ fi
 run "$PREFIX/venv/bin/python" -m pip install --upgrade --no-input "$SRC"
 run install -D -m 0644 "$SRC/deploy/README.md" "$PREFIX/share/deploy/README.md"
 
-# 3. configuration: the daemon's and viewer's (web_config/) and the multi-host Zenoh files (deploy/)
+# 3. configuration: the daemon's and viewer's (web_config/) and the robot PC's Zenoh files (deploy/)
 run install -d -m 0755 "$CONFDIR"
 for file in "$SRC"/web_config/*.toml "$SRC"/web_config/*.json5 "$SRC"/deploy/zenoh-*.json5; do
     install_config "$file"
 done
 if [ -z "$LAN_ADDRESS" ]; then
     note "note: $CONFDIR/zenoh-router.json5 still listens on the placeholder $PLACEHOLDER_ADDRESS:" \
-         "set the robot PC's LAN address there (or re-run with --lan-address)"
+         "re-run with --lan-address (it also goes into the certificates)"
 fi
 
-# 4. systemd units
+# 4. this install's identities: a private CA and mutual-TLS certificates (0600 keys; the CA key
+#    stays root's, the daemon/router/operator keys go to the service user). Re-running keeps them.
+pki=(--pki-dir "$CONFDIR/pki" --owner "$SERVICE_USER" --address 127.0.0.1)
+[ -n "$LAN_ADDRESS" ] && pki+=(--address "$LAN_ADDRESS")
+run "$PREFIX/venv/bin/python" -m flexserve.bus.auth "${pki[@]}"
+
+# 5. systemd units
 run install -d -m 0755 "$UNITDIR"
 for unit in flexserve-daemon.service flexserve-router.service flexserve-viewer.service; do
     render_unit "$unit" >"$STAGING/$unit"
@@ -170,3 +192,4 @@ fi
 note "next: edit $CONFDIR/flexserve.toml ([ft_sensor] host/http_port/bind_host, [robot_controller] host),"
 note "      check the devices: $PREFIX/venv/bin/flexserve probe --config $CONFDIR/flexserve.toml"
 note "      then: systemctl start ${units[*]}"
+note "      operators: $CONFDIR/zenoh-operator.json5 (certificate in $CONFDIR/pki); anonymous sessions are read-only"

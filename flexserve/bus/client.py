@@ -4,9 +4,13 @@
 the daemon side (publishers, the liveliness token, command queryables) goes through the same object
 so that every entity is undeclared when the bus closes. Always use it as a context manager (or
 ``close()`` in ``finally``): a Python-callback queryable still declared at interpreter exit hangs the
-process (stack.md §2.5).
+process (zenoh-python runs those callbacks on a non-daemon thread that interpreter exit joins).
 
-Config (stack.md traps): :func:`zenoh_config` never leaves zenoh's own defaults for the keys that
+Commands live under the verbatim ``@cmd`` chunk (:mod:`flexserve.bus.keys`):
+:meth:`Bus.serve_command` answers only a query that names the command's exact key and carries a
+payload, so no wildcard query and no empty query runs one.
+
+Config traps: :func:`zenoh_config` never leaves zenoh's own defaults for the keys that
 bite. Unless the source sets them explicitly, ``mode`` is ``"peer"``, ``listen/endpoints`` is ``[]``
 (zenoh's default listens on ``tcp/[::]:0``, every interface) and ``scouting/multicast/enabled`` is
 ``false`` (zenoh's default scouts the LAN). ``connect/endpoints`` defaults to ``[]`` already.
@@ -18,6 +22,10 @@ bite. Unless the source sets them explicitly, ``mode`` is ``"peer"``, ``listen/e
         estimate = viewer.recv(timeout_s=1.0)
         reply = bus.command("ur5e", "gains", Gains(robot_id="ur5e", stamp_ns=time.time_ns(),
                                                      gamma1=25.0, gamma2=25.0, beta=5.0))
+        reply = bus.command("ur5e", "reset")       # payload: command_request("reset")
+
+With access control on (deploy/, docs/security.md) a command needs an operator identity: an
+anonymous session's command query is dropped by the router and ends in ``TimeoutError``.
 """
 
 from __future__ import annotations
@@ -268,12 +276,22 @@ class Bus:
                     raise SchemaError(f"{key}: expected a {expected.__name__} reply, got {type(msg).__name__}")
                 return msg
             raise RuntimeError(f"{key}: error reply: {reply.err.payload.to_bytes().decode(errors='replace')}")
-        raise TimeoutError(f"{key}: no reply within {timeout_s} s (is the daemon running? see {keys.ALIVE_WILDCARD})")
+        raise TimeoutError(
+            f"{key}: no reply within {timeout_s} s (is the daemon running? see {keys.ALIVE_WILDCARD}; with access "
+            "control on, commands need an operator identity)"
+        )
 
-    def command(self, robot_id: str, name: str, payload: Message | None = None, timeout_s: float = 2.0) -> CommandReply:
-        """Call ``flexserve/<robot_id>/cmd/<name>`` (tare, reset, gains with a Gains payload)."""
+    def command(self, robot_id: str, name: str, payload: Message | None = None, timeout_s: float = 2.0,
+                force: bool = False) -> CommandReply:
+        """Call ``flexserve/<robot_id>/@cmd/<name>`` (tare, reset, control; gains with a Gains payload).
+
+        Without a message the query carries :func:`command_request` (a command is never sent empty);
+        ``force`` overrides a guard (tare while in contact). TimeoutError when nothing answers: no such
+        daemon, or access control dropped the query.
+        """
         key = keys.RobotKeys(robot_id).command(name)
-        return self._query(key, None if payload is None else encode(payload), CommandReply, timeout_s)
+        body = command_request(name, force) if payload is None else encode(payload)
+        return self._query(key, body, CommandReply, timeout_s)
 
     def get_config(self, robot_id: str, timeout_s: float = 2.0) -> ConfigSnapshot:
         """The daemon's effective configuration (its ``config`` queryable)."""
@@ -312,24 +330,66 @@ class Bus:
         return token
 
     def serve(self, robot_id: str, suffix: str, handler: Callable[[bytes | None], Message]) -> zenoh.Queryable:
-        """Answer queries on ``flexserve/<robot_id>/<suffix>`` (``config``, ``cmd/tare`` ...).
+        """Answer queries on ``flexserve/<robot_id>/<suffix>`` (``config``); commands: :meth:`serve_command`.
 
         ``handler(payload)`` runs on zenoh's callback thread: keep it short (hand the work to the
         daemon loop). Any exception it raises (a SchemaError for a malformed payload, a ValueError
         for a refused value, or a bug) becomes ``CommandReply(ok=False, message=...)``: a bad query
         never kills the daemon and the caller always gets an answer.
         """
+        if suffix.split("/")[0] in ("cmd", keys.COMMAND_CHUNK):
+            raise ValueError(f"suffix = {suffix!r}: commands are declared with Bus.serve_command(robot_id, name, handler)")
         key = keys.RobotKeys(robot_id).key(suffix)
+        return self._declare_queryable(robot_id, key, handler, lambda _query, _payload: None)
 
+    def serve_command(self, robot_id: str, name: str, handler: Callable[[bytes], Message]) -> zenoh.Queryable:
+        """Answer the command ``flexserve/<robot_id>/@cmd/<name>`` (``name`` in :data:`keys.COMMANDS`).
+
+        ``handler(payload)`` runs only for a query that names this exact key (no ``*`` or ``**``:
+        ``flexserve/ur5e/@cmd/*`` would otherwise reach every command) and carries a non-empty
+        payload (the command's message, e.g. :class:`Gains`, or :func:`command_request`). Any other
+        query gets ``CommandReply(ok=False)`` saying why, and the handler never sees it. Exceptions
+        from the handler are answered as in :meth:`serve`.
+        """
+        key = keys.RobotKeys(robot_id).command(name)
+
+        def refusal(query: zenoh.Query, payload: bytes | None) -> str | None:
+            if str(query.key_expr) != key:
+                return f"{key}: refused a query on {query.key_expr}: a command runs only when its exact key is named"
+            if not payload:
+                return f"{key}: refused an empty query: a command needs an explicit payload (its message or {command_request(name)!r})"
+            return None
+
+        return self._declare_queryable(robot_id, key, handler, refusal)
+
+    def _declare_queryable(
+        self,
+        robot_id: str,
+        key: str,
+        handler: Callable[[bytes | None], Message],
+        refusal: Callable[[zenoh.Query, bytes | None], str | None],
+    ) -> zenoh.Queryable:
         def answer(query: zenoh.Query) -> None:
             payload = None if query.payload is None else query.payload.to_bytes()
-            try:
-                reply = handler(payload)
-            except Exception as error:  # noqa: BLE001 -- reported to the caller, see docstring
-                text = str(error) if isinstance(error, ValueError) else f"{type(error).__name__}: {error}"
-                reply = CommandReply(robot_id=robot_id, stamp_ns=time.time_ns(), ok=False, message=text)
+            refused = refusal(query, payload)
+            if refused is not None:
+                reply: Message = CommandReply(robot_id=robot_id, stamp_ns=time.time_ns(), ok=False, message=refused)
+            else:
+                try:
+                    reply = handler(payload)
+                except Exception as error:  # noqa: BLE001 -- reported to the caller, see Bus.serve
+                    text = str(error) if isinstance(error, ValueError) else f"{type(error).__name__}: {error}"
+                    reply = CommandReply(robot_id=robot_id, stamp_ns=time.time_ns(), ok=False, message=text)
             query.reply(key, encode(reply), encoding=_encoding(type(reply)))
 
         queryable = self.session.declare_queryable(key, answer)
         self._entities.append(queryable)
         return queryable
+
+
+def command_request(name: str, force: bool = False) -> bytes:
+    """The explicit payload of a command that takes no message: UTF-8 JSON ``{"command": "<name>"}``,
+    with ``"force": true`` added to override the command's guard (tare while in contact)."""
+    if name not in keys.COMMANDS:
+        raise ValueError(f"command = {name!r}: must be one of {', '.join(keys.COMMANDS)}")
+    return json.dumps({"command": name} | ({"force": True} if force else {})).encode()

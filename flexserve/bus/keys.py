@@ -12,11 +12,18 @@ key (after the prefix)      kind        payload (:mod:`flexserve.bus.schema`)
 ``status``                  put         :class:`Status` (JSON), 1-10 Hz
 ``alive``                   liveliness  token held while the daemon runs (no payload)
 ``config``                  queryable   reply :class:`ConfigSnapshot`
-``cmd/tare``                queryable   reply :class:`CommandReply`
-``cmd/reset``               queryable   reply :class:`CommandReply` (resets the normal estimator)
-``cmd/gains``               queryable   query payload :class:`Gains`, reply :class:`CommandReply`
-``cmd/control``             queryable   reply :class:`CommandReply` (re-arms a stopped controller)
+``@cmd/tare``               queryable   reply :class:`CommandReply`
+``@cmd/reset``              queryable   reply :class:`CommandReply` (resets the normal estimator)
+``@cmd/gains``              queryable   query payload :class:`Gains`, reply :class:`CommandReply`
+``@cmd/control``            queryable   reply :class:`CommandReply` (re-arms a stopped controller)
 ==========================  ==========  =====================================================
+
+Commands sit under the *verbatim* chunk ``@cmd``: in Zenoh a chunk that starts with ``@`` is only
+matched by itself, never by ``*`` or ``**``. So ``GET flexserve/**`` (or a recorder subscribing to
+``flexserve/<robot_id>/**``) can never reach a command: a command is reachable only by its exact key
+``flexserve/<robot_id>/@cmd/<name>``, and its query must carry an explicit payload
+(:meth:`flexserve.bus.client.Bus.serve_command`). Access-control rules name them through
+:data:`COMMAND_WILDCARD` for the same reason.
 
 ``robot_id`` must be one safe key chunk: 1-64 characters from ``[A-Za-z0-9_.-]``, starting with a
 letter or digit (no ``/``, no wildcard ``*``/``$``, no ``?``/``#`` that selectors reserve).
@@ -38,16 +45,20 @@ REFERENCE_NORMAL = "reference/normal"
 STATUS = "status"
 ALIVE = "alive"
 CONFIG = "config"
-CMD_TARE = "cmd/tare"
-CMD_RESET = "cmd/reset"
-CMD_GAINS = "cmd/gains"
-CMD_CONTROL = "cmd/control"
+COMMAND_CHUNK = "@cmd"  # verbatim: no wildcard matches it
+CMD_TARE = f"{COMMAND_CHUNK}/tare"
+CMD_RESET = f"{COMMAND_CHUNK}/reset"
+CMD_GAINS = f"{COMMAND_CHUNK}/gains"
+CMD_CONTROL = f"{COMMAND_CHUNK}/control"
 SIM_TRUTH = "sim/truth"  # the simulator's plant truth (PlantTruth), for recordings and replay
 
 COMMANDS = ("tare", "reset", "gains", "control")
 
 #: liveliness wildcard matching every daemon's token (``get`` it to list live robots)
 ALIVE_WILDCARD = f"{ROOT}/*/{ALIVE}"
+
+#: every command of every robot, spelled with the verbatim chunk (``**`` alone never matches it)
+COMMAND_WILDCARD = f"{ROOT}/*/{COMMAND_CHUNK}/*"
 
 
 def validate_robot_id(robot_id: object) -> str:
@@ -66,7 +77,7 @@ def robot_prefix(robot_id: str) -> str:
 
 
 def robot_wildcard(robot_id: str) -> str:
-    """``flexserve/<robot_id>/**``: every key of one daemon (recorders, access control)."""
+    """``flexserve/<robot_id>/**``: every stream, token and ``config`` of one daemon, never a command."""
     return f"{robot_prefix(robot_id)}/**"
 
 
@@ -124,7 +135,7 @@ class RobotKeys:
         return self.key(CONFIG)
 
     def command(self, name: str) -> str:
-        """``flexserve/<robot_id>/cmd/<name>`` for name in :data:`COMMANDS`."""
+        """``flexserve/<robot_id>/@cmd/<name>`` for name in :data:`COMMANDS`."""
         if name not in COMMANDS:
             raise ValueError(f"command = {name!r}: must be one of {', '.join(COMMANDS)}")
-        return self.key(f"cmd/{name}")
+        return self.key(f"{COMMAND_CHUNK}/{name}")

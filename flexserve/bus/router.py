@@ -1,9 +1,10 @@
 """`flexserve router`: a Zenoh router from the Python binding, for hosts without ``zenohd``.
 
-A session opened with ``mode: "router"`` routes between every session connected to it
-(stack.md §0: no ``zenohd`` binary can be had here). Multi-host use (deploy/README.md): the router
-runs on the robot PC, listens on the LAN address and connects to the daemon's loopback listener;
-subscribers elsewhere connect to the router in client mode.
+A session opened with ``mode: "router"`` routes between every session connected to it (no
+``zenohd`` binary is needed). On the robot PC (deploy/README.md, docs/security.md) the router is
+the one door to the daemon: it listens on loopback and the LAN address (plain TCP for anonymous,
+read-only sessions; TLS with client certificates for operators), connects to the daemon's
+loopback TLS listener with its own certificate, and applies ``deploy/zenoh-access-control.json5``.
 
 Safe by default: it listens on ``tcp/127.0.0.1:7447`` only, and multicast scouting is off unless a
 config file switches it on. ``--listen`` / ``--connect`` replace the endpoints of ``--config``;
@@ -81,6 +82,8 @@ def describe(config: zenoh.Config) -> str:
         "connecting to: " + (", ".join(_get(config, "connect/endpoints") or []) or "nothing"),
         "multicast scouting: " + ("on" if _get(config, "scouting/multicast/enabled") else "off"),
         "access control: " + (f"on (default {acl.get('default_permission')})" if acl.get("enabled") else "off"),
+        "TLS client certificates: " + ("required (mutual TLS)" if _get(config, "transport/link/tls/enable_mtls")
+                                       else "not required"),
     ]
     return "\n".join(lines)
 
@@ -130,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
         listen = ", ".join(_get(config, "listen/endpoints"))
         print(f"flexserve router: cannot start: {error}\n(is the port free and every address in {listen} "
               "an address of this host? `ip -brief addr`; deploy/zenoh-router.json5 ships the "
-              "placeholder 192.0.2.10)", file=sys.stderr)
+              "placeholder 192.0.2.10; for tls/ endpoints the files in transport/link/tls must be "
+              "readable: `python -m flexserve.bus.auth` makes them)", file=sys.stderr)
         return 1
     finally:
         for sig, handler in previous.items():

@@ -14,7 +14,7 @@ import pytest
 import zenoh
 
 from flexserve.bus import keys
-from flexserve.bus.client import Bus, zenoh_config
+from flexserve.bus.client import Bus, command_request, zenoh_config
 from flexserve.bus.schema import (
     CommandReply,
     ConfigSnapshot,
@@ -66,6 +66,7 @@ def wrench_batch(n: int, first: int) -> WrenchBatch:
     )
 
 
+@pytest.mark.unit
 def test_keys_are_single_chunks_under_the_robot_prefix():
     robot = keys.RobotKeys("ur5e-1")
     assert (robot.wrench_raw, robot.estimate, robot.alive) == (
@@ -73,10 +74,15 @@ def test_keys_are_single_chunks_under_the_robot_prefix():
         "flexserve/ur5e-1/estimate",
         "flexserve/ur5e-1/alive",
     )
-    assert robot.command("gains") == "flexserve/ur5e-1/cmd/gains" and robot.config == "flexserve/ur5e-1/config"
+    assert robot.command("gains") == "flexserve/ur5e-1/@cmd/gains" and robot.config == "flexserve/ur5e-1/config"
     assert zenoh.KeyExpr(keys.ALIVE_WILDCARD).intersects(zenoh.KeyExpr(robot.alive))
     assert not zenoh.KeyExpr(keys.ALIVE_WILDCARD).intersects(zenoh.KeyExpr(robot.status))
-    assert zenoh.KeyExpr(keys.robot_wildcard("ur5e-1")).includes(zenoh.KeyExpr(robot.command("tare")))
+    assert zenoh.KeyExpr(keys.robot_wildcard("ur5e-1")).includes(zenoh.KeyExpr(robot.config))
+    for name in keys.COMMANDS:  # a verbatim chunk: only the exact key (or one naming @cmd) reaches a command
+        command = zenoh.KeyExpr(robot.command(name))
+        for wildcard in (keys.robot_wildcard("ur5e-1"), "flexserve/**", "**", "flexserve/*/*/*"):
+            assert not zenoh.KeyExpr(wildcard).intersects(command), (wildcard, name)
+        assert zenoh.KeyExpr(keys.COMMAND_WILDCARD).includes(command)
     assert keys.robot_id_from_key(robot.reference_normal) == "ur5e-1"
     for bad in ("", "a/b", "ur*", "$x", "-lead", "x" * 65, 5):
         with pytest.raises(ValueError, match="robot_id"):
@@ -85,6 +91,7 @@ def test_keys_are_single_chunks_under_the_robot_prefix():
         keys.robot_id_from_key("other/ur5e/alive")
 
 
+@pytest.mark.unit
 def test_config_fills_only_unset_trap_keys():
     config = zenoh_config({"connect": {"endpoints": ["tcp/127.0.0.1:7447"]}})
     assert json.loads(config.get_json("mode")) == "peer"
@@ -100,6 +107,7 @@ def test_config_fills_only_unset_trap_keys():
         zenoh_config({"mode": "sideways"})
 
 
+@pytest.mark.live
 def test_publish_subscribe_fifo_and_newest_wins(buses):
     daemon, viewer = buses
     recorder = viewer.subscribe("ur5e", WrenchBatch)
@@ -125,6 +133,7 @@ def test_publish_subscribe_fifo_and_newest_wins(buses):
         publisher.put(dataclasses.replace(sent[0], robot_id="ur3"))
 
 
+@pytest.mark.live
 def test_wildcard_subscription_and_malformed_payloads_are_counted(buses):
     daemon, viewer = buses
     every = viewer.subscribe(None, Status)
@@ -138,6 +147,7 @@ def test_wildcard_subscription_and_malformed_payloads_are_counted(buses):
     assert every.malformed == 2 and "9.0" in every.last_error and every.received == 1
 
 
+@pytest.mark.live
 def test_liveliness_discovery(buses):
     daemon, viewer = buses
     assert viewer.live_robots(timeout_s=0.5) == []
@@ -148,6 +158,7 @@ def test_liveliness_discovery(buses):
     assert wait_until(lambda: viewer.live_robots(timeout_s=0.5) == ["bench-2"])
 
 
+@pytest.mark.live
 def test_command_queryables(buses):
     daemon, viewer = buses
     resets, gains_seen = [], []
@@ -161,15 +172,15 @@ def test_command_queryables(buses):
         gains_seen.append(applied)
         return CommandReply(robot_id="ur5e", stamp_ns=time.time_ns(), ok=True, message=f"beta = {applied.beta}")
 
-    daemon.serve("ur5e", keys.CMD_RESET, reset)
-    daemon.serve("ur5e", keys.CMD_GAINS, gains)
+    daemon.serve_command("ur5e", "reset", reset)
+    daemon.serve_command("ur5e", "gains", gains)
     daemon.serve(
         "ur5e", keys.CONFIG, lambda _: ConfigSnapshot(robot_id="ur5e", stamp_ns=time.time_ns(), config={"rate_hz": 500})
     )
     assert wait_until(lambda: _answers(viewer))
     reply = viewer.command("ur5e", "reset", timeout_s=WAIT_S)
     assert reply.ok and reply.message == "normal estimator reset"
-    assert resets[-1] is None
+    assert resets[-1] == command_request("reset")  # never an empty query
 
     good = Gains(robot_id="ur5e", stamp_ns=time.time_ns(), gamma1=25.0, gamma2=25.0, beta=5.0)
     assert viewer.command("ur5e", "gains", good, timeout_s=WAIT_S).message == "beta = 5.0"
@@ -184,7 +195,7 @@ def test_command_queryables(buses):
     assert not refused.ok and "Gains.beta" in refused.message and len(gains_seen) == 1
 
     assert viewer.get_config("ur5e", timeout_s=WAIT_S).config == {"rate_hz": 500}
-    daemon.serve("ur5e", keys.CMD_TARE, lambda _: 1 / 0)  # a bug in a handler still gets an answer
+    daemon.serve_command("ur5e", "tare", lambda _: 1 / 0)  # a bug in a handler still gets an answer
     daemon.serve("bench-2", keys.CONFIG, lambda _: {}["missing"])
     assert wait_until(lambda: _answers(viewer, "tare"))
     failed = viewer.command("ur5e", "tare", timeout_s=WAIT_S)
@@ -192,11 +203,45 @@ def test_command_queryables(buses):
     with pytest.raises(RuntimeError, match="flexserve/bench-2/config: refused: KeyError"):
         viewer.get_config("bench-2", timeout_s=WAIT_S)
     started = time.monotonic()
-    with pytest.raises(TimeoutError, match="flexserve/ur3/cmd/tare"):
+    with pytest.raises(TimeoutError, match="flexserve/ur3/@cmd/tare"):
         viewer.command("ur3", "tare", timeout_s=0.3)
     assert time.monotonic() - started < WAIT_S
     with pytest.raises(ValueError, match="command"):
         viewer.command("ur5e", "explode")
+
+
+@pytest.mark.live
+def test_commands_need_their_exact_key_and_a_payload(buses):
+    """Issue 12 item 5: no wildcard query and no empty query runs a command (loopback, no access control)."""
+    daemon, viewer = buses
+    calls = []
+
+    def tare(payload):
+        calls.append(payload)
+        return CommandReply(robot_id="ur5e", stamp_ns=time.time_ns(), ok=True, message="tared")
+
+    daemon.serve_command("ur5e", "tare", tare)
+    daemon.serve("ur5e", keys.CONFIG, lambda _: ConfigSnapshot(robot_id="ur5e", stamp_ns=1, config={}))
+    assert wait_until(lambda: _answers(viewer, "tare"))
+    calls.clear()
+    for selector in ("flexserve/**", "flexserve/ur5e/**", "**"):
+        replies = viewer.session.get(selector, payload=command_request("tare"), timeout=0.5)
+        assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == ["flexserve/ur5e/config"], selector
+    refusals = {}
+    for selector, payload in (("flexserve/ur5e/@cmd/*", command_request("tare")), ("flexserve/*/@cmd/tare", b"x"),
+                              ("flexserve/ur5e/@cmd/tare", None), ("flexserve/ur5e/@cmd/tare", b"")):
+        (reply,) = viewer.session.get(selector, payload=payload, timeout=WAIT_S)
+        refusals[selector, payload] = decode(reply.ok.payload.to_bytes(), CommandReply)
+    assert calls == [] and not any(r.ok for r in refusals.values())
+    assert "exact key" in refusals["flexserve/ur5e/@cmd/*", command_request("tare")].message
+    assert "explicit payload" in refusals["flexserve/ur5e/@cmd/tare", None].message
+    assert "explicit payload" in refusals["flexserve/ur5e/@cmd/tare", b""].message
+    assert viewer.command("ur5e", "tare", timeout_s=WAIT_S).ok and calls == [command_request("tare")]
+    for suffix in ("cmd/tare", "@cmd/tare"):
+        with pytest.raises(ValueError, match="serve_command"):
+            daemon.serve("ur5e", suffix, tare)
+    with pytest.raises(ValueError, match="command = 'explode'"):
+        daemon.serve_command("ur5e", "explode", tare)
 
 
 def _answers(bus: Bus, command: str = "reset") -> bool:
@@ -207,6 +252,7 @@ def _answers(bus: Bus, command: str = "reset") -> bool:
         return False
 
 
+@pytest.mark.live
 def test_iteration_ends_when_the_bus_closes():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Bus({"listen": {"endpoints": [endpoint]}}) as daemon, Bus({"connect": {"endpoints": [endpoint]}}) as viewer:
@@ -220,15 +266,16 @@ def test_iteration_ends_when_the_bus_closes():
         assert daemon.live_robots(timeout_s=0.2) == []
 
 
+@pytest.mark.live
 def test_process_with_callback_queryable_exits_promptly():
-    """stack.md §2.5: a declared callback queryable hangs interpreter exit unless the session closes."""
+    """A declared callback queryable hangs interpreter exit unless the session closes (zenoh-python)."""
     script = f"""
 import time
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import CommandReply, Status
 from flexserve.testing import free_port
 with Bus({{"listen": {{"endpoints": ["tcp/127.0.0.1:{free_port()}"]}}}}) as bus:
-    bus.serve("ur5e", "cmd/tare", lambda p: CommandReply(robot_id="ur5e", stamp_ns=time.time_ns(), ok=True))
+    bus.serve_command("ur5e", "tare", lambda p: CommandReply(robot_id="ur5e", stamp_ns=time.time_ns(), ok=True))
     bus.subscribe("ur5e", Status)
     bus.declare_alive("ur5e")
 print("done")

@@ -1,6 +1,7 @@
-"""deploy/: the Zenoh files load in zenoh itself and fit together, the access-control example does
-what it says (through a real router), the units run commands that exist, install.sh --dry-run
-changes nothing and is idempotent, and the script is shellcheck-clean where shellcheck exists.
+"""deploy/: the Zenoh files load in zenoh itself and fit together, the access control trusts
+certificates only (what it lets through is shown live in tests/faults/test_access.py), the units
+run commands that exist, install.sh --dry-run changes nothing and is idempotent, and the script is
+shellcheck-clean where shellcheck exists.
 """
 
 from __future__ import annotations
@@ -10,17 +11,15 @@ import os
 import re
 import shutil
 import subprocess
-import time
-from collections.abc import Iterator
-from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from flexserve import cli
-from flexserve.bus.router import RouterSettings, router_config
-from flexserve.testing import free_port
+from flexserve.bus import keys
+from flexserve.bus.auth import common_name
+from flexserve.bus.router import RouterSettings, describe, router_config
 
 ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
@@ -41,108 +40,72 @@ def test_json5_files_load_in_zenoh(path: Path) -> None:
     assert isinstance(zenoh.Config.from_file(str(path)), zenoh.Config)
 
 
-def test_router_listens_on_the_lan_placeholder_and_connects_to_the_daemon() -> None:
-    router = zenoh.Config.from_file(str(DEPLOY / "zenoh-router.json5"))
-    daemon = zenoh.Config.from_file(str(WEB_CONFIG / "zenoh-peer.json5"))
-    assert get(router, "mode") == "router"
-    assert get(router, "listen/endpoints") == [f"tcp/{PLACEHOLDER}:7447"]  # explicit, never a wildcard
-    assert get(router, "connect/endpoints") == get(daemon, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
-    assert get(router, "scouting/multicast/enabled") is False and get(router, "scouting/gossip/enabled") is False
-    effective = router_config(RouterSettings(config_file=DEPLOY / "zenoh-router.json5"))
-    assert get(effective, "listen/endpoints") == [f"tcp/{PLACEHOLDER}:7447"]
+def load(name: str) -> zenoh.Config:
+    return zenoh.Config.from_file(str(DEPLOY / name))
 
 
-def test_remote_client_connects_to_the_router_only() -> None:
-    client = zenoh.Config.from_file(str(DEPLOY / "zenoh-remote-client.json5"))
-    router = zenoh.Config.from_file(str(DEPLOY / "zenoh-router.json5"))
-    assert get(client, "mode") == "client"
-    assert get(client, "connect/endpoints") == get(router, "listen/endpoints")
-    assert get(client, "listen/endpoints") == [] and get(client, "scouting/multicast/enabled") is False
+def tls(config: zenoh.Config) -> dict:
+    return get(config, "transport/link/tls")
 
 
-def test_access_control_policies_name_defined_rules_and_subjects() -> None:
-    acl = get(zenoh.Config.from_file(str(DEPLOY / "zenoh-access-control.json5")), "access_control")
+@pytest.mark.unit
+def test_router_is_the_door_and_the_daemon_listens_on_loopback_tls_only() -> None:
+    router, daemon = load("zenoh-router.json5"), load("zenoh-daemon.json5")
+    assert get(router, "mode") == "router" and get(daemon, "mode") == "peer"
+    assert get(router, "listen/endpoints") == ["tcp/127.0.0.1:7447", f"tcp/{PLACEHOLDER}:7447", f"tls/{PLACEHOLDER}:7448"]
+    assert get(router, "connect/endpoints") == get(daemon, "listen/endpoints") == ["tls/127.0.0.1:7448"]
+    for config in (router, daemon):
+        assert get(config, "scouting/multicast/enabled") is False and get(config, "scouting/gossip/enabled") is False
+        assert tls(config)["enable_mtls"] is True and tls(config)["root_ca_certificate"] == "/etc/flexserve/pki/ca.pem"
+    assert tls(daemon)["listen_certificate"] == "/etc/flexserve/pki/daemon.pem"
+    assert tls(router)["connect_certificate"] == tls(router)["listen_certificate"] == "/etc/flexserve/pki/router.pem"
+    effective = router_config(RouterSettings(config_file=DEPLOY / "zenoh-router.json5",
+                                             access_control_file=DEPLOY / "zenoh-access-control.json5"))
+    assert get(effective, "listen/endpoints") == get(router, "listen/endpoints")
+    assert "access control: on (default deny)" in describe(effective) and "required (mutual TLS)" in describe(effective)
+
+
+@pytest.mark.unit
+def test_clients_connect_to_the_router_only() -> None:
+    router_listen = get(load("zenoh-router.json5"), "listen/endpoints")
+    anonymous, operator = load("zenoh-remote-client.json5"), load("zenoh-operator.json5")
+    assert get(anonymous, "connect/endpoints") == [f"tcp/{PLACEHOLDER}:7447"]
+    assert get(operator, "connect/endpoints") == [f"tls/{PLACEHOLDER}:7448"]
+    for client in (anonymous, operator):
+        assert get(client, "mode") == "client" and set(get(client, "connect/endpoints")) <= set(router_listen)
+        assert get(client, "listen/endpoints") == [] and get(client, "scouting/multicast/enabled") is False
+    assert tls(operator)["enable_mtls"] is True
+    assert tls(operator)["connect_private_key"] == "/etc/flexserve/pki/operator.key"
+
+
+@pytest.mark.unit
+def test_access_control_trusts_certificates_not_interfaces_or_zids() -> None:
+    acl = get(load("zenoh-access-control.json5"), "access_control")
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     rules = {rule["id"]: rule for rule in acl["rules"]}
-    subjects = {subject["id"] for subject in acl["subjects"]}
+    subjects = {subject["id"]: subject for subject in acl["subjects"]}
     for policy in acl["policies"]:
-        assert set(policy["rules"]) <= set(rules) and set(policy["subjects"]) <= subjects
-    assert rules["call-commands"]["key_exprs"] == ["flexserve/*/cmd/**"]
-    everyone = [p for p in acl["policies"] if p["subjects"] == ["anyone"]]
-    assert everyone and "call-commands" not in everyone[0]["rules"]
+        assert set(policy["rules"]) <= set(rules) and set(policy["subjects"]) <= set(subjects)
+    for subject in subjects.values():  # nothing a session can claim or a local user shares
+        assert not {"interfaces", "zids", "link_protocols", "usernames"} & {k for k, v in subject.items() if v}, subject
+    assert subjects["authenticated"]["cert_common_names"] == [common_name("daemon"), common_name("operator")]
+    (everyone,) = [p for p in acl["policies"] if p["subjects"] == ["anyone"]]
+    granted = [rules[r] for r in everyone["rules"]]
+    assert all(rule["permission"] == "allow" for rule in granted)
+    ingress = {m for rule in granted if "ingress" in rule["flows"] for m in rule["messages"]}
+    assert ingress == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"}
+    assert [rule["key_exprs"] for rule in granted if "query" in rule["messages"] and "ingress" in rule["flows"]] == [
+        [keys.any_robot(keys.CONFIG)]]
+    assert keys.COMMAND_WILDCARD in rules["operate"]["key_exprs"]  # "flexserve/**" never matches @cmd
 
 
-def session_config(mode: str, zid: str, connect: str) -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("id", json.dumps(zid))
-    config.insert_json5("listen/endpoints", "[]")
-    config.insert_json5("connect/endpoints", json.dumps([connect]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return config
-
-
-@pytest.fixture
-def acl_network(tmp_path: Path) -> Iterator[dict[str, zenoh.Session]]:
-    """Router with the shipped ACL, a daemon-like peer, an operator and a stranger (both clients).
-
-    Every link here arrives on `lo`, so the "robot-pc" subject (interface lo) would match all of
-    them; the test names the daemon and the operator by zenoh id instead and keeps the rules as shipped.
-    """
-    zids = {"daemon": "d1d1d1d1", "operator": "a2a2a2a2", "stranger": "b3b3b3b3"}
-    acl = get(zenoh.Config.from_file(str(DEPLOY / "zenoh-access-control.json5")), "access_control")
-    for subject in acl["subjects"]:
-        if subject["id"] == "robot-pc":
-            subject.pop("interfaces")
-            subject["zids"] = [zids["daemon"]]
-        elif subject["id"] == "operator-stations-zid":
-            subject["zids"] = [zids["operator"]]
-    acl_file = tmp_path / "acl.json5"
-    acl_file.write_text(json.dumps({"access_control": acl}))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with ExitStack() as stack:
-        sessions = {"router": stack.enter_context(zenoh.open(router_config(
-            RouterSettings(listen=(endpoint,), access_control_file=acl_file))))}
-        sessions["daemon"] = stack.enter_context(zenoh.open(session_config("peer", zids["daemon"], endpoint)))
-        for name in ("operator", "stranger"):
-            sessions[name] = stack.enter_context(zenoh.open(session_config("client", zids[name], endpoint)))
-        yield sessions
-
-
-def test_only_operators_may_call_commands_everyone_may_subscribe(acl_network: dict[str, zenoh.Session]) -> None:
-    daemon = acl_network["daemon"]
-    prefix = "flexserve/acl-test"
-    def answer(query: zenoh.Query) -> None:  # the daemon answers whatever reaches it
-        query.reply(query.key_expr, f"answer to {query.key_expr}")
-
-    handles = [daemon.declare_queryable(f"{prefix}/{suffix}", answer) for suffix in ("cmd/tare", "config")]
-    token = daemon.liveliness().declare_token(f"{prefix}/alive")
-    publisher = daemon.declare_publisher(f"{prefix}/status")
-    subscribers = {n: acl_network[n].declare_subscriber(f"{prefix}/status") for n in ("operator", "stranger")}
-    try:
-        deadline = time.monotonic() + 5.0
-        while not publisher.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.3)  # the second subscriber's declaration
-        for i in range(3):
-            publisher.put(f"status {i}")
-        answered: dict[tuple[str, str], list[str]] = {}
-        for caller in ("operator", "stranger"):
-            for suffix in ("cmd/tare", "config"):
-                replies = acl_network[caller].get(f"{prefix}/{suffix}", timeout=0.6)
-                answered[caller, suffix] = [r.ok.payload.to_bytes().decode() for r in replies if r.ok is not None]
-        for caller in ("operator", "stranger"):
-            got = [s.payload.to_bytes().decode() for s in iter(subscribers[caller].try_recv, None)]
-            assert got == ["status 0", "status 1", "status 2"], caller
-            alive = [str(r.ok.key_expr) for r in acl_network[caller].liveliness().get("flexserve/*/alive", timeout=0.6)
-                     if r.ok is not None]
-            assert alive == [f"{prefix}/alive"], caller
-        assert answered["operator", "cmd/tare"] == [f"answer to {prefix}/cmd/tare"]
-        assert answered["stranger", "cmd/tare"] == []  # denied at the router: never reached the daemon
-        assert answered["operator", "config"] == answered["stranger", "config"] == [f"answer to {prefix}/config"]
-    finally:
-        for entity in (*handles, *subscribers.values(), publisher, token):  # callbacks first (exit hang)
-            entity.undeclare()
+@pytest.mark.unit
+def test_no_secret_or_identity_in_the_repository() -> None:
+    shipped = [path for path in (*DEPLOY.iterdir(), *WEB_CONFIG.iterdir()) if path.suffix in (".json5", ".toml")]
+    for path in shipped:
+        text = path.read_text(errors="replace")
+        assert "PRIVATE KEY" not in text and "password" not in text.lower(), path
+        assert not re.search(r"\bzids?\s*:", text) and not re.search(r"\bid\s*:\s*\"[0-9a-f]{8,}\"", text), path
 
 
 # ------------------------------------------------------------------------------------------ units
@@ -221,6 +184,10 @@ def test_dry_run_prints_every_step_and_changes_nothing(tmp_path: Path) -> None:
     for unit in UNITS:
         assert f" {unitdir}/{unit}\n" in out
     assert f"ExecStart={prefix}/venv/bin/flexserve run --config {confdir}/flexserve.toml" in out
+    assert (f"ExecStart={prefix}/venv/bin/flexserve router --config {confdir}/zenoh-router.json5 "
+            f"--access-control {confdir}/zenoh-access-control.json5") in out
+    assert (f"+ {prefix}/venv/bin/python -m flexserve.bus.auth --pki-dir {confdir}/pki --owner flexserve-nosuchuser "
+            "--address 127.0.0.1 --address 192.168.10.5\n") in out
     assert "+ systemctl enable flexserve-router.service flexserve-daemon.service\n" in out  # viewer: opt-in
     assert list(tmp_path.iterdir()) == []  # nothing was created
 
@@ -243,6 +210,34 @@ def test_rerun_keeps_edited_config_and_existing_venv(tmp_path: Path) -> None:
     assert f"placeholder {PLACEHOLDER}" in out  # no --lan-address: told to set it
     assert "flexserve-viewer.service\n" in out.split("systemctl enable")[1]
     assert (confdir / "flexserve.toml").read_text() == edited and not (confdir / "flexserve.toml.dist").exists()
+
+
+def render(name: str, source: Path, confdir: Path, lan_address: str) -> str:
+    """install.sh's render_config of one file, run by bash from the script's own text."""
+    script = (DEPLOY / "install.sh").read_text()
+    settings = re.findall(r"^(?:PLACEHOLDER_ADDRESS|SHIPPED_CONFDIR|DAEMON_ZENOH)=\S+", script, re.MULTILINE)
+    function = re.search(r"^render_config\(\) \{\n.*?^\}\n", script, re.MULTILINE | re.DOTALL).group(0)
+    program = "\n".join([*settings, function, f'render_config "$SRC/{source.name}/{name}"'])
+    result = subprocess.run(["bash", "-c", program], capture_output=True, text=True, timeout=30, check=True,
+                            env={**os.environ, "SRC": str(ROOT), "CONFDIR": str(confdir), "LAN_ADDRESS": lan_address})
+    return result.stdout
+
+
+@pytest.mark.unit
+def test_install_renders_the_daemon_onto_mtls_and_the_files_onto_this_install(tmp_path: Path) -> None:
+    confdir = tmp_path / "conf"
+    toml = render("flexserve.toml", WEB_CONFIG, confdir, "192.168.10.5")
+    assert '\nconfig_file = "zenoh-daemon.json5"' in toml and "zenoh-peer.json5" not in toml
+    for name in ("zenoh-daemon.json5", "zenoh-router.json5", "zenoh-operator.json5", "zenoh-remote-client.json5"):
+        rendered = tmp_path / name
+        rendered.write_text(render(name, DEPLOY, confdir, "192.168.10.5"))
+        text = rendered.read_text()
+        assert "/etc/flexserve" not in text and PLACEHOLDER not in text, name
+        zenoh.Config.from_file(str(rendered))
+    router = zenoh.Config.from_file(str(tmp_path / "zenoh-router.json5"))
+    assert get(router, "listen/endpoints")[1:] == ["tcp/192.168.10.5:7447", "tls/192.168.10.5:7448"]
+    assert tls(router)["root_ca_certificate"] == f"{confdir}/pki/ca.pem"
+    assert render("zenoh-peer.json5", WEB_CONFIG, confdir, "192.168.10.5") == (WEB_CONFIG / "zenoh-peer.json5").read_text()
 
 
 @pytest.mark.parametrize(

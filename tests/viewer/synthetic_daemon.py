@@ -74,7 +74,7 @@ class SyntheticDaemon:
         self.rates = rates
         self.model = BeamModel()
         self.mount = MOUNT
-        self.command_calls = {"tare": 0, "reset": 0, "gains": 0}
+        self.command_calls = {"tare": 0, "reset": 0, "gains": 0, "control": 0}
         self.last_gains: Gains | None = None
         self.published_estimates = 0
         self._normal_start_s = time.monotonic()
@@ -90,7 +90,7 @@ class SyntheticDaemon:
             self._status = self.bus.publisher(robot_id, Status)
             self._reference = self.bus.publisher(robot_id, ReferenceNormal)
             for name in self.command_calls:
-                self.bus.serve(robot_id, f"cmd/{name}", self._handler(name))
+                self.bus.serve_command(robot_id, name, self._handler(name))
             self.bus.serve(robot_id, "config", lambda _payload: ConfigSnapshot(
                 robot_id=robot_id, stamp_ns=time.time_ns(), config=CONFIG))
             self.bus.declare_alive(robot_id)
