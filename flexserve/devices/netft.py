@@ -41,12 +41,10 @@ from flexserve.devices.rdt import (
     RdtCommand,
     RdtFormatError,
     RdtSequenceTracker,
-    SequenceVerdict,
     decode_records,
     pack_request,
     parse_netftapi2,
     parse_netftcalapi,
-    unpack_record_head,
 )
 
 _NS_PER_S = 1_000_000_000
@@ -76,6 +74,10 @@ class NetFTClientConfig:
     max_pending_records: int = 65536  # staged records waiting for read_block (8 s at 7812 Hz)
     receive_buffer_bytes: int = 4 << 20  # SO_RCVBUF request (the kernel may cap it at rmem_max)
     reorder_window: int = 1024  # recently missing rdt_sequence numbers remembered to spot late records
+    # A reading beyond these is not a measurement (the Axia80 saturates at ~1.05x its 500 N / 900 N /
+    # 20 N m range and flags it): such records are counted as implausible and dropped.
+    max_plausible_force_N: float = 2000.0
+    max_plausible_torque_Nm: float = 100.0
 
     def __post_init__(self) -> None:
         for name in ("port", "http_port"):
@@ -92,6 +94,9 @@ class NetFTClientConfig:
                 raise ValueError(f"NetFTClientConfig.{name}: must be > 0 s")
         if self.max_backoff_s < self.silence_timeout_s:
             raise ValueError("NetFTClientConfig.max_backoff_s: must be >= silence_timeout_s")
+        for name in ("max_plausible_force_N", "max_plausible_torque_Nm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"NetFTClientConfig.{name}: {getattr(self, name)!r} must be > 0")
         for name in ("max_pending_records", "receive_buffer_bytes", "reorder_window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"NetFTClientConfig.{name}: must be >= 1")
@@ -149,10 +154,13 @@ class NetFTHealth:
     receive_rate_hz: float  # valid records per second over about the last second
     datagrams: int  # every datagram read, malformed ones included
     records: int  # well-formed records, including late and duplicate ones
-    delivered: int  # records staged for read_block
+    delivered: int  # records accounted and handed out by read_block (staged ones are counted when taken)
     lost: int  # rdt_sequence gaps not (yet) filled by late records
     out_of_order: int  # late records (arrived after a successor; not delivered)
     duplicate: int  # records behind the stream not known to be missing (not delivered)
+    bogus: int  # far-off rdt_sequence values that the next record did not confirm (not delivered)
+    resyncs: int  # far-off jumps that the next record confirmed: the stream followed them
+    implausible: int  # records beyond max_plausible_force_N / _torque_Nm (not delivered)
     malformed: int  # datagrams whose length is not 36 * k, 1 <= k <= 40
     overflow: int  # records discarded because max_pending_records were waiting
     ft_stalls: int  # in-order records whose ft_sequence did not advance
@@ -163,29 +171,50 @@ class NetFTHealth:
     start_commands_sent: int
     send_errors: int
     receive_errors: int  # socket errors on read (e.g. ICMP port unreachable while the sensor is down)
+    reader_errors: int  # unexpected exceptions in the reader thread (it carries on after each)
+    last_reader_error: str
+    reader_alive: bool  # the reader thread is running
     pending: int  # records staged now
     receive_buffer_bytes: int  # SO_RCVBUF the kernel granted
     settings: NetFTSettings
 
 
 class RecordIntake:
-    """Validates datagrams, does the sequence accounting and stages records (not thread-safe).
+    """Stages datagrams as they arrive and accounts for them block by block (not thread-safe).
 
-    Each client has one, fed by its reader thread under the client's lock. It is kept apart from the
-    socket so its rules can be tested and fuzzed without one.
+    Two halves, so that the reader thread does as little as possible while it holds the GIL:
+
+    * :meth:`free_view` / :meth:`commit` (the reader thread, under the client's lock): the socket reads
+      straight into a preallocated buffer; commit keeps a well-sized datagram's length and arrival
+      time, and counts a malformed one (not 36 k bytes, 1 <= k <= 40) or one that does not fit.
+      :meth:`accept` does both for a datagram already in memory.
+    * :meth:`take` (the consumer, under the same lock): swaps the buffer for its twin and accounts
+      for everything staged at once with numpy: sequence accounting (gaps, late, duplicates, bogus
+      records, resynchronisation: :class:`~flexserve.devices.rdt.RdtSequenceTracker`), ft_sequence
+      stalls, status bits, implausible values, counts -> SI.
+
+    Kept apart from the socket so its rules can be tested and fuzzed without one.
     """
 
-    def __init__(self, calibration: Calibration, capacity: int, reorder_window: int = 1024) -> None:
+    def __init__(self, calibration: Calibration, capacity: int, reorder_window: int = 1024,
+                 max_force_N: float = math.inf, max_torque_Nm: float = math.inf) -> None:
         self._si_per_count = calibration.si_per_count()
-        self._capacity = capacity
-        self._raw = bytearray(capacity * RECORD_SIZE)
-        self._receive_ns = np.empty(capacity, dtype=np.int64)
-        self._pending = 0
-        self._new_stream_grace_ns = 0
+        self._limits = np.array([max_force_N] * 3 + [max_torque_Nm] * 3)
+        self._capacity = capacity  # records
+        self._buffers = [bytearray(capacity * RECORD_SIZE + _MAX_DATAGRAM) for _ in range(2)]
+        self._datagram_records = [np.empty(capacity, np.int64) for _ in range(2)]
+        self._datagram_ns = [np.empty(capacity, np.int64) for _ in range(2)]
+        self._active = 0
+        self._view = memoryview(self._buffers[0])
+        self._bytes = 0  # staged bytes in the active buffer
+        self._datagrams_staged = 0
+        self._generation = 0  # stages swapped out so far
+        self._new_stream_mark: tuple[int, int, int] | None = None  # (stage, its datagrams when a start went out, grace ns)
         self._new_stream_until_ns: int | None = None
         self._last_ft: int | None = None
         self.tracker = RdtSequenceTracker(reorder_window)
-        self.last_record_ns: int | None = None
+        self.last_record_ns: int | None = None  # arrival of the newest well-sized datagram
+        self.last_delivered_ns: int | None = None  # arrival of the newest record delivered
         self.datagrams = 0
         self.records = 0
         self.delivered = 0
@@ -194,76 +223,133 @@ class RecordIntake:
         self.ft_stalls = 0
         self.saturated = 0
         self.status_nonzero = 0
+        self.implausible = 0
         self.last_status = 0
 
     @property
     def pending(self) -> int:
-        return self._pending
+        """Records staged and not yet taken."""
+        return self._bytes // RECORD_SIZE
 
     def expect_new_stream(self, grace_ns: int) -> None:
         """A start command was sent: a backwards rdt_sequence begins a new stream, until ``grace_ns``
         after the first record that follows (however long the sensor takes to answer). Records of the
-        old stream still in flight arrive within that grace; a stream that simply continues closes it."""
-        self.tracker.expect_new_stream()
-        self._new_stream_grace_ns = grace_ns
-        self._new_stream_until_ns = None
+        old stream still in flight arrive within that grace; a stream that simply continues closes it.
+        Records staged before this call are accounted before it takes effect."""
+        self._new_stream_mark = (self._generation, self._datagrams_staged, grace_ns)
 
-    def accept(self, datagram: bytes | bytearray | memoryview, receive_time_ns: int) -> int:
-        """Account for one datagram; returns the number of records staged. Never raises on content."""
+    # --- the reader thread's half -------------------------------------------------------------
+    def free_view(self) -> memoryview:
+        """Where the next datagram goes (room for the largest UDP payload)."""
+        return self._view[self._bytes : self._bytes + _MAX_DATAGRAM]
+
+    def commit(self, length: int, receive_time_ns: int) -> int:
+        """The datagram of ``length`` bytes just written at :meth:`free_view` arrived at
+        ``receive_time_ns``; returns the records staged (0 for a malformed or overflowing one)."""
         self.datagrams += 1
-        length = len(datagram)
         count, rest = divmod(length, RECORD_SIZE)
         if rest or not 1 <= count <= MAX_RECORDS_PER_DATAGRAM:
             self.malformed += 1
             return 0
-        tracker = self.tracker
-        if tracker.new_stream_expected:
-            if self._new_stream_until_ns is None:
-                self._new_stream_until_ns = receive_time_ns + self._new_stream_grace_ns
-            elif receive_time_ns > self._new_stream_until_ns:
-                tracker.new_stream_expected = False
+        self.records += count
         self.last_record_ns = receive_time_ns
-        staged = 0
-        for offset in range(0, length, RECORD_SIZE):
-            rdt_sequence, ft_sequence, status = unpack_record_head(datagram, offset)
-            self.records += 1
-            if tracker.observe(rdt_sequence) in (SequenceVerdict.LATE, SequenceVerdict.DUPLICATE):
-                continue
-            if self._last_ft is not None:
-                step = (ft_sequence - self._last_ft) % SEQUENCE_MODULUS
-                if step == 0 or step >= SEQUENCE_MODULUS // 2:
-                    self.ft_stalls += 1
-            self._last_ft = ft_sequence
-            if status:
-                self.status_nonzero += 1
-                if status & SATURATION_BITS:
-                    self.saturated += 1
-            self.last_status = status
-            if self._pending == self._capacity:
-                self.overflow += 1
-                continue
-            start = self._pending * RECORD_SIZE
-            self._raw[start : start + RECORD_SIZE] = datagram[offset : offset + RECORD_SIZE]
-            self._receive_ns[self._pending] = receive_time_ns
-            self._pending += 1
-            staged += 1
-        self.delivered += staged
+        if self.pending + count > self._capacity:
+            self.overflow += count
+            return 0
+        k = self._datagrams_staged
+        self._datagram_records[self._active][k] = count
+        self._datagram_ns[self._active][k] = receive_time_ns
+        self._datagrams_staged = k + 1
+        self._bytes += length
+        return count
+
+    def accept(self, datagram: bytes | bytearray | memoryview, receive_time_ns: int) -> int:
+        """Stage one datagram already in memory (copies it); returns the records staged."""
+        length = len(datagram)
+        if length <= _MAX_DATAGRAM:
+            self.free_view()[:length] = datagram
+        return self.commit(length, receive_time_ns)
+
+    # --- the consumer's half ------------------------------------------------------------------
+    def take(self) -> WrenchBlock:
+        """Everything staged, accounted, as one block; the stage starts empty."""
+        return self.account(self.swap())
+
+    def swap(self) -> tuple[int, int, int, int]:
+        """Hand the staged buffer to the consumer and stage into its twin (O(1); under the lock).
+
+        The result goes to :meth:`account`, which may run outside the lock: only the consumer swaps.
+        """
+        staged = (self._active, self._bytes, self._datagrams_staged, self._generation)
+        self._generation += 1
+        self._active = 1 - self._active
+        self._view = memoryview(self._buffers[self._active])
+        self._bytes = self._datagrams_staged = 0
         return staged
 
-    def take(self) -> WrenchBlock:
-        """Everything staged, as one block (copies), and an empty stage."""
-        n = self._pending
-        if n == 0:
+    def account(self, staged: tuple[int, int, int, int]) -> WrenchBlock:
+        """Sequence, status and plausibility accounting of a swapped-out stage; the records to deliver."""
+        active, n_bytes, n_datagrams, generation = staged
+        if n_bytes == 0:
+            if self._new_stream_mark is not None and self._new_stream_mark[0] == generation:
+                self._new_stream_mark = (generation + 1, 0, self._new_stream_mark[2])
             return WrenchBlock.empty()
-        records = decode_records(memoryview(self._raw)[: n * RECORD_SIZE])
-        self._pending = 0
+        records = decode_records(memoryview(self._buffers[active])[:n_bytes])
+        receive_ns = np.repeat(self._datagram_ns[active][:n_datagrams], self._datagram_records[active][:n_datagrams])
+        keep = self._observe_sequences(records.rdt_sequence, receive_ns, active, generation)
+        wrench = records.counts * self._si_per_count
+        plausible = np.all(np.abs(wrench) <= self._limits, axis=1)
+        self.implausible += int(np.count_nonzero(keep & ~plausible))
+        keep &= plausible
+        ft, status = records.ft_sequence[keep], records.status[keep]
+        if ft.shape[0]:
+            previous = ft[0] if self._last_ft is None else self._last_ft
+            steps = np.diff(ft.astype(np.int64), prepend=int(previous)) % SEQUENCE_MODULUS
+            stalled = (steps == 0) | (steps >= SEQUENCE_MODULUS // 2)
+            if self._last_ft is None:
+                stalled[0] = False
+            self.ft_stalls += int(np.count_nonzero(stalled))
+            self._last_ft = int(ft[-1])
+            nonzero = status != 0
+            self.status_nonzero += int(np.count_nonzero(nonzero))
+            self.saturated += int(np.count_nonzero(status & np.uint32(SATURATION_BITS)))
+            self.last_status = int(status[-1])
+        self.delivered += int(ft.shape[0])
+        if ft.shape[0]:
+            self.last_delivered_ns = int(receive_ns[keep][-1])
         return WrenchBlock(
-            receive_time_ns=_readonly(self._receive_ns[:n].copy()),
-            rdt_sequence=_readonly(records.rdt_sequence),
-            ft_sequence=_readonly(records.ft_sequence),
-            status=_readonly(records.status),
-            wrench_sensor=_readonly(records.counts * self._si_per_count),
+            receive_time_ns=_readonly(receive_ns[keep]),
+            rdt_sequence=_readonly(records.rdt_sequence[keep]),
+            ft_sequence=_readonly(ft),
+            status=_readonly(status),
+            wrench_sensor=_readonly(wrench[keep]),
         )
+
+    def _observe_sequences(self, rdt_sequence: np.ndarray, receive_ns: np.ndarray, buffer: int, generation: int) -> np.ndarray:
+        """Sequence accounting of one stage, in order: records before a start command was sent, then
+        the new-stream window (opening at the first record after the command, closing ``grace`` later)."""
+        tracker = self.tracker
+        keep = np.empty(rdt_sequence.shape[0], bool)
+        first = 0
+        mark = self._new_stream_mark
+        if mark is not None and mark[0] == generation:
+            _, at_datagram, grace_ns = mark
+            split = int(self._datagram_records[buffer][:at_datagram].sum())
+            keep[:split] = tracker.observe_block(rdt_sequence[:split])
+            first = split
+            self._new_stream_mark = None
+            if split < rdt_sequence.shape[0]:
+                tracker.expect_new_stream()
+                self._new_stream_until_ns = int(receive_ns[split]) + grace_ns
+        if tracker.new_stream_expected and self._new_stream_until_ns is not None:
+            close = first + int(np.searchsorted(receive_ns[first:], self._new_stream_until_ns, side="right"))
+            keep[first:close] = tracker.observe_block(rdt_sequence[first:close])
+            if close < rdt_sequence.shape[0]:
+                tracker.new_stream_expected = False
+                self._new_stream_until_ns = None
+            first = close
+        keep[first:] = tracker.observe_block(rdt_sequence[first:])
+        return keep
 
 
 def fetch_settings(host: str, http_port: int, timeout_s: float) -> NetFTSettings:
@@ -289,6 +375,8 @@ class _LinkCounters:
     start_commands_sent: int = 0
     send_errors: int = 0
     receive_errors: int = 0
+    reader_errors: int = 0
+    last_reader_error: str = ""
     rate_marks: collections.deque = field(default_factory=lambda: collections.deque(maxlen=11))
 
 
@@ -321,7 +409,8 @@ class NetFTClient:
             if cfg.calibration is not None
             else fetch_settings(cfg.host, cfg.http_port, cfg.http_timeout_s)
         )
-        self._intake = RecordIntake(self._settings.calibration, cfg.max_pending_records, cfg.reorder_window)
+        self._intake = RecordIntake(self._settings.calibration, cfg.max_pending_records, cfg.reorder_window,
+                                    cfg.max_plausible_force_N, cfg.max_plausible_torque_Nm)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.receive_buffer_bytes)
@@ -379,7 +468,8 @@ class NetFTClient:
         with self._cond:
             if intake.pending == 0 and timeout_s != 0.0:
                 self._cond.wait_for(lambda: intake.pending > 0 or self._stop.is_set(), timeout=timeout_s)
-            return intake.take()
+            staged = intake.swap()
+        return intake.account(staged)  # outside the lock: the reader keeps reading meanwhile
 
     def set_bias(self) -> None:
         """Send 0x0042: the sensor subtracts its current reading from all later records."""
@@ -398,7 +488,11 @@ class NetFTClient:
                 if now > t0:
                     rate = (intake.records - records0) * _NS_PER_S / (now - t0)
             return NetFTHealth(
-                connected=age_s is not None and age_s < self.config.silence_timeout_s,
+                # connected = datagrams keep arriving AND records keep being delivered (garbage or
+                # a wedged stream that delivers nothing is not a connection)
+                connected=age_s is not None and age_s < self.config.silence_timeout_s and (
+                    intake.pending > 0 or (intake.last_delivered_ns is not None
+                                           and now - intake.last_delivered_ns < _NS_PER_S)),
                 last_receive_age_s=age_s,
                 receive_rate_hz=rate,
                 datagrams=intake.datagrams,
@@ -407,6 +501,9 @@ class NetFTClient:
                 lost=intake.tracker.lost,
                 out_of_order=intake.tracker.out_of_order,
                 duplicate=intake.tracker.duplicate,
+                bogus=intake.tracker.bogus,
+                resyncs=intake.tracker.resyncs,
+                implausible=intake.implausible,
                 malformed=intake.malformed,
                 overflow=intake.overflow,
                 ft_stalls=intake.ft_stalls,
@@ -417,6 +514,9 @@ class NetFTClient:
                 start_commands_sent=self._link.start_commands_sent,
                 send_errors=self._link.send_errors,
                 receive_errors=self._link.receive_errors,
+                reader_errors=self._link.reader_errors,
+                last_reader_error=self._link.last_reader_error,
+                reader_alive=self._thread is not None and self._thread.is_alive(),
                 pending=intake.pending,
                 receive_buffer_bytes=self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) if self._sock else 0,
                 settings=self.settings,
@@ -445,12 +545,20 @@ class NetFTClient:
         self._link.start_commands_sent += 1
 
     def _read_loop(self) -> None:
+        """The reader thread: never dies of an exception (counted, kept in ``last_reader_error``, retried)."""
+        while not self._stop.is_set():
+            try:
+                self._read_until_stopped()
+            except Exception as error:  # noqa: BLE001 - a reader that dies silently loses all F/T data
+                self._link.reader_errors += 1
+                self._link.last_reader_error = f"{type(error).__name__}: {error}"
+                self._stop.wait(0.01)
+
+    def _read_until_stopped(self) -> None:
         sock, intake, cfg = self._sock, self._intake, self.config
         assert sock is not None and intake is not None
         poller = select.poll()
         poller.register(sock.fileno(), select.POLLIN)
-        scratch = bytearray(_MAX_DATAGRAM)
-        view = memoryview(scratch)
         silence_ns = int(cfg.silence_timeout_s * _NS_PER_S)
         poll_ms = max(1, min(50, cfg.silence_timeout_s * 500))
         backoff_ns = silence_ns
@@ -458,7 +566,7 @@ class NetFTClient:
         next_mark_ns = 0
         while not self._stop.is_set():
             if poller.poll(poll_ms):
-                self._drain(sock, intake, scratch, view)
+                self._drain(sock, intake)
             now = time.monotonic_ns()
             last = intake.last_record_ns
             if last is not None and now - last < silence_ns:
@@ -473,21 +581,19 @@ class NetFTClient:
                     self._link.rate_marks.append((now, intake.records))
                 next_mark_ns = now + _NS_PER_S // 10
 
-    def _drain(self, sock: socket.socket, intake: RecordIntake, scratch: bytearray, view: memoryview) -> None:
-        """Read every datagram waiting (non-blocking); the lock is held per datagram, not across reads."""
+    def _drain(self, sock: socket.socket, intake: RecordIntake) -> None:
+        """Read every datagram waiting (non-blocking) straight into the stage, under the lock."""
         staged = 0
         cond = self._cond
-        for _ in range(_DRAIN_LIMIT):
-            try:
-                n = sock.recv_into(scratch)
-            except BlockingIOError:
-                break
-            except OSError:  # ICMP port unreachable while the sensor is down, etc.
-                self._link.receive_errors += 1
-                break
-            received_ns = time.monotonic_ns()
-            with cond:
-                staged += intake.accept(view[:n], received_ns)
-        if staged:
-            with cond:
+        with cond:
+            for _ in range(_DRAIN_LIMIT):
+                try:
+                    n = sock.recv_into(intake.free_view())
+                except BlockingIOError:
+                    break
+                except OSError:  # ICMP port unreachable while the sensor is down, etc.
+                    self._link.receive_errors += 1
+                    break
+                staged += intake.commit(n, time.monotonic_ns())
+            if staged:
                 cond.notify_all()

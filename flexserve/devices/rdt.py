@@ -1,7 +1,7 @@
 """The ATI NetFT RDT wire protocol (Ethernet Axia / Axia80): packets, status word, calibration.
 
-Pure codec, no I/O. Byte layouts follow ``shared/reference/protocols.md`` §1 (ATI Ethernet Axia manual
-§12, Table 4.7/4.9):
+Pure codec, no I/O. Byte layouts follow the ATI Ethernet Axia manual (§12, Table 4.7/4.9;
+summarised in docs/protocols.md):
 
 * request, client -> sensor, 8 bytes ``>HHI``: header 0x1234, command, sample count (0 = infinite);
 * record, sensor -> client, 36 bytes ``>IIIiiiiii``: rdt_sequence, ft_sequence, status, Fx Fy Fz Tx Ty Tz
@@ -26,6 +26,9 @@ REQUEST_SIZE = 8
 RECORD_SIZE = 36
 MAX_RECORDS_PER_DATAGRAM = 40  # "RDT Buffer Size (1 to 40)" (Net F/T web UI); larger datagrams are malformed
 SEQUENCE_MODULUS = 1 << 32  # rdt_sequence and ft_sequence are uint32 and wrap
+# Counts per force / torque unit a real calibration can have (the Axia80's is 1e6; 1e-300 or 1e300
+# would turn every reading into 0 or inf): outside this, the calibration document is rejected.
+COUNTS_PER_UNIT_RANGE = (1.0, 1e9)
 
 _REQUEST = struct.Struct(">HHI")
 _RECORD_HEAD = struct.Struct(">III")
@@ -195,19 +198,35 @@ class SequenceVerdict(enum.Enum):
     IN_ORDER = "in_order"
     GAP = "gap"  # records were skipped before this one (counted as lost until they turn up)
     LATE = "late"  # a record counted lost arrived after its successors: out of order
-    DUPLICATE = "duplicate"  # behind the stream and not known to be missing
+    DUPLICATE = "duplicate"  # a little behind the stream and not known to be missing
     NEW_STREAM = "new_stream"  # first record of a stream (after a start command)
+    SUSPECT = "suspect"  # a jump too far to be a gap: held back until the next record says what it was
+    RESYNC = "resync"  # the record after a suspect one continued it: the stream follows the new sequence
+
+
+DELIVERED_VERDICTS = frozenset({SequenceVerdict.IN_ORDER, SequenceVerdict.GAP, SequenceVerdict.NEW_STREAM, SequenceVerdict.RESYNC})
+
+# A forward step of rdt_sequence beyond this many records (8 s at 7812 Hz) is not a gap: the client
+# re-sends the start command after 0.2 s of silence, and a new request restarts the count at 1.
+MAX_PLAUSIBLE_GAP = 1 << 16
 
 
 class RdtSequenceTracker:
     """Loss / reorder / duplicate accounting from rdt_sequence (uint32, starts at 1 per request, wraps).
 
-    Differences are taken modulo 2**32: a forward step below 2**31 is a gap of that many lost records,
-    anything else is a step backwards. A backwards record that is in the window of recently missing
-    sequence numbers is *late* (``lost`` decreases, ``out_of_order`` increases); otherwise it is a
-    duplicate. After :meth:`expect_new_stream` (the client sent a start command) the first backwards
-    jump starts a new stream instead, because the sensor restarts rdt_sequence at 1 on every request.
-    ``IN_ORDER``, ``GAP`` and ``NEW_STREAM`` records advance the stream; ``LATE`` and ``DUPLICATE`` don't.
+    Differences are taken modulo 2**32. A forward step of up to :data:`MAX_PLAUSIBLE_GAP` is a gap of
+    that many lost records; a step back of up to that many is *late* if the sequence is in the window of
+    recently missing ones (``lost`` decreases, ``out_of_order`` increases), else a duplicate. After
+    :meth:`expect_new_stream` (the client sent a start command) the first backwards jump starts a new
+    stream instead, because the sensor restarts rdt_sequence at 1 on every request.
+
+    Any larger jump, either way, is *suspect*: one corrupt or foreign record must not drag the stream
+    off (everything after it would look like duplicates). A suspect record is held back; if the next
+    record is its successor, the sensor really moved on (a restart we did not ask for): the stream
+    *resynchronises* to it (``resyncs`` counts it; the held record counts as lost). If the next record
+    continues the old stream, the suspect one was bogus (``bogus`` counts it) and is dropped. Either way
+    a bad record costs at most itself. ``IN_ORDER``, ``GAP``, ``NEW_STREAM`` and ``RESYNC`` records are
+    delivered; the others are not.
     """
 
     def __init__(self, reorder_window: int = 1024) -> None:
@@ -216,43 +235,85 @@ class RdtSequenceTracker:
         self._window = reorder_window
         self._expected: int | None = None  # next rdt_sequence in order; None before the first record
         self._missing: dict[int, None] = {}  # insertion-ordered set of recently skipped sequences
+        self._suspect: int | None = None  # a far-off sequence held back, see the class docstring
         self.new_stream_expected = True
         self.lost = 0
         self.out_of_order = 0
         self.duplicate = 0
         self.streams = 0
+        self.resyncs = 0
+        self.bogus = 0
 
     def expect_new_stream(self) -> None:
         """A start command went out: the next backwards jump of rdt_sequence begins a new stream."""
         self.new_stream_expected = True
 
+    def observe_block(self, rdt_sequence: np.ndarray) -> np.ndarray:
+        """Account for consecutive records at once; (n,) bool: which to deliver.
+
+        A block that only steps forward by plausible amounts (the normal case) is accounted with numpy;
+        anything else record by record with :meth:`observe`.
+        """
+        seq = np.asarray(rdt_sequence, dtype=np.int64)
+        n = seq.shape[0]
+        if n == 0:
+            return np.zeros(0, bool)
+        if self._expected is not None and not self.new_stream_expected and self._suspect is None:
+            steps = np.diff(seq, prepend=self._expected - 1) % SEQUENCE_MODULUS
+            if np.all((steps >= 1) & (steps <= MAX_PLAUSIBLE_GAP)):
+                skipped = steps - 1
+                total = int(skipped.sum())
+                if total:
+                    for i in np.flatnonzero(skipped):
+                        self._note_missing(int(seq[i] - skipped[i]) % SEQUENCE_MODULUS, int(skipped[i]))
+                    self.lost += total
+                self._expected = int(seq[-1] + 1) % SEQUENCE_MODULUS
+                return np.ones(n, bool)
+        return np.fromiter((self.observe(int(s)) in DELIVERED_VERDICTS for s in seq), dtype=bool, count=n)
+
     def observe(self, rdt_sequence: int) -> SequenceVerdict:
         expected = self._expected
-        ahead = None if expected is None else (rdt_sequence - expected) % SEQUENCE_MODULUS
-        backwards = ahead is not None and ahead >= SEQUENCE_MODULUS // 2
-        if expected is None or (self.new_stream_expected and backwards):
+        if expected is None:
             return self._start_stream(rdt_sequence)
+        ahead = (rdt_sequence - expected) % SEQUENCE_MODULUS
+        behind = (expected - rdt_sequence) % SEQUENCE_MODULUS
+        backwards = ahead >= SEQUENCE_MODULUS // 2
+        if self.new_stream_expected and backwards:
+            self._suspect = None
+            return self._start_stream(rdt_sequence)
+        if self._suspect is not None:
+            suspect, self._suspect = self._suspect, None
+            if rdt_sequence == (suspect + 1) % SEQUENCE_MODULUS:  # the far-off record was real
+                self._missing.clear()
+                self.resyncs += 1
+                self.lost += 1
+                self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
+                return SequenceVerdict.RESYNC
+            self.bogus += 1
         if ahead == 0:
             self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
             return SequenceVerdict.IN_ORDER
-        if not backwards:
+        if not backwards and ahead <= MAX_PLAUSIBLE_GAP:
             self._note_missing(expected, ahead)
             self.lost += ahead
             self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
             return SequenceVerdict.GAP
-        if rdt_sequence in self._missing:
-            del self._missing[rdt_sequence]
-            self.lost -= 1
-            self.out_of_order += 1
-            return SequenceVerdict.LATE
-        self.duplicate += 1
-        return SequenceVerdict.DUPLICATE
+        if backwards and behind <= MAX_PLAUSIBLE_GAP:
+            if rdt_sequence in self._missing:
+                del self._missing[rdt_sequence]
+                self.lost -= 1
+                self.out_of_order += 1
+                return SequenceVerdict.LATE
+            self.duplicate += 1
+            return SequenceVerdict.DUPLICATE
+        self._suspect = rdt_sequence
+        return SequenceVerdict.SUSPECT
 
     def _start_stream(self, rdt_sequence: int) -> SequenceVerdict:
         # Records 1 .. rdt_sequence-1 of the new request never arrived (0 after a wrap counts none).
         skipped = (rdt_sequence - 1) % SEQUENCE_MODULUS
         self._missing.clear()
-        if skipped < SEQUENCE_MODULUS // 2:
+        if skipped <= MAX_PLAUSIBLE_GAP:
             self._note_missing(1, skipped)
             self.lost += skipped
         self._expected = (rdt_sequence + 1) % SEQUENCE_MODULUS
@@ -318,8 +379,9 @@ class Calibration:
     def __post_init__(self) -> None:
         for name in ("counts_per_force", "counts_per_torque"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise RdtFormatError(f"{name}: {value!r} must be a positive number")
+            if not (np.isfinite(value) and COUNTS_PER_UNIT_RANGE[0] <= value <= COUNTS_PER_UNIT_RANGE[1]):
+                raise RdtFormatError(f"{name}: {value!r} is not a plausible calibration: must be in "
+                                     f"[{COUNTS_PER_UNIT_RANGE[0]:g}, {COUNTS_PER_UNIT_RANGE[1]:g}] counts per unit")
         if _normalise_unit(self.force_unit) not in _FORCE_UNIT_TO_N:
             raise RdtFormatError(f"force_unit: unknown unit {self.force_unit!r}")
         if _normalise_unit(self.torque_unit) not in _TORQUE_UNIT_TO_NM:
@@ -364,13 +426,17 @@ def _xml_fields(text: str | bytes, document: str) -> dict[str, str]:
     return {element.tag: (element.text or "").strip() for element in root.iter()}
 
 
-def _number(fields: dict[str, str], tag: str, document: str) -> float:
+def _number(fields: dict[str, str], tag: str, document: str, low: float = -np.inf, high: float = np.inf) -> float:
+    """The finite number in <tag>, within [low, high]; RdtFormatError naming the tag otherwise."""
     if tag not in fields:
         raise RdtFormatError(f"{document}: missing <{tag}>")
     try:
-        return float(fields[tag])
+        value = float(fields[tag])
     except ValueError:
         raise RdtFormatError(f"{document}: <{tag}> is {fields[tag]!r}, not a number") from None
+    if not (np.isfinite(value) and low <= value <= high):
+        raise RdtFormatError(f"{document}: <{tag}> is {fields[tag]!r}: must be a finite number in [{low:g}, {high:g}]")
+    return value
 
 
 def _calibration(fields: dict[str, str], document: str, cpf: str, cpt: str, fu: str, tu: str) -> Calibration:
@@ -387,8 +453,9 @@ def parse_netftapi2(text: str | bytes) -> NetFTSettings:
     """``GET /netftapi2.xml``: cfgcpf, cfgcpt, scfgfu, scfgtu (required), prodname, comrdtrate, comrdtbsiz."""
     document = "netftapi2.xml"
     fields = _xml_fields(text, document)
-    rate = _number(fields, "comrdtrate", document) if "comrdtrate" in fields else None
-    buffer_size = int(_number(fields, "comrdtbsiz", document)) if "comrdtbsiz" in fields else None
+    rate = _number(fields, "comrdtrate", document, 1.0, 1e5) if "comrdtrate" in fields else None
+    buffer_size = (int(_number(fields, "comrdtbsiz", document, 1, MAX_RECORDS_PER_DATAGRAM))
+                   if "comrdtbsiz" in fields else None)
     return NetFTSettings(
         calibration=_calibration(fields, document, "cfgcpf", "cfgcpt", "scfgfu", "scfgtu"),
         product_name=fields.get("prodname"),

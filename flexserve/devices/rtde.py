@@ -17,6 +17,7 @@ with the host's `time.monotonic_ns()` at the read that delivered it and the cont
 from __future__ import annotations
 
 import logging
+import math
 import socket
 import struct
 import threading
@@ -33,7 +34,9 @@ from flexserve.devices.rtde_protocol import (
     DEFAULT_MAX_PACKAGE_SIZE,
     FLEXSERVE_OUTPUTS,
     IN_USE,
+    INPUT_VARIABLES,
     NOT_FOUND,
+    OUTPUT_VARIABLES,
     PROTOCOL_VERSION,
     RTDE_PORT,
     ControllerVersion,
@@ -66,6 +69,12 @@ from flexserve.devices.rtde_protocol import (
 log = logging.getLogger(__name__)
 
 _TIMESTAMP = struct.Struct(">d")
+# Plausibility of a package's values: a controller timestamp within [0, 10 years] s, TCP coordinates
+# within 10 m and 10 rad, TCP speeds within 10 m/s and 10 rad/s (a UR5e reaches 0.85 m and ~3 rad/s).
+# Anything else (inf, NaN, 1e154) is counted as `rejected` and never reaches the estimators.
+MAX_TIMESTAMP_S = 10 * 365.25 * 86400.0
+MAX_ABS_TCP_COORDINATE = 10.0
+MAX_ABS_TCP_SPEED = 10.0
 
 
 @dataclass(frozen=True)
@@ -176,11 +185,25 @@ class RTDEClientStatus:
     missed_samples: int  # packages those gaps imply
     timestamp_regressions: int  # `timestamp` not increasing within one connection
     overflow_dropped: int  # rows dropped because nobody drained the buffer
+    rejected: int  # well-formed packages with a non-finite or implausible value (never delivered)
+    reader_errors: int  # unexpected exceptions in the reader thread (it reconnects after each)
     text_messages: int
     inputs_sent: int
     not_found: tuple[str, ...]  # names the controller answered NOT_FOUND (fatal)
     last_error: str | None
     last_message: TextMessage | None
+
+
+def _plausible(values: Mapping[str, np.ndarray]) -> np.ndarray:
+    """(n,) bool: rows whose TCP pose and speed are finite and within the bounds above."""
+    n = len(next(iter(values.values())))
+    ok = np.ones(n, bool)
+    for name, bound in (("actual_TCP_pose", MAX_ABS_TCP_COORDINATE), ("actual_TCP_speed", MAX_ABS_TCP_SPEED)):
+        if name in values:
+            column = np.asarray(values[name], float).reshape(n, -1)
+            with np.errstate(invalid="ignore"):
+                ok &= np.all(np.abs(column) <= bound, axis=1)
+    return ok
 
 
 class RTDEConnection:
@@ -273,6 +296,12 @@ class RTDEConnection:
             raise RTDEMalformedPackage(
                 f"{chr(reply_type)} reply variable_types: {len(types)} types for {len(names)} names"
             )
+        table = OUTPUT_VARIABLES if reply_type == PackageType.CONTROL_PACKAGE_SETUP_OUTPUTS else INPUT_VARIABLES
+        wrong = [f"{n} is {t}, expected {table[n]}" for n, t in zip(names, types, strict=True)
+                 if t not in (NOT_FOUND, IN_USE) and n in table and t != table[n]]
+        if wrong:
+            raise RTDEMalformedPackage(f"{chr(reply_type)} reply: the controller's types differ from the RTDE "
+                                       f"specification: {'; '.join(wrong)}")
         missing = [n for n, t in zip(names, types, strict=True) if t == NOT_FOUND]
         if missing:
             raise RTDEVariableNotFound(missing, direction)
@@ -316,6 +345,8 @@ class _Counters:
     missed_samples: int = 0
     timestamp_regressions: int = 0
     overflow_dropped: int = 0
+    rejected: int = 0
+    reader_errors: int = 0
     text_messages: int = 0
     inputs_sent: int = 0
 
@@ -423,7 +454,15 @@ class RTDEClient:
         if not rows:
             empty = {name: np.empty(0) for name in self._config.recipe_variables}
             return RTDEBlock(received, empty)
-        return RTDEBlock(received, rows[0][2].unpack_block([r[1] for r in rows]))
+        values = rows[0][2].unpack_block([r[1] for r in rows])
+        plausible = _plausible(values)
+        if not plausible.all():
+            with self._lock:
+                self._shared.counters.rejected += int(np.count_nonzero(~plausible))
+                self._shared.last_error = "U packages rejected: non-finite or implausible TCP pose or speed"
+            values = {name: column[plausible] for name, column in values.items()}
+            received = received[plausible]
+        return RTDEBlock(received, values)
 
     def send_inputs(self, values: Mapping[str, Any]) -> bool:
         """Write the input recipe's variables (all of them, by name); False when not connected."""
@@ -439,6 +478,11 @@ class RTDEClient:
         with self._lock:
             self._shared.counters.inputs_sent += 1
         return True
+
+    @property
+    def reader_alive(self) -> bool:
+        """The reader thread runs (False before start, after close, or after a fatal recipe error)."""
+        return self._thread is not None and self._thread.is_alive()
 
     def status(self) -> RTDEClientStatus:
         with self._lock:
@@ -478,9 +522,13 @@ class RTDEClient:
                     self._shared.state = "failed"
                 self._streaming.set()  # wake wait_streaming so it raises
                 return
-            except (OSError, RTDEError) as error:  # TimeoutError and ConnectionError are OSErrors
-                log.warning("rtde %s:%d: %s", self._config.host, self._config.port, error)
+            except Exception as error:  # noqa: BLE001 - OSError, RTDEError, or a bug: reconnect, never die
+                if isinstance(error, (OSError, RTDEError)):  # TimeoutError and ConnectionError are OSErrors
+                    log.debug("rtde %s:%d: %s", self._config.host, self._config.port, error)
+                else:
+                    log.exception("rtde %s:%d: reader error", self._config.host, self._config.port)
                 with self._lock:
+                    self._shared.counters.reader_errors += not isinstance(error, (OSError, RTDEError))
                     self._shared.counters.disconnects += 1
                     self._shared.counters.malformed += isinstance(error, (RTDEMalformedPackage, RTDEFramingError))
                     self._shared.last_error = f"{type(error).__name__}: {error}"
@@ -562,6 +610,11 @@ class RTDEClient:
                 self._shared.last_error = str(error)
             return None
         (timestamp,) = _TIMESTAMP.unpack_from(payload, timestamp_offset)
+        if not (math.isfinite(timestamp) and 0.0 <= timestamp <= MAX_TIMESTAMP_S):
+            with self._lock:
+                self._shared.counters.rejected += 1
+                self._shared.last_error = f"U package rejected: timestamp = {timestamp!r} s, must be in [0, {MAX_TIMESTAMP_S:g}]"
+            return None
         row = (received_ns, payload, recipe)
         with self._lock:
             counters = self._shared.counters

@@ -74,7 +74,7 @@ def test_streaming_delivers_the_source_samples_in_SI():
     # ft_sequence is the source's sample index: the wrench equals the closed form to the count (1 uN, 1 uN m)
     k = got["ft_sequence"].astype(np.int64)
     np.testing.assert_allclose(got["wrench_sensor"], reference.wrench_at(k), rtol=0, atol=0.5e-6 + 1e-12)
-    assert health.connected and health.streams == 1 and health.delivered == n + health.pending
+    assert health.connected and health.streams == 1 and health.delivered == n  # pending records are accounted when taken
     assert (health.lost, health.out_of_order, health.duplicate, health.malformed, health.overflow) == (0,) * 5
     assert health.settings.rdt_rate_hz == 7812.0 and health.settings.calibration == Calibration.axia80()
 
@@ -340,11 +340,13 @@ def test_intake_new_stream_window_opens_at_the_first_record_after_a_start():
         intake.accept(record(seq, ft=seq), receive_time_ns=seq)
     intake.expect_new_stream(grace_ns=1_000)
     intake.accept(record(1, ft=500), receive_time_ns=10_000_000)  # the sensor answered much later
+    intake.take()  # accounting happens per block, in arrival order
     assert intake.tracker.streams == 2 and intake.tracker.duplicate == 0
     intake.expect_new_stream(grace_ns=1_000)  # re-sent, but the stream just continues ...
     intake.accept(record(2, ft=501), receive_time_ns=20_000_000)
     intake.accept(record(3, ft=502), receive_time_ns=20_002_000)  # ... past the grace: window closed
     intake.accept(record(2, ft=501), receive_time_ns=20_003_000)
+    intake.take()
     t = intake.tracker
     assert (t.streams, t.duplicate, t.lost, intake.delivered) == (2, 1, 0, 103)
 
@@ -366,12 +368,14 @@ def test_fuzz_intake_counts_every_datagram_and_never_raises(batch):
     intake = RecordIntake(Calibration.axia80(), capacity=20)
     for i, datagram in enumerate(batch):
         intake.accept(datagram, receive_time_ns=i)
+    block = intake.take()
     bad = sum(1 for d in batch if len(d) % 36 or not 1 <= len(d) // 36 <= 40)
     assert intake.datagrams == len(batch) and intake.malformed == bad
     assert intake.records == sum(len(d) // 36 for d in batch if len(d) % 36 == 0 and 1 <= len(d) // 36 <= 40)
     t = intake.tracker
-    assert intake.delivered + intake.overflow + t.duplicate + t.out_of_order == intake.records
-    block = intake.take()
+    held = int(t._suspect is not None)  # a far-off record waiting for its successor's verdict
+    assert (intake.delivered + intake.overflow + t.duplicate + t.out_of_order + t.bogus + t.resyncs + held
+            + intake.implausible == intake.records)
     assert len(block) == intake.delivered and intake.pending == 0
 
 
