@@ -24,10 +24,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("flexserve.sim.cli", "start the simulated Axia80 (RDT/UDP) and UR controller (RTDE/TCP)"),
     "run": ("flexserve.daemon.cli", "run the estimator daemon: devices -> estimators -> Zenoh"),
     "probe": ("flexserve.devices.probe", "check the F/T sensor and the robot controller before the first run"),
+    "echo": ("flexserve.echo", "print any flexserve key's messages as JSON lines (flexserve echo status)"),
     "router": ("flexserve.bus.router", "run a Zenoh router (for subscribers on other hosts)"),
     "view": ("flexserve.viewer.cli", "serve the live 3D viewer in the browser"),
     "record": ("flexserve.record.record", "record a daemon's streams into an MCAP file (Foxglove opens it)"),
     "replay": ("flexserve.record.replay", "rerun the estimators on a recording (--estimate) or republish it (--publish)"),
+    "recover": ("flexserve.record.recover", "make a recording cut short by a crash readable by every MCAP tool (re-indexed copy)"),
     "calibrate": ("flexserve.record.calibrate", "identify the nozzle's EI, f1, mass per length and damping from a recording"),
 }
 

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import importlib.resources
 import types
 import typing
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 T = TypeVar("T")
@@ -19,6 +21,15 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """A configuration value is wrong; the message names the key, the value and what is allowed."""
+
+
+def shipped_file(name: str) -> Path:
+    """One of the shipped default files (``flexserve.toml``, ``viewer.toml``, ``zenoh-*.json5``).
+
+    They live in the repository's ``web_config/`` and are installed as the package
+    ``flexserve.web_config``, so this works from a checkout, an editable and a regular install.
+    """
+    return Path(str(importlib.resources.files("flexserve.web_config").joinpath(name)))
 
 
 def _describe(tp: Any) -> str:

@@ -428,6 +428,14 @@ class Status(Message):
     [s since the epoch]; it drifts if the device and host clocks disagree. Jitter: arrival minus
     fitted sample time, p50/p99 [s]. Latency: F/T datagram arrival -> estimate published [s].
     sensor_status_last / _or: the last status word and the OR of all words since the last Status.
+    Rejected input, counted since start: ``rdt_bogus`` (far-off rdt_sequence values not confirmed by
+    the next record), ``rdt_implausible`` (readings beyond the plausible range), ``rdt_ft_stalls``
+    (ft_sequence not advancing), ``rtde_rejected`` (packages with non-finite or absurd values).
+
+    ``flags``: short machine names of what is wrong now (see :data:`STATUS_FLAGS`); ``health``
+    "ok" | "degraded" | "fault" and ``health_reason``, one sentence on the worst flag.
+    ``control_state``: "off" (control disabled) | "armed" | "pressing" | "following" | "stopped",
+    with ``control_stop_reason`` while stopped.
     """
 
     uptime_s: float = math.nan
@@ -461,13 +469,45 @@ class Status(Message):
     estimator_valid_fraction: float = math.nan
     control_active: bool = False
     notes: tuple[str, ...] = ()
+    rdt_bogus: int = 0
+    rdt_implausible: int = 0
+    rdt_ft_stalls: int = 0
+    rtde_rejected: int = 0
+    flags: tuple[str, ...] = ()
+    health: str = ""
+    health_reason: str = ""
+    control_state: str = "off"
+    control_stop_reason: str = ""
+
+
+# What each Status flag means, in the words a status line or the viewer shows; "fault" flags make
+# the estimates unusable, "degraded" ones make them less trustworthy.
+STATUS_FLAGS: dict[str, tuple[str, str]] = {
+    "ft_not_started": ("fault", "The F/T sensor could not be started."),
+    "reader_dead": ("fault", "A device reader thread has stopped."),
+    "ft_stale": ("fault", "No F/T data is arriving."),
+    "ft_rate_zero": ("fault", "The F/T sensor is connected but no usable samples arrive."),
+    "ft_frozen": ("fault", "The F/T signal is frozen: the sensor repeats the same reading."),
+    "sensor_error": ("fault", "The F/T sensor reports an error in its status word."),
+    "robot_stale": ("degraded", "The robot pose is out of date."),
+    "saturated": ("degraded", "The F/T sensor is saturated."),
+    "input_rejected": ("degraded", "Bad data from a device was rejected."),
+    "rate_mismatch": ("degraded", "The F/T sensor's output rate differs from the configuration."),
+    "tool_mismatch": ("degraded", "The tool does not behave like its configuration."),
+    "control_stopped": ("degraded", "The controller stopped."),
+}
+
+# The documented ranges of the normal law's gains (eq. 30-32): beyond them the law overshoots
+# (an 87 deg error at gamma = 1e6) or its state overflows.
+GAIN_RANGE = (0.0, 1e4)
+FORGETTING_RATE_RANGE_PER_S = (1e-3, 1e3)
 
 
 @message(type_id=6)
 class Gains(Message):
     """Normal-estimator gains (eq. 30-32), the payload of a ``cmd/gains`` query.
 
-    gamma1, gamma2 >= 0 adaptation gains (not both 0); beta > 0 forgetting rate [1/s].
+    gamma1, gamma2 in :data:`GAIN_RANGE` (not both 0); beta in :data:`FORGETTING_RATE_RANGE_PER_S` [1/s].
     """
 
     gamma1: float
@@ -475,12 +515,14 @@ class Gains(Message):
     beta: float
 
     def _check(self) -> None:
-        for name in ("gamma1", "gamma2", "beta"):
+        low, high = GAIN_RANGE
+        for name in ("gamma1", "gamma2"):
             value = getattr(self, name)
-            if not math.isfinite(value) or value < 0:
-                raise SchemaError(f"Gains.{name} = {value!r}: must be a finite number >= 0")
-        if self.beta == 0:
-            raise SchemaError("Gains.beta = 0.0: must be > 0 (forgetting rate [1/s])")
+            if not (math.isfinite(value) and low <= value <= high):
+                raise SchemaError(f"Gains.{name} = {value!r}: must be in [{low:g}, {high:g}]")
+        low, high = FORGETTING_RATE_RANGE_PER_S
+        if not (math.isfinite(self.beta) and low <= self.beta <= high):
+            raise SchemaError(f"Gains.beta = {self.beta!r}: must be in [{low:g}, {high:g}] 1/s (forgetting rate)")
         if self.gamma1 == self.gamma2 == 0:
             raise SchemaError("Gains.gamma1 = Gains.gamma2 = 0.0: at least one must be > 0")
 

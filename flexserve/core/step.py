@@ -11,6 +11,7 @@ stamps come in as arguments.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,11 +87,14 @@ class EstimationStep:
         start = config.tare_at_start_s
         self._tare: _Tare | None = _Tare(start) if start > 0 else None
 
-    def prepare(self) -> None:
-        """The UIO's designs over the configured axial-force range (slow; before streaming)."""
+    def prepare(self, stop: threading.Event | None = None) -> None:
+        """The UIO's designs over the configured axial-force range (slow; before streaming). Returns
+        early once ``stop`` is set; designs not made now are made when first needed."""
         c = self.config
         if "uio" in c.pipeline.estimators:
             for p in np.arange(-1.0, c.uio_p_max_N + 1e-9, c.uio_p_grid_step_N):
+                if stop is not None and stop.is_set():
+                    return
                 self.pipeline.prepare_uio(float(p))
 
     @property

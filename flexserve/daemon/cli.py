@@ -47,16 +47,27 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(f"flexserve run: configuration error: {error}", file=sys.stderr)
         return 2
+    from flexserve.bus.client import Bus
     from flexserve.daemon.service import Daemon
 
     stop = threading.Event()
     install_stop_signals(stop)
     daemon = Daemon(config)
+    try:
+        bus = Bus(config.zenoh_config_path())
+    except Exception as error:  # noqa: BLE001 - zenoh.ZError: a busy port, an endpoint that cannot be bound
+        print(f"flexserve run: cannot open the Zenoh session of [zenoh] config_file = {config.zenoh.config_file!r}: "
+              f"{' '.join(str(error).split())} (is another daemon using its port?)", file=sys.stderr)
+        return 2
     print(f"flexserve run: robot {config.robot.id!r}, F/T sensor {config.ft_sensor.host}:{config.ft_sensor.port}, "
           f"controller {config.robot_controller.host}:{config.robot_controller.port}, Zenoh {config.zenoh_config_path()}", flush=True)
     if config.control.enabled:
         print("flexserve run: CONTROL ENABLED - the daemon commands the robot through RTDE input registers", flush=True)
-    daemon.prepare()
-    daemon.run(stop)
+    try:
+        daemon.prepare(stop)
+        if not stop.is_set():
+            daemon.run(stop, bus)
+    finally:
+        bus.close()
     print("flexserve run: stopped", flush=True)
     return 0

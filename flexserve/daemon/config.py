@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from flexserve.bus.keys import validate_robot_id
-from flexserve.config_loader import ConfigError, from_mapping
-from flexserve.daemon.control_link import ControlSection
+from flexserve.config_loader import ConfigError, from_mapping, shipped_file
+from flexserve.bus.client import zenoh_config
+from flexserve.daemon.control_link import ControlLink, ControlSection
 from flexserve.core.pipeline import EstimatorName, PipelineConfig
 from flexserve.core.step import StepConfig
 from flexserve.devices.netft import NetFTClientConfig
@@ -26,9 +27,10 @@ from flexserve.estimation.normal import NormalEstimatorConfig
 from flexserve.estimation.quasistatic import WrenchNoise
 from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface
 from flexserve.estimation.uio import UIOConfig
-from flexserve.model import BeamParameters, ToolMount
+from flexserve.model import BeamModel, BeamParameters, ToolMount
+from flexserve.ros2.config import Ros2Config
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "web_config" / "flexserve.toml"
+DEFAULT_CONFIG = shipped_file("flexserve.toml")
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,15 @@ class RobotSection:
 
     def __post_init__(self) -> None:
         validate_robot_id(self.id)
+
+
+# Allowed ranges of [estimation]'s start-up and timing keys (a 1e300 s tare would never finish).
+ESTIMATION_RANGES: dict[str, tuple[float, float]] = {
+    "tare_at_start_s": (0.0, 60.0),
+    "robot_stale_after_s": (0.002, 1.0),
+    "uio_p_grid_step_N": (0.01, 10.0),
+    "uio_p_max_N": (0.0, 100.0),
+}
 
 
 @dataclass(frozen=True)
@@ -57,9 +68,10 @@ class EstimationSection:
     uio_p_max_N: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("tare_at_start_s", "robot_stale_after_s", "uio_p_grid_step_N", "uio_p_max_N"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: must be >= 0")
+        for name, (low, high) in ESTIMATION_RANGES.items():
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and low <= value <= high):
+                raise ValueError(f"{name} = {value!r}: must be in [{low:g}, {high:g}]")
 
 
 @dataclass(frozen=True)
@@ -91,7 +103,9 @@ class PublishSection:
 
 @dataclass(frozen=True)
 class ZenohSection:
-    config_file: str = "zenoh-peer.json5"  # relative to the daemon config file's folder
+    # a relative path is resolved against the folder of the file that names it; "" = the shipped
+    # loopback peer configuration (web_config/zenoh-peer.json5)
+    config_file: str = ""
 
 
 @dataclass(frozen=True)
@@ -107,6 +121,7 @@ class DaemonConfig:
     publish: PublishSection = field(default_factory=PublishSection)
     zenoh: ZenohSection = field(default_factory=ZenohSection)
     control: ControlSection = field(default_factory=ControlSection)
+    ros2: Ros2Config = field(default_factory=Ros2Config)  # ROS 2 over rmw_zenoh's wire formats (off by default)
     source: str = ""  # the file it was read from ("" = built-in defaults)
 
     def pipeline_config(self) -> PipelineConfig:
@@ -128,6 +143,8 @@ class DaemonConfig:
         )
 
     def zenoh_config_path(self) -> Path:
+        if not self.zenoh.config_file:
+            return shipped_file("zenoh-peer.json5")
         base = Path(self.source).parent if self.source else DEFAULT_CONFIG.parent
         return (base / self.zenoh.config_file).resolve()
 
@@ -135,12 +152,7 @@ class DaemonConfig:
 def load_config(path: Path | None = None, overrides: dict[str, dict[str, Any]] | None = None) -> DaemonConfig:
     """Read ``path`` (default: the shipped web_config/flexserve.toml), apply ``overrides`` by table, validate."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    data = read_toml(path)
     for table, values in (overrides or {}).items():
         data.setdefault(table, {}).update(values)
     if "source" in data:
@@ -150,7 +162,37 @@ def load_config(path: Path | None = None, overrides: dict[str, dict[str, Any]] |
         config.pipeline_config()
     except ValueError as error:
         raise ConfigError(f"{path.name}: [estimation] {error}") from None
-    return replace(config, source=str(path))
+    config = replace(config, source=str(path))
+    if config.control.enabled:
+        try:
+            ControlLink(config.control, BeamModel(config.beam).buckling_load_N())
+        except ValueError as error:
+            raise ConfigError(f"{path.name}: [control] {error}") from None
+    zenoh_file = config.zenoh_config_path()
+    if not zenoh_file.is_file():
+        raise ConfigError(f"{path.name}: [zenoh] config_file = {config.zenoh.config_file!r}: no such file ({zenoh_file})")
+    try:
+        zenoh_config(zenoh_file)
+    except (ValueError, OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{path.name}: [zenoh] config_file = {config.zenoh.config_file!r}: {' '.join(str(error).split())}") from None
+    return config
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file's tables; ConfigError (one line naming the file) for anything that is not TOML text."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+        return tomllib.loads(text)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a configuration file") from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {error.start}): a TOML file is expected") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
 
 
 def config_snapshot(config: DaemonConfig) -> dict[str, Any]:

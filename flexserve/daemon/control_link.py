@@ -1,7 +1,7 @@
 """The daemon's side of the command path (issue 7): controller per estimate → RTDE input registers.
 
 Disabled unless ``[control] enabled = true``. The robot side (URScript ``deploy/urscript/
-flexserve_speedl.script``, or the simulated controller's :class:`~flexserve.control.RegisterExecutor`)
+flexserve_speedl.script``, or the simulated controller's :class:`~flexserve.sim.register_executor.RegisterExecutor`)
 executes the twist like ``speedl`` and stops by itself when the watchdog counter stops changing, so
 a daemon that dies or hangs stops the robot. A latched stop (force limit, stale or invalid
 estimate) holds until ``cmd/control`` re-arms it.
@@ -32,6 +32,9 @@ from flexserve.core.pipeline import PipelineOutput
 MEMBRANE_LINE_M = ((0.395, -0.025, 0.0), (0.505, -0.025, 0.0))
 
 
+WORKSPACE_HALF_WIDTH_M = 1.5  # waypoints beyond this from the base are out of any UR's reach (UR5e: 0.85 m)
+
+
 @dataclass(frozen=True)
 class ControlSection:
     """``[control]``: off by default; when on, the daemon writes a TCP twist into RTDE input registers."""
@@ -46,6 +49,10 @@ class ControlSection:
     controller: ControllerConfig = field(default_factory=lambda: ControllerConfig(max_estimate_age_s=0.15))
 
     def __post_init__(self) -> None:
+        for point in self.path_m:
+            if not all(abs(c) <= WORKSPACE_HALF_WIDTH_M for c in point):
+                raise ValueError(f"path_m: waypoint {list(point)} lies outside the robot's workspace: every coordinate "
+                                 f"must be within [-{WORKSPACE_HALF_WIDTH_M:g}, {WORKSPACE_HALF_WIDTH_M:g}] m of the base")
         self.reference()  # validates path, speed and force (errors name PathReference's fields)
         RegisterLayout(self.register_offset, self.register_offset)
 
@@ -139,6 +146,14 @@ class ControlLink:
     @property
     def active(self) -> bool:
         return self.last is not None and self.last.active
+
+    def state(self) -> tuple[str, str]:
+        """(state, stop reason): "armed" before the first estimate, then "pressing" (approaching the
+        surface), "following" (in contact, on the path) or "stopped" with its latched reason."""
+        if self.last is None:
+            return "armed", ""
+        c = self.last
+        return {"approach": "pressing", "contact": "following"}.get(c.mode, "stopped"), c.stop_reason
 
     def note(self) -> str:
         if self.last is None:

@@ -16,6 +16,7 @@ Quality of service, per key (all on loopback peer-to-peer or through a router):
 from __future__ import annotations
 
 import dataclasses
+import json
 import queue
 import threading
 import time
@@ -27,6 +28,7 @@ import zenoh
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import (
+    STATUS_FLAGS,
     CommandReply,
     ConfigSnapshot,
     Estimate,
@@ -43,13 +45,20 @@ from flexserve.daemon.control_link import ControlLink
 from flexserve.core.step import EstimationStep
 from flexserve.core.timesync import ControllerClock, RdtClock, hold_increasing
 from flexserve.devices.netft import NetFTClient, WrenchBlock
-from flexserve.devices.rdt import SATURATION_BITS, is_saturated
+from flexserve.devices.rdt import SATURATION_BITS, RdtStatus, is_saturated
 from flexserve.devices.rtde import RTDEClient
+from flexserve.ros2.node import Ros2Node  # ros2
 
 COMMAND_TIMEOUT_S = 1.5
 READ_TIMEOUT_S = 0.01  # longest wait for F/T records before housekeeping runs anyway
 SENSOR_RETRY_S = 1.0
 NOTE_LIFETIME_S = 10.0  # how long an event stays in the status notes
+RATE_WINDOW_S = 1.0  # rates on the status key are counted over this long (a status period is bursty)
+LATENCY_WINDOW = 2500  # blocks whose latency the p50/p99 on the status key are taken over (~5 s)
+FROZEN_MIN_SAMPLES = 50  # this many bit-identical readings in a row (6 ms at 7812 Hz) = a frozen signal
+# Status bits that mean the sensor reports a fault (not saturation, which is its own flag).
+SENSOR_ERROR_BITS = int(RdtStatus.ANY_ERROR | RdtStatus.BROKEN_GAGE | RdtStatus.CALIBRATION_CHECKSUM
+                        | RdtStatus.MONITOR_CONDITION_LATCHED | RdtStatus.SUPPLY_VOLTAGE)
 
 
 @dataclass
@@ -71,8 +80,31 @@ class PeriodStats:
         self.estimates = 0
         self.valid_estimates = 0
         self.status_or = 0
+        self.status_and = ~0
         self.saturated = False
-        self.latency_s: list[float] = []
+        self.frozen = False  # FROZEN_MIN_SAMPLES identical readings in a row were seen
+
+
+class RateWindow:
+    """Events per second over the last ``window_s`` (a sliding count, robust to bursty arrival)."""
+
+    def __init__(self, window_s: float = RATE_WINDOW_S) -> None:
+        self.window_s = window_s
+        self._marks: deque[tuple[float, int]] = deque()
+        self._total = 0
+
+    def add(self, count: int, now_s: float) -> None:
+        self._total += count
+        self._marks.append((now_s, self._total))
+        while len(self._marks) > 2 and now_s - self._marks[1][0] >= self.window_s:
+            self._marks.popleft()
+
+    def rate_hz(self, now_s: float) -> float:
+        if not self._marks:
+            return 0.0
+        t0, total0 = self._marks[0]
+        span = max(now_s - t0, 1e-9)
+        return (self._total - total0) / span if span >= 0.5 * self.window_s else (self._total - total0) / self.window_s
 
 
 class Daemon:
@@ -89,8 +121,15 @@ class Daemon:
         self.started_mono = time.monotonic()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
         self.period = PeriodStats()
+        self.rates = {name: RateWindow() for name in ("ft", "robot", "estimates")}
+        self.latency_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self.notes: deque[tuple[float, str]] = deque(maxlen=8)  # (monotonic time, text), see _note
         self.ft: NetFTClient | None = None
+        self._ft_starting: threading.Thread | None = None  # the sensor's start-up, off the loop
+        self._ft_start_error = ""
+        self._last_wrench: np.ndarray | None = None  # the newest reading, for the frozen-signal check
+        self._identical_run = 0
+        self._contact_now = False  # the newest estimate is in contact (the tare guard)
         self.control = ControlLink(config.control, self.pipeline.model.buckling_load_N()) if config.control.enabled else None
         rtde_config = config.robot_controller
         if self.control is not None:  # the command path: an input recipe on the same connection
@@ -104,12 +143,15 @@ class Daemon:
         self.published_estimates = 0  # total, for tests and benchmarks
         self._last_sample_ns = np.iinfo(np.int64).min // 2
         self.clock_corrections = 0  # F/T sample times moved forward to stay increasing
+        self.ros2: Ros2Node | None = None  # ros2: made in _declare when [ros2] enabled
         self._rate_mismatch = ""  # the sensor's reported RDT rate disagrees with the configuration
+        self._previous_health = (None, None)  # device counters at the last status, to flag what is new
 
     # --- lifecycle ------------------------------------------------------------------------------
-    def prepare(self) -> None:
-        """Slow start-up work before the devices stream (the UIO's designs over the configured p range)."""
-        self.step.prepare()
+    def prepare(self, stop: threading.Event | None = None) -> None:
+        """Slow start-up work before the devices stream (the UIO's designs over the configured p range);
+        returns early once ``stop`` is set, so a SIGTERM during start-up is honoured at once."""
+        self.step.prepare(stop)
 
     def run(self, stop: threading.Event, bus: Bus | None = None, ready: threading.Event | None = None) -> None:
         """Serve until ``stop`` is set; opens its own Zenoh session unless ``bus`` is given."""
@@ -125,6 +167,8 @@ class Daemon:
             while not stop.is_set():
                 self._step()
         finally:
+            if self.ros2 is not None:  # ros2
+                self.ros2.close()  # ros2
             if self.control is not None:
                 self.control.close(self.rtde.send_inputs)
             if self.ft is not None:
@@ -142,9 +186,15 @@ class Daemon:
         self.pub_reference = bus.publisher(rid, ReferenceNormal, congestion_control=drop, priority=zenoh.Priority.DATA)
         self.pub_status = bus.publisher(rid, Status, congestion_control=drop, priority=zenoh.Priority.DATA_HIGH)
         for name in ("tare", "reset", "gains", "control"):
-            bus.serve(rid, f"cmd/{name}", lambda payload, name=name: self._submit(name, payload))
+            bus.serve_command(rid, name, lambda payload, name=name: self._submit(name, payload))
         bus.serve(rid, "config", lambda _payload: ConfigSnapshot(robot_id=rid, stamp_ns=time.time_ns(), config=config_snapshot(self.config)))
         bus.declare_alive(rid)
+        if self.config.ros2.enabled:  # ros2
+            self.ros2 = Ros2Node(bus.session, self.config.ros2, rid, self.step, self._trigger)  # ros2
+
+    def _trigger(self, name: str) -> tuple[bool, str]:  # ros2: a std_srvs/Trigger service runs the same command
+        reply = self._submit({"tare": "tare", "reset_normal": "reset"}[name], None)  # ros2
+        return reply.ok, reply.message  # ros2
 
     # --- commands (called on zenoh's threads) ------------------------------------------------------
     def _submit(self, name: str, payload: bytes | None) -> CommandReply:
@@ -174,6 +224,9 @@ class Daemon:
                 self._finish(command, False, f"{command.name}: {error}")
 
     def _handle(self, command: Command) -> None:
+        self._note(f"command {command.name} received")
+        if command.name in EXPLICIT_COMMANDS:
+            options = command_options(command.name, command.payload)
         if command.name == "reset":
             self.pipeline.reset_normal()
             self._note("normal estimator reset")
@@ -194,6 +247,9 @@ class Daemon:
         elif command.name == "tare":
             if self.step.taring:
                 self._finish(command, False, "tare: already in progress")
+            elif self._contact_now and not options.get("force", False):
+                self._finish(command, False, "tare refused: the tool is in contact (the contact force would become the "
+                                             'bias); lift it off, or add "force": true to the payload to tare anyway')
             else:
                 self.step.start_tare()
                 self._tare_command = command  # answered when the tare is done
@@ -201,6 +257,7 @@ class Daemon:
             self._finish(command, False, f"unknown command {command.name!r}")
 
     def _finish(self, command: Command, ok: bool, text: str) -> None:
+        self._note(f"command {command.name}: {'done' if ok else 'refused'}: {text}")
         command.reply = self._reply(ok, text)
         command.done.set()
 
@@ -219,19 +276,40 @@ class Daemon:
 
     def _read_sensor(self) -> WrenchBlock | None:
         if self.ft is None:
-            if time.monotonic() < self._next_sensor_try:
-                time.sleep(READ_TIMEOUT_S)
-                return None
-            self._next_sensor_try = time.monotonic() + SENSOR_RETRY_S
+            self._start_sensor()
+            time.sleep(READ_TIMEOUT_S)
+            return None
+        return self.ft.read_block(READ_TIMEOUT_S)
+
+    def _start_sensor(self) -> None:
+        """Start the F/T client in a thread of its own (its calibration fetch may take seconds), retrying
+        every SENSOR_RETRY_S: the loop keeps serving commands and status meanwhile."""
+        starting = self._ft_starting
+        if starting is not None:
+            if starting.is_alive():
+                return
+            self._ft_starting = None
+            if self._pending_ft is not None:
+                self.ft, self._pending_ft = self._pending_ft, None
+                self._ft_start_error = ""
+                self._rate_mismatch = sensor_rate_note(self.ft.settings.rdt_rate_hz, self.config.estimation.sensor_rate_hz)
+                return
+        if time.monotonic() < self._next_sensor_try:
+            return
+        self._next_sensor_try = time.monotonic() + SENSOR_RETRY_S
+
+        def start() -> None:
             client = NetFTClient(self.config.ft_sensor)
             try:
                 client.start()
-            except Exception as error:  # noqa: BLE001 - unreachable sensor: retry, say why on status
-                self._note(f"F/T sensor not started: {error}")
-                return None
-            self.ft = client
-            self._rate_mismatch = sensor_rate_note(client.settings.rdt_rate_hz, self.config.estimation.sensor_rate_hz)
-        return self.ft.read_block(READ_TIMEOUT_S)
+            except Exception as error:  # noqa: BLE001 - unreachable sensor, bad calibration: retry, say why
+                self._ft_start_error = f"F/T sensor not started: {error}"
+                return
+            self._pending_ft = client
+
+        self._pending_ft: NetFTClient | None = None
+        self._ft_starting = threading.Thread(target=start, name="netft-start", daemon=True)
+        self._ft_starting.start()
 
     def _read_robot(self) -> None:
         block = self.rtde.drain()
@@ -241,6 +319,7 @@ class Daemon:
         sample_ns = self.controller_clock.update(block.timestamp_s, receive_ns)
         self.step.add_robot_states(sample_ns, block.tcp_pose, block.tcp_speed)
         self.period.robot_samples += len(block)
+        self.rates["robot"].add(len(block), time.monotonic())
         stamp = time.time_ns()
         for message in messages.robot_states(self.robot_id, stamp, block, receive_ns, sample_ns):
             self.pub_robot.put(message)
@@ -255,9 +334,14 @@ class Daemon:
         if self.config.publish.raw_wrench:
             self.pub_wrench.put(messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
         self.period.ft_samples += len(block)
+        self.rates["ft"].add(len(block), time.monotonic())
         self.period.status_or |= int(np.bitwise_or.reduce(block.status))
+        self.period.status_and &= int(np.bitwise_and.reduce(block.status))
         self.period.saturated |= bool(np.any(block.status & SATURATION_BITS))
+        self._check_frozen(block.wrench_sensor)
         result = self.step.process(sample_ns, block.wrench_sensor, block.status, is_saturated(block.status), block.ft_sequence)
+        if self.ros2 is not None:  # ros2
+            self.ros2.publish_block(result, sample_ns, block.wrench_sensor)  # ros2
         self._robot_stale = result.robot_stale
         if result.tare is not None:
             self._note(result.tare.note)
@@ -279,38 +363,60 @@ class Daemon:
             in_daemon_s = (time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9
             self.control.step(out, float(out.time_s[-1]) + in_daemon_s)
         self.period.estimates += out.n_samples
+        self.rates["estimates"].add(out.n_samples, time.monotonic())
         self.period.valid_estimates += int(out.valid.sum())
-        self.period.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
+        self._contact_now = bool(out.in_contact[-1])
+        self.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
+
+    def _check_frozen(self, wrench: np.ndarray) -> None:
+        """Track runs of bit-identical readings (a live sensor's noise never repeats for long)."""
+        previous = self._last_wrench
+        rows = wrench if previous is None else np.vstack([previous, wrench])
+        changes = np.flatnonzero(np.any(rows[1:] != rows[:-1], axis=1))
+        runs = np.diff(np.concatenate([[-1], changes, [len(rows) - 1]])) - 1  # identical steps per segment
+        runs[0] += self._identical_run  # the run carried over from earlier blocks
+        self._identical_run = int(runs[-1])
+        self._last_wrench = wrench[-1].copy()
+        self.period.frozen |= int(runs.max()) >= FROZEN_MIN_SAMPLES
 
     # --- status -------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
         period_s = 1.0 / self.config.publish.status_rate_hz
-        self._next_status = time.monotonic() + period_s
+        now = time.monotonic()
+        self._next_status = now + period_s
         p, e = self.period, self.config.estimation
         ft_health = self.ft.health() if self.ft is not None else None
         rtde = self.rtde.status()
         self._ft_stale = ft_health is None or not ft_health.connected
-        latency = np.array(p.latency_s) if p.latency_s else np.array([np.nan])
-        now = time.monotonic()
+        latency = np.array(self.latency_s) if self.latency_s else np.array([np.nan])
         notes = [text for at, text in self.notes if now - at < NOTE_LIFETIME_S]
+        if self._ft_start_error and self.ft is None:
+            notes.append(self._ft_start_error)
         if rtde.not_found:
-            notes.append("robot controller lacks variables: " + ", ".join(rtde.not_found))
+            notes.append("The robot controller lacks the variables " + ", ".join(rtde.not_found) + ".")
         if rtde.last_error and rtde.state != "streaming":
-            notes.append(f"robot controller ({rtde.state}): {rtde.last_error}")
+            notes.append(f"Robot controller ({rtde.state}): {rtde.last_error}")
         if self.step.taring:
-            notes.append("taring: keep the tool free of contact")
+            notes.append("Taring: keep the tool free of contact.")
         if self._rate_mismatch:
             notes.append(self._rate_mismatch)
         if self.clock_corrections:
-            notes.append(f"F/T sample times held increasing {self.clock_corrections} times (clock re-fit)")
+            notes.append(f"{self.clock_corrections} F/T sample times were moved forward to keep them in order "
+                         "after the sensor clock was re-fitted.")
+        control_state, stop_reason = ("off", "") if self.control is None else self.control.state()
         if self.control is not None:
             notes.append(self.control.note())
+        flags = self._flags(ft_health, rtde, p, control_state)
+        level = "fault" if any(STATUS_FLAGS[f][0] == "fault" for f in flags) else "degraded" if flags else "ok"
+        worst = next((f for f in flags if STATUS_FLAGS[f][0] == level), "")
         status = Status(
-            robot_id=self.robot_id, stamp_ns=time.time_ns(), uptime_s=time.monotonic() - self.started_mono,
-            ft_rate_hz=p.ft_samples / period_s, ft_rate_fit_hz=self.rdt_clock.rate_hz, rtde_rate_hz=p.robot_samples / period_s,
-            estimate_rate_hz=p.estimates / period_s,
+            robot_id=self.robot_id, stamp_ns=time.time_ns(), uptime_s=now - self.started_mono,
+            ft_rate_hz=self.rates["ft"].rate_hz(now), ft_rate_fit_hz=self.rdt_clock.rate_hz,
+            rtde_rate_hz=self.rates["robot"].rate_hz(now), estimate_rate_hz=self.rates["estimates"].rate_hz(now),
             rdt_lost=ft_health.lost if ft_health else 0, rdt_out_of_order=ft_health.out_of_order if ft_health else 0,
             rdt_duplicate=ft_health.duplicate if ft_health else 0, rdt_malformed=ft_health.malformed if ft_health else 0,
+            rdt_bogus=ft_health.bogus if ft_health else 0, rdt_implausible=ft_health.implausible if ft_health else 0,
+            rdt_ft_stalls=ft_health.ft_stalls if ft_health else 0, rtde_rejected=rtde.rejected,
             rdt_clock_resets=self.rdt_clock.resets, rtde_gaps=rtde.timestamp_gaps, rtde_reconnects=rtde.reconnects,
             rtde_clock_resets=self.controller_clock.resets,
             sensor_status_last=ft_health.last_status if ft_health else 0, sensor_status_or=p.status_or,
@@ -322,10 +428,64 @@ class Daemon:
             estimator_name=e.estimators[0], estimator_force_noise_std_N=self.pipeline.predicted_force_noise_N(),
             estimator_valid_fraction=p.valid_estimates / p.estimates if p.estimates else float("nan"),
             control_active=self.control is not None and self.control.active, notes=tuple(notes),
+            flags=flags, health=level, health_reason=STATUS_FLAGS[worst][1] if worst else "All good.",
+            control_state=control_state, control_stop_reason=stop_reason,
         )
         self.pub_status.put(status)
+        self._previous_health = (ft_health, rtde)
         self.period = PeriodStats()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
+
+    def _flags(self, ft_health, rtde, p: PeriodStats, control_state: str) -> tuple[str, ...]:
+        """What is wrong now, as STATUS_FLAGS names (most severe kinds first)."""
+        before_ft, before_rtde = self._previous_health
+        flags = []
+        if self.ft is None:
+            flags.append("ft_not_started")
+        if (ft_health is not None and not ft_health.reader_alive) or rtde.state in ("failed",) or not self.rtde.reader_alive:
+            flags.append("reader_dead")
+        if ft_health is not None:
+            if not ft_health.connected:
+                flags.append("ft_stale")
+            if ft_health.last_receive_age_s is not None and ft_health.last_receive_age_s < 0.2 and p.ft_samples == 0:
+                flags.append("ft_rate_zero")
+            stalls_before = before_ft.ft_stalls if before_ft is not None else 0
+            if p.frozen or (p.ft_samples and ft_health.ft_stalls - stalls_before >= p.ft_samples // 2):
+                flags.append("ft_frozen")
+        if p.ft_samples and p.status_and & SENSOR_ERROR_BITS:
+            flags.append("sensor_error")
+        if self._robot_stale or rtde.state != "streaming":
+            flags.append("robot_stale")
+        if p.saturated:
+            flags.append("saturated")
+        rejected = (ft_health.bogus + ft_health.implausible + ft_health.malformed if ft_health else 0) + rtde.rejected + rtde.malformed
+        rejected_before = ((before_ft.bogus + before_ft.implausible + before_ft.malformed if before_ft else 0)
+                           + (before_rtde.rejected + before_rtde.malformed if before_rtde else 0))
+        if rejected > rejected_before:
+            flags.append("input_rejected")
+        if self._rate_mismatch:
+            flags.append("rate_mismatch")
+        if control_state == "stopped":
+            flags.append("control_stopped")
+        order = list(STATUS_FLAGS)
+        return tuple(sorted(flags, key=order.index))
+
+
+EXPLICIT_COMMANDS = ("tare", "reset", "control")
+
+
+def command_options(name: str, payload: bytes | None) -> dict[str, object]:
+    """The JSON object a state-changing command must carry: ``{"command": "<name>"}``
+    (:func:`flexserve.bus.client.command_request`); tare also takes ``"force": true`` to tare in contact.
+    Anything else (an empty payload, another command's name) runs nothing."""
+    try:
+        options = json.loads(payload or b"")
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        options = None
+    if not isinstance(options, dict) or options.get("command") != name:
+        raise ValueError(f'needs the explicit payload {{"command": "{name}"}}'
+                         + (' (add "force": true to tare in contact)' if name == "tare" else ""))
+    return options
 
 
 def sensor_rate_note(reported_hz: float | None, configured_hz: float) -> str:

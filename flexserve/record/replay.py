@@ -37,7 +37,7 @@ import numpy as np
 
 from flexserve.bus.client import STREAM_KEYS, Bus
 from flexserve.bus.schema import ConfigSnapshot, Estimate, ReferenceNormal, SchemaError
-from flexserve.config_loader import ConfigError
+from flexserve.config_loader import ConfigError, shipped_file
 from flexserve.daemon.config import DaemonConfig, load_config
 from flexserve.record.configs import config_from_snapshot, config_snapshot
 from flexserve.bus import messages
@@ -49,7 +49,7 @@ from flexserve.record.mcap_io import Recording, RecordingError, RecordingWriter
 from flexserve.record.progress import ProgressLine, bar
 
 DEFAULT_BLOCK_S = 0.5
-DEFAULT_ZENOH = Path(__file__).resolve().parents[2] / "web_config" / "zenoh-peer.json5"
+DEFAULT_ZENOH = shipped_file("zenoh-peer.json5")
 
 
 def _split(msg: Estimate, bounds: list[tuple[int, int]]) -> list[Estimate]:

@@ -152,7 +152,7 @@ def test_reset_and_gains_through_queryables(harness):
     assert not harness.bus.command(ROBOT, "gains", None).ok  # no payload
     bad = json.dumps({"message_type": "Gains", "schema_version": "1.0", "robot_id": ROBOT, "stamp_ns": 0,
                       "gamma1": 30.0, "gamma2": 30.0, "beta": -1.0}).encode()
-    replies = list(harness.bus.session.get(f"flexserve/{ROBOT}/cmd/gains", payload=bad, timeout=3.0))
+    replies = list(harness.bus.session.get(f"flexserve/{ROBOT}/@cmd/gains", payload=bad, timeout=3.0))
     reply = decode(replies[0].ok.payload.to_bytes(), CommandReply)
     assert not reply.ok and "Gains.beta" in reply.message
     snapshot = harness.bus.get_config(ROBOT)
@@ -215,8 +215,16 @@ def test_slow_subscriber_does_not_stall_the_daemon(harness):
 
 
 def test_tare_through_queryable(harness):
+    wait_for(lambda: harness.latest_status() is not None and "Taring" not in " ".join(harness.latest_status().notes),
+             10.0, "the start-up tare")
+    in_contact = bool(harness.collect(0.3)[-1].in_contact[-1])
     reply = harness.bus.command(ROBOT, "tare", timeout_s=3.0)
+    if in_contact:  # guarded: the contact force would become the bias
+        assert not reply.ok and "in contact" in reply.message
+        reply = harness.bus.command(ROBOT, "tare", timeout_s=3.0, force=True)
     assert reply.ok and "tared over" in reply.message
+    status = harness.latest_status()
+    assert any("command tare" in note for note in status.notes)  # every command and its result is on the status
 
 
 def test_sigterm_shuts_down_cleanly(harness):
