@@ -1,38 +1,18 @@
-"""Pipeline outputs → bus messages. Pure: the daemon calls these, replay and tests can too."""
+"""Pipeline outputs → bus messages. Pure: the daemon calls these, replay and tests can too.
+
+The device-side messages (raw wrench batches, robot states) are built in :mod:`flexserve.daemon.device_messages`,
+which knows the device blocks.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from flexserve.bus.schema import Estimate, ReferenceNormal, RobotState, WrenchBatch
+from flexserve.bus.schema import Estimate, ReferenceNormal
 from flexserve.core.pipeline import PipelineOutput
 from flexserve.core.step import EstimationStep, StepOutput
-from flexserve.devices.netft import WrenchBlock
-from flexserve.devices.rtde import RTDEBlock
 from flexserve.estimation.contact import contact_force_world, contact_point
 from flexserve.model import BeamModel, ToolMount
-
-
-def wrench_batch(robot_id: str, stamp_ns: int, block: WrenchBlock, receive_ns: np.ndarray, sample_ns: np.ndarray) -> WrenchBatch:
-    """Every raw sample of one block, with host-clock (epoch ns) arrival and reconstructed sample times."""
-    return WrenchBatch(
-        robot_id=robot_id, stamp_ns=stamp_ns, host_receive_ns=receive_ns, sample_stamp_ns=sample_ns,
-        wrench_sensor=block.wrench_sensor, rdt_sequence=block.rdt_sequence, ft_sequence=block.ft_sequence,
-        status=block.status,
-    )
-
-
-def robot_states(robot_id: str, stamp_ns: int, block: RTDEBlock, receive_ns: np.ndarray, sample_ns: np.ndarray) -> list[RobotState]:
-    """One message per RTDE package (500 Hz)."""
-    return [
-        RobotState(
-            robot_id=robot_id, stamp_ns=stamp_ns, controller_timestamp_s=float(block.timestamp_s[i]),
-            host_receive_ns=int(receive_ns[i]), sample_stamp_ns=int(sample_ns[i]),
-            tcp_pose_base=block.tcp_pose[i], tcp_speed_base=block.tcp_speed[i], robot_mode=int(block.robot_mode[i]),
-            safety_mode=int(block.safety_mode[i]), runtime_state=int(block.runtime_state[i]),
-        )
-        for i in range(len(block))
-    ]
 
 
 def estimates(
@@ -40,26 +20,29 @@ def estimates(
     models: dict[str, BeamModel], mount: ToolMount,
 ) -> list[Estimate]:
     """One batched message per estimator. The primary carries the contact point, its velocity and the
-    normal; the others carry their own tip position and force (contact point and normal NaN)."""
+    normal (as the pipeline computed them); the others carry their own tip position and force
+    (contact point and normal NaN)."""
     messages = []
     k = out.n_samples
     nan3 = np.full((k, 3), np.nan)
+    in_contact, valid = np.asarray(out.in_contact, bool), np.asarray(out.valid, bool)
+    reasons = np.array(out.invalid_reason, dtype=str)
     for name, e in out.estimates.items():
-        model = models[name]
-        tip_nozzle = model.tip_position(e.q[:, 0], e.q[:, 1])
         force_nozzle = np.column_stack([-e.axial_force_N, e.tip_force_N])
-        primary = name == out.primary
-        in_contact = out.in_contact
-        messages.append(Estimate(
-            robot_id=robot_id, stamp_ns=stamp_ns, estimator=name, n_elements=model.params.n_elements,
-            sample_stamp_ns=sample_ns, ft_sequence=ft_sequence, q=e.q, tip_position_nozzle=tip_nozzle,
-            tip_position_world=contact_point(out.tcp_pose, tip_nozzle, mount),
-            tip_force_nozzle=force_nozzle, tip_force_world=contact_force_world(out.tcp_pose, force_nozzle, mount),
-            axial_force_N=e.axial_force_N,
-            contact_point_world=np.where(in_contact[:, None], out.contact.point_m, np.nan) if primary else nan3,
-            contact_velocity_world=out.contact.velocity_mps if primary else nan3,
-            normal_world=out.normal_world if primary else nan3,
-            in_contact=in_contact, valid=out.valid, invalid_reason=np.array(out.invalid_reason, dtype=str),
+        if name == out.primary:
+            tip_nozzle, tip_world, force_world = out.tip_nozzle_m, out.contact.point_m, out.contact.force_N
+            contact = np.where(in_contact[:, None], out.contact.point_m, np.nan)
+            velocity, normal = out.contact.velocity_mps, out.normal_world
+        else:
+            tip_nozzle = models[name].tip_position(e.q[:, 0], e.q[:, 1])
+            tip_world, force_world = contact_point(out.tcp_pose, tip_nozzle, mount), contact_force_world(out.tcp_pose, force_nozzle, mount)
+            contact = velocity = normal = nan3
+        messages.append(Estimate.trusted(
+            robot_id=robot_id, stamp_ns=stamp_ns, estimator=name, n_elements=int(models[name].params.n_elements),
+            sample_stamp_ns=np.asarray(sample_ns, np.int64), ft_sequence=np.asarray(ft_sequence, np.uint32), q=e.q,
+            tip_position_nozzle=tip_nozzle, tip_position_world=tip_world, tip_force_nozzle=force_nozzle,
+            tip_force_world=force_world, axial_force_N=e.axial_force_N, contact_point_world=contact,
+            contact_velocity_world=velocity, normal_world=normal, in_contact=in_contact, valid=valid, invalid_reason=reasons,
         ))
     return messages
 
@@ -73,6 +56,6 @@ def step_messages(robot_id: str, stamp_ns: int, step: StepOutput, estimation: Es
     batch = estimates(robot_id, stamp_ns, out, step.window_ns, step.window_ft_sequence, estimation.pipeline.models, mount)
     reference = None
     if step.reference_normal_world is not None:
-        reference = ReferenceNormal(robot_id=robot_id, stamp_ns=stamp_ns, surface=estimation.config.surface_name,
+        reference = ReferenceNormal.trusted(robot_id=robot_id, stamp_ns=stamp_ns, surface=estimation.config.surface_name,
                                     contact_point_world=out.contact.point_m[-1], normal_world=step.reference_normal_world)
     return batch, reference

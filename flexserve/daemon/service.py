@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from flexserve.bus.client import Bus
+from flexserve.bus.client import Bus, command_request
 from flexserve.bus.schema import (
     STATUS_FLAGS,
     CommandReply,
@@ -40,6 +40,7 @@ from flexserve.bus.schema import (
     decode,
 )
 from flexserve.bus import messages
+from flexserve.daemon import device_messages
 from flexserve.daemon.config import DaemonConfig, config_snapshot
 from flexserve.daemon.control_link import ControlLink
 from flexserve.core.step import EstimationStep
@@ -193,7 +194,8 @@ class Daemon:
             self.ros2 = Ros2Node(bus.session, self.config.ros2, rid, self.step, self._trigger)  # ros2
 
     def _trigger(self, name: str) -> tuple[bool, str]:  # ros2: a std_srvs/Trigger service runs the same command
-        reply = self._submit({"tare": "tare", "reset_normal": "reset"}[name], None)  # ros2
+        command = {"tare": "tare", "reset_normal": "reset"}[name]  # ros2: the explicit request, no force
+        reply = self._submit(command, command_request(command))  # ros2
         return reply.ok, reply.message  # ros2
 
     # --- commands (called on zenoh's threads) ------------------------------------------------------
@@ -321,7 +323,7 @@ class Daemon:
         self.period.robot_samples += len(block)
         self.rates["robot"].add(len(block), time.monotonic())
         stamp = time.time_ns()
-        for message in messages.robot_states(self.robot_id, stamp, block, receive_ns, sample_ns):
+        for message in device_messages.robot_states(self.robot_id, stamp, block, receive_ns, sample_ns):
             self.pub_robot.put(message)
 
     def _process(self, block: WrenchBlock) -> None:
@@ -332,7 +334,7 @@ class Daemon:
         self.clock_corrections += int(np.count_nonzero(sample_ns != fitted_ns))
         self._last_sample_ns = int(sample_ns[-1])
         if self.config.publish.raw_wrench:
-            self.pub_wrench.put(messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
+            self.pub_wrench.put(device_messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
         self.period.ft_samples += len(block)
         self.rates["ft"].add(len(block), time.monotonic())
         self.period.status_or |= int(np.bitwise_or.reduce(block.status))
@@ -432,6 +434,8 @@ class Daemon:
             control_state=control_state, control_stop_reason=stop_reason,
         )
         self.pub_status.put(status)
+        if self.ros2 is not None:  # ros2
+            self.ros2.publish_status(status)  # ros2
         self._previous_health = (ft_health, rtde)
         self.period = PeriodStats()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()

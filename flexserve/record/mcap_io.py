@@ -15,8 +15,19 @@ File layout (profile "", library "flexserve <version>"; chunked, zstd-compressed
   costs the recorder about as much CPU again as everything else and quadruples the file
   (benchmarks/recorder.py); ``flexserve record --no-sample-view`` leaves it out. Readers that
   want batches ignore the ``/sample`` channels.
+* Foxglove's well-known schemas derived from the recorded messages (``<prefix>/foxglove/tf``:
+  ``foxglove.FrameTransforms``, ``<prefix>/foxglove/scene``: ``foxglove.SceneUpdate``; JSON,
+  :mod:`flexserve.record.foxglove`), so Foxglove's 3D panel draws the tool, the contact point, both
+  normals and the contact force with no setup; plots read the JSON channels directly.
+* With ``flexserve record --ros2``, the daemon's ROS 2 topics (its ``[ros2]`` publication,
+  :mod:`flexserve.ros2`) as they travelled: one channel per ROS topic (``/tf``,
+  ``/flexserve/ur5e/wrench/sensor`` ...), message encoding ``cdr``, schema encoding ``ros2msg``
+  with the type's .msg definition and its dependencies (rosbag2's form), channel metadata
+  ``offered_qos_profiles`` as rosbag2 writes it (so ``/tf_static`` plays back transient-local).
+  ``ros2 bag play`` and Foxglove's ROS panels (3D: TF, markers, points; plots) read these.
 * Log time = host wall-clock ns (epoch) at which the recorder received the message (for samples:
-  ``sample_stamp_ns``); publish time = the message's ``stamp_ns``.
+  ``sample_stamp_ns``); publish time = the message's ``stamp_ns`` (ROS 2: the publisher's source
+  timestamp from the rmw_zenoh attachment).
 * Metadata ``flexserve.recording`` (schema version, robot id, what wrote the file, start time),
   ``flexserve.config`` (the daemon's ``config`` queryable reply: ``config_json``, its ``stamp_ns``)
   and, on a clean close, ``flexserve.summary`` (counts, drops).
@@ -58,6 +69,7 @@ from flexserve.bus.schema import (
     encode,
     message_types,
 )
+from flexserve.record.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from flexserve.record.schemas import (
     BINARY_MESSAGE_ENCODING,
     BINARY_SCHEMA_ENCODING,
@@ -67,7 +79,11 @@ from flexserve.record.schemas import (
     sample_json_schema,
 )
 from flexserve.record.truth import TRUTH_KEY, PlantTruth
+from flexserve.ros2.keys import QoS
+from flexserve.ros2.types import typestore
 
+ROS2_VIEW = "ros2"  # channel-table tags of the ROS 2 and the Foxglove channels
+FOXGLOVE_VIEW = "foxglove"
 RECORDING_METADATA = "flexserve.recording"
 CONFIG_METADATA = "flexserve.config"
 SUMMARY_METADATA = "flexserve.summary"
@@ -120,7 +136,7 @@ class RecordingWriter:
         self._writer = Writer(self._file, chunk_size=4 * chunk_size_bytes, compression=compression)
         self._pending_bytes = 0
         self._writer.start(library=f"flexserve {flexserve.__version__}")
-        self._channels: dict[tuple[str, bool], int] = {}  # (topic, per-sample view) -> channel id
+        self._channels: dict[tuple[str, bool | str], int] = {}  # (topic, per-sample view or ROS2_VIEW) -> channel id
         self._last_flush = time.monotonic()
         self.messages = 0
         self._closed = False
@@ -178,6 +194,36 @@ class RecordingWriter:
         self._pending_bytes += len(data)
         self.flush_if_due()
 
+    def write_ros2(self, topic_name: str, type_name: str, qos: QoS, payload: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """Store one ROS 2 message (CDR bytes as received) on the ``ros2msg`` channel ``topic_name``."""
+        key = (topic_name, ROS2_VIEW)
+        channel = self._channels.get(key)
+        if channel is None:
+            definition, _md5 = typestore().generate_msgdef(type_name, ros_version=2)
+            schema_id = self._writer.register_schema(type_name, "ros2msg", definition.encode())
+            channel = self._writer.register_channel(topic_name, "cdr", schema_id,
+                                                    metadata={"offered_qos_profiles": rosbag2_qos_yaml(qos)})
+            self._channels[key] = channel
+        self._add(channel, payload, log_time_ns, publish_time_ns)
+
+    def write_foxglove(self, topic_name: str, schema_name: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """Store one JSON message of a Foxglove well-known schema (:mod:`flexserve.record.foxglove`)."""
+        key = (topic_name, FOXGLOVE_VIEW)
+        channel = self._channels.get(key)
+        if channel is None:
+            schema_id = self._writer.register_schema(schema_name, "jsonschema", json.dumps(FOXGLOVE_SCHEMAS[schema_name]).encode())
+            channel = self._writer.register_channel(topic_name, "json", schema_id, metadata={"robot_id": self.robot_id})
+            self._channels[key] = channel
+        self._add(channel, data, log_time_ns, publish_time_ns)
+
+    def _add(self, channel: int, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        if not self._pending_bytes:
+            self._last_flush = time.monotonic()  # the chunk's age counts from its first message
+        self._writer.add_message(channel, log_time_ns, data, publish_time_ns, self.messages & 0xFFFFFFFF)
+        self.messages += 1
+        self._pending_bytes += len(data)
+        self.flush_if_due()
+
     def flush_if_due(self) -> None:
         """:meth:`flush` if the chunk in progress is full or its first message is older than ``flush_interval_s``."""
         if self._pending_bytes and (self._pending_bytes >= self.chunk_size_bytes or time.monotonic() - self._last_flush >= self.flush_interval_s):
@@ -213,6 +259,16 @@ class RecordingWriter:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+_INFINITE = "{sec: 9223372036, nsec: 854775807}"  # RMW_DURATION_INFINITE
+
+
+def rosbag2_qos_yaml(qos: QoS) -> str:
+    """The ``offered_qos_profiles`` channel metadata rosbag2 writes (a one-profile YAML list)."""
+    return (f"- history: {int(qos.history)}\n  depth: {qos.depth}\n  reliability: {int(qos.reliability)}\n"
+            f"  durability: {int(qos.durability)}\n  deadline: {_INFINITE}\n  lifespan: {_INFINITE}\n  liveliness: 1\n"
+            f"  liveliness_lease_duration: {_INFINITE}\n  avoid_ros_namespace_conventions: false\n")
 
 
 def _chunk_records(chunk: Chunk, wanted: frozenset[int]) -> Iterator[Schema | Channel | McapMessage]:

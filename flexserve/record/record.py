@@ -8,6 +8,15 @@ daemon's ``config`` queryable is asked in the background until it answers; the r
 file's metadata. SIGINT / SIGTERM (or ``--duration``) end the recording with a complete file; a
 crash loses at most the chunk in progress (``--flush-s``).
 
+Foxglove: once the daemon's config is in, the recorder also writes Foxglove's well-known schemas
+(frame transforms, a scene with the deflected nozzle, contact point, normals and contact force:
+:mod:`flexserve.record.foxglove`), thinned to 30 Hz, decoding only the messages it uses.
+
+``--ros2``: also the daemon's ROS 2 topics (when its ``[ros2]`` is enabled): the node named after
+the robot is found through its rmw_zenoh liveliness tokens (``@ros2_lv/...``, retried in the
+background like the config), each of its publishers' data keys is subscribed to, and every CDR
+payload is stored on a ``ros2msg`` channel of the same ROS topic (:meth:`RecordingWriter.write_ros2`).
+
 Progress line: recorded time, F/T samples, MB on disk, and drops = samples missing from the
 recorded stream by ``rdt_sequence`` (lost between sensor and daemon, or daemon and recorder: the
 daemon publishes the raw wrench with CongestionControl.DROP, so a recorder that falls behind shows
@@ -26,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+import zenoh.ext
 
 from flexserve.bus import keys
 from flexserve.bus.client import STREAM_KEYS, Bus
@@ -36,12 +46,18 @@ from flexserve.bus.schema import (
     WrenchBatch,
     decode,
 )
+from flexserve.config_loader import shipped_file
+from flexserve.config_loader import ConfigError
 from flexserve.record.columns import binary_columns, json_columns
+from flexserve.record.configs import config_from_snapshot
+from flexserve.record.foxglove import FoxgloveView
 from flexserve.record.gaps import RdtGaps
 from flexserve.record.mcap_io import RECORDED_KEYS, RecordingWriter
 from flexserve.record.progress import ProgressLine
+from flexserve.ros2.config import node_name
+from flexserve.ros2.keys import ADMIN_SPACE, Durability, QoS, Token, parse_attachment
 
-DEFAULT_ZENOH = Path(__file__).resolve().parents[2] / "web_config" / "zenoh-client.json5"
+DEFAULT_ZENOH = shipped_file("zenoh-client.json5")
 FIFO_CAPACITY = 8192  # ~16 s of raw batches: a writer stall of seconds loses nothing
 CONFIG_RETRY_S = 1.0
 POLL_PERIOD_S = 0.02  # drains of ~10 batches: the per-drain checks cost less than per-message ones
@@ -94,10 +110,49 @@ class _RawStream:
         self._subscriber.undeclare()
 
 
+class _Ros2Stream:
+    """A FIFO subscriber of one ROS 2 publisher's data key, keeping payload and attachment bytes."""
+
+    def __init__(self, session: zenoh.Session, token: Token, capacity: int) -> None:
+        self.topic, self.type_name, self.qos = token.topic, token.type_name, QoS.from_keyexpr(token.qos)
+        handler = zenoh.handlers.FifoChannel(capacity)
+        if self.qos.durability == Durability.TRANSIENT_LOCAL:  # /tf_static: ask the publisher's cache, as rmw_zenoh does
+            history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=self.qos.depth)
+            self._subscriber = zenoh.ext.declare_advanced_subscriber(session, token.data_key, handler, history=history)
+        else:
+            self._subscriber = session.declare_subscriber(token.data_key, handler)
+
+    def drain(self) -> list[tuple[bytes, int]]:
+        """(CDR payload, the publisher's source timestamp [ns], or 0 without an attachment) of each queued sample."""
+        out = []
+        while (sample := self._subscriber.handler.try_recv()) is not None:
+            try:
+                source_ns = parse_attachment(sample.attachment.to_bytes())[1] if sample.attachment is not None else 0
+            except ValueError:
+                source_ns = 0
+            out.append((sample.payload.to_bytes(), source_ns))
+        return out
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
+def ros2_publishers(tokens: list[str], robot_id: str) -> list[Token]:
+    """The publisher tokens of robot ``robot_id``'s ROS 2 node (its node name, any namespace or domain)."""
+    parsed = []
+    for text in tokens:
+        try:
+            parsed.append(Token.parse(text))
+        except ValueError:
+            continue
+    nodes = {(t.zid, t.node_id) for t in parsed if t.kind == "NN" and t.node == node_name(robot_id)}
+    return [t for t in parsed if t.kind == "MP" and (t.zid, t.node_id) in nodes]
+
+
 class Recorder:
     """Drains the subscriptions of one robot into a :class:`RecordingWriter` (call :meth:`poll` often)."""
 
-    def __init__(self, bus: Bus, writer: RecordingWriter, robot_id: str, capacity: int = FIFO_CAPACITY) -> None:
+    def __init__(self, bus: Bus, writer: RecordingWriter, robot_id: str, capacity: int = FIFO_CAPACITY, ros2: bool = False) -> None:
         self.bus, self.writer, self.robot_id = bus, writer, robot_id
         self.counts = RecorderCounts()
         robot_keys = keys.RobotKeys(robot_id)
@@ -106,16 +161,26 @@ class Recorder:
         self._config: ConfigSnapshot | None = None
         self.config_written = False
         self._stop_config = threading.Event()
-        self._config_thread = threading.Thread(target=self._fetch_config, name="recorder-config", daemon=True)
+        self._ros2_streams: list[_Ros2Stream] = []
+        self._foxglove: FoxgloveView | None = None  # made from the daemon's config once it arrives
+        self._ros2_capacity = capacity
+        self._config_thread = threading.Thread(target=self._fetch_config, args=(ros2,), name="recorder-config", daemon=True)
         self._config_thread.start()
 
-    def _fetch_config(self) -> None:
-        while not self._stop_config.is_set():
+    def _fetch_config(self, ros2: bool) -> None:
+        """Ask for the daemon's config, then (``ros2``) find its ROS 2 publishers; both retried until found."""
+        while not self._stop_config.is_set() and self._config is None:
             try:
                 self._config = self.bus.get_config(self.robot_id, timeout_s=CONFIG_RETRY_S)
-                return
             except (TimeoutError, RuntimeError, SchemaError):
                 self._stop_config.wait(CONFIG_RETRY_S)
+        while ros2 and not self._stop_config.is_set():
+            replies = self.bus.session.liveliness().get(f"{ADMIN_SPACE}/**", timeout=CONFIG_RETRY_S)
+            publishers = ros2_publishers([str(r.ok.key_expr) for r in replies if r.ok is not None], self.robot_id)
+            if publishers:
+                self._ros2_streams = [_Ros2Stream(self.bus.session, token, self._ros2_capacity) for token in publishers]
+                return
+            self._stop_config.wait(CONFIG_RETRY_S)
 
     def _valid(self, payloads: list[bytes], cls: type[Message]) -> list[bytes]:
         """The payloads that are ``cls`` messages of this robot; the others counted as malformed."""
@@ -140,6 +205,11 @@ class Recorder:
         if self._config is not None and not self.config_written:
             self.writer.write_config(self._config)
             self.config_written = True
+            try:
+                self._foxglove = FoxgloveView(config_from_snapshot(self._config.config, "the daemon's config"),
+                                              keys.robot_prefix(self.robot_id))
+            except ConfigError as error:  # a daemon of another version: no Foxglove view, said in the file's counts
+                self.counts.last_error = f"no Foxglove view: {error}"
         self.writer.flush_if_due()  # a quiet stream still gets its last chunk onto the disk
         for stream in self._streams:
             payloads = stream.drain()
@@ -163,8 +233,18 @@ class Recorder:
                 self.counts.add_wrench(columns["sample_stamp_ns"], columns["rdt_sequence"])
             for payload, stamp in zip(payloads, columns["stamp_ns"].tolist()):
                 self.writer.write_payload(cls, payload, log_time, stamp)
+                if self._foxglove is not None and self._foxglove.due(cls, stamp):
+                    for topic_name, schema, document, sample_ns in self._foxglove.add(decode(payload, cls)):
+                        self.writer.write_foxglove(topic_name, schema, document, log_time, sample_ns)
             self.counts.messages[cls.__name__] += len(payloads)
             stored += len(payloads)
+        for stream in self._ros2_streams:
+            received = stream.drain()
+            log_time = time.time_ns()
+            for payload, source_ns in received:
+                self.writer.write_ros2(stream.topic, stream.type_name, stream.qos, payload, log_time, source_ns or log_time)
+            self.counts.messages[f"ros2:{stream.topic}"] += len(received)
+            stored += len(received)
         return stored
 
     def progress(self) -> str:
@@ -177,9 +257,9 @@ class Recorder:
         """Store what is still queued, then end the subscriptions (the caller closes the writer)."""
         self._stop_config.set()
         self.poll()
-        for stream in self._streams:
-            stream.close()
         self._config_thread.join(timeout=CONFIG_RETRY_S + 1.0)
+        for stream in [*self._streams, *self._ros2_streams]:
+            stream.close()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -189,6 +269,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-config", type=Path, default=DEFAULT_ZENOH, help="Zenoh JSON5 config (default %(default)s)")
     parser.add_argument("--no-sample-view", action="store_true",
                         help="do not write the per-sample JSON view of the raw wrench (Foxglove plots); saves CPU and space")
+    parser.add_argument("--ros2", action="store_true",
+                        help="also record the daemon's ROS 2 topics ([ros2] enabled) as ros2msg/CDR channels (ros2 bag play, Foxglove)")
     parser.add_argument("--flush-s", type=float, default=1.0, help="longest time data waits in memory before a chunk is written [s]")
 
 
@@ -229,7 +311,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         writer = RecordingWriter(args.out, robot_id=robot_id, source="flexserve record", samples=not args.no_sample_view,
                                  flush_interval_s=args.flush_s)
-        recorder = Recorder(bus, writer, robot_id)
+        recorder = Recorder(bus, writer, robot_id, ros2=args.ros2)
         progress = ProgressLine()
         print(f"flexserve record: robot {robot_id!r} -> {args.out} (Ctrl-C to stop)", file=sys.stderr)
         started = time.monotonic()

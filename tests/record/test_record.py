@@ -67,3 +67,51 @@ def test_malformed_and_foreign_payloads_are_counted_and_not_stored(tmp_path: Pat
     assert recording.config_json() == snapshot
     summary = recording.metadata["flexserve.summary"]
     assert (summary["malformed"], summary["drops"], summary["wrench_samples"]) == ("3", "0", "48")
+
+
+def test_ros2_topics_are_recorded_as_ros2msg_cdr_channels(tmp_path: Path) -> None:
+    """--ros2: the node is found by its liveliness tokens; its topics land on ros2msg/cdr channels with rosbag2's QoS."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from flexserve.bus.schema import Status
+    from flexserve.core.step import EstimationStep, StepConfig
+    from flexserve.ros2.config import Ros2Config
+    from flexserve.ros2.node import Ros2Node
+
+    port = free_port()
+    path = tmp_path / "ros2.mcap"
+    with Bus({"listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}) as daemon, \
+         Bus({"connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}) as bus:
+        daemon.serve("ur5e", "config", lambda _payload: ConfigSnapshot(robot_id="ur5e", stamp_ns=1, config={}))
+        node = Ros2Node(daemon.session, Ros2Config(enabled=True), "ur5e", EstimationStep(StepConfig()), lambda n: (True, n))
+        writer = RecordingWriter(path, robot_id="ur5e", source="test", samples=False)
+        recorder = Recorder(bus, writer, "ur5e", ros2=True)
+        try:
+            deadline = time.monotonic() + 15.0
+            while not (recorder.counts.messages.get("ros2:/diagnostics") and recorder.counts.messages.get("ros2:/tf_static")) \
+                    and time.monotonic() < deadline:
+                node.publish_status(Status(robot_id="ur5e", stamp_ns=time.time_ns()))
+                recorder.poll()
+                time.sleep(0.1)
+        finally:
+            recorder.close()
+            writer.close()
+            node.close()
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert "/diagnostics" in channels
+        diagnostics = channels["/diagnostics"]
+        schema = summary.schemas[diagnostics.schema_id]
+        assert (diagnostics.message_encoding, schema.encoding, schema.name) == ("cdr", "ros2msg", "diagnostic_msgs/msg/DiagnosticArray")
+        assert "depth: 10" in diagnostics.metadata["offered_qos_profiles"]
+        assert "durability: 1" in channels["/tf_static"].metadata["offered_qos_profiles"]  # transient local
+        messages = [m for _s, c, m in reader.iter_messages(topics=["/diagnostics"])]
+        static = [m for _s, c, m in reader.iter_messages(topics=["/tf_static"])]  # published before the recorder came
+    store = get_typestore(Stores.ROS2_KILTED)
+    decoded = store.deserialize_cdr(messages[0].data, "diagnostic_msgs/msg/DiagnosticArray")
+    assert decoded.status[0].hardware_id == "ur5e"
+    assert len(store.deserialize_cdr(static[0].data, "tf2_msgs/msg/TFMessage").transforms) == 2
+    assert Recording(path).message_types == set()  # replay ignores the ROS 2 channels
