@@ -5,7 +5,8 @@
 * :mod:`~flexserve.control.controller`: :class:`ParallelForcePositionController` (pure, one step per
   estimate) with :class:`ControllerConfig`, :class:`ControlInput`, :class:`ControlCommand`;
 * :mod:`~flexserve.control.registers`: the RTDE input-register protocol (:class:`RegisterLayout`,
-  :class:`RegisterWriter`) and :class:`RegisterExecutor`, the robot's speedl loop over it;
+  :class:`RegisterWriter`); the robot's speedl loop over it is the simulated robot's
+  (:class:`flexserve.sim.register_executor.RegisterExecutor`);
 The loop offline with the simulated plant, and the figures of ``flexserve reproduce``'s closed-loop row,
 are in :mod:`flexserve.experiments` (they import the simulator and the pipeline; this package imports
 neither).
@@ -21,10 +22,7 @@ from flexserve.control.controller import (
 )
 from flexserve.control.reference import DEFAULT_PATH_SPEED_M_S, PathPoint, PathReference
 from flexserve.control.registers import (
-    ExecutorConfig,
-    ExecutorOutput,
     RegisterCommand,
-    RegisterExecutor,
     RegisterLayout,
     RegisterWriter,
     decode_registers,
@@ -38,13 +36,10 @@ __all__ = [
     "ControlInput",
     "ControllerConfig",
     "ControllerState",
-    "ExecutorConfig",
-    "ExecutorOutput",
     "ParallelForcePositionController",
     "PathPoint",
     "PathReference",
     "RegisterCommand",
-    "RegisterExecutor",
     "RegisterLayout",
     "RegisterWriter",
     "control_inputs",

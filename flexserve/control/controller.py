@@ -24,7 +24,7 @@ UR ``speedl`` convention (linear velocity [m/s], angular velocity [rad/s]):
   non-finite or missing estimate, |f_c| above ``force_limit_N``, the axial force above
   ``axial_limit_fraction`` of the nozzle's buckling load, or a normal estimate tilted beyond
   ``max_tilt_deg`` from the projection axis. A stop commands the zero twist at once; the robot side
-  (:class:`~flexserve.control.registers.RegisterExecutor`, or ``stopl`` on the UR) decelerates.
+  (:class:`~flexserve.sim.register_executor.RegisterExecutor`, or ``stopl`` on the UR) decelerates.
 """
 
 from __future__ import annotations

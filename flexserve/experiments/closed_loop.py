@@ -8,7 +8,7 @@ Per 500 Hz control cycle (:meth:`ClosedLoop.tick`):
 3. the controller steps on it and the command is encoded into the input registers with the
    watchdog counter (:class:`~flexserve.control.registers.RegisterWriter`), as the daemon would send
    them over RTDE;
-4. the :class:`~flexserve.control.registers.RegisterExecutor` (the UR's ``speedl`` loop) reads the
+4. the :class:`~flexserve.sim.register_executor.RegisterExecutor` (the UR's ``speedl`` loop) reads the
    registers once and the plant's TCP follows the twist it executes during the next cycle.
 
 Faults are injected per cycle: the robot stream marked stale, estimates withheld (a stalled
@@ -31,12 +31,7 @@ from flexserve.control.controller import (
     control_inputs,
 )
 from flexserve.control.reference import PathReference
-from flexserve.control.registers import (
-    ExecutorConfig,
-    ExecutorOutput,
-    RegisterExecutor,
-    RegisterWriter,
-)
+from flexserve.control.registers import RegisterWriter
 from flexserve.devices.rdt import is_saturated
 from flexserve.core.pipeline import (
     EstimationPipeline,
@@ -47,6 +42,7 @@ from flexserve.core.pipeline import (
 from flexserve.model import BeamModel
 from flexserve.sim.contact import HeightField
 from flexserve.sim.plant import Plant, PlantBlock, PlantConfig
+from flexserve.sim.register_executor import ExecutorConfig, ExecutorOutput, RegisterExecutor
 from flexserve.sim.scenarios import (
     TOOL_DOWN_ROTVEC,
     CommandedTwist,

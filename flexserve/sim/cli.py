@@ -3,6 +3,10 @@
 The lead's ``flexserve/cli.py`` wires :func:`add_arguments` and :func:`run` into the subcommand.
 Defaults: 127.0.0.1, RDT 49152/udp, calibration web page 8081/tcp (the real sensor uses 80, which
 needs privileges), RTDE 30004/tcp, 7812 Hz, Axia80-class noise.
+
+While it runs, a line every ``STATUS_PERIOD_S`` says so when the plant fell behind real time in
+that period (late blocks, padded F/T samples, how far behind); the exit summary has the totals.
+The simulator has no Zenoh session, so this terminal line is its only status output.
 """
 
 from __future__ import annotations
@@ -10,14 +14,16 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
+import time
 from types import FrameType
 
 from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults
-from flexserve.sim.rig import NOISE_LEVELS, RigConfig, SimulatedRig
+from flexserve.sim.rig import NOISE_LEVELS, RigConfig, RigStats, SimulatedRig
 from flexserve.sim.rtde_server import RTDEFaults
 from flexserve.sim.scenarios import SCENARIOS
 
 DEFAULT_HTTP_PORT = 8081
+STATUS_PERIOD_S = 2.0  # how often the terminal may say that the simulator is behind real time
 
 
 def _port(text: str) -> int:
@@ -135,6 +141,32 @@ def config_from_args(args: argparse.Namespace) -> RigConfig:
     )
 
 
+def behind_line(before: RigStats, after: RigStats, period_s: float) -> str | None:
+    """The terminal line for one status period, or None if the plant kept real time in it."""
+    late, padded = after.late_blocks - before.late_blocks, after.padded - before.padded
+    if not (late or padded):
+        return None
+    return (
+        f"flexserve sim: behind real time: {late} late plant blocks, {padded} padded F/T samples in the last "
+        f"{period_s:g} s; now {1e3 * max(after.behind_s, 0.0):.1f} ms behind, at worst {1e3 * after.max_behind_s:.1f} ms"
+    )
+
+
+def _report_while_running(rig: SimulatedRig, stop: threading.Event, duration_s: float | None) -> None:
+    """Wait for ``stop`` (or ``duration_s``), printing :func:`behind_line` every period it applies."""
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    before = rig.stats()
+    while True:
+        wait_s = STATUS_PERIOD_S if deadline is None else min(STATUS_PERIOD_S, deadline - time.monotonic())
+        if stop.wait(max(wait_s, 0.0)) or (deadline is not None and time.monotonic() >= deadline):
+            return
+        after = rig.stats()
+        line = behind_line(before, after, STATUS_PERIOD_S)
+        if line is not None:
+            print(line, flush=True)
+        before = after
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the rig, print where the devices listen, run until Ctrl-C / SIGTERM (or --duration)."""
     try:
@@ -160,12 +192,14 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  Axia80 web    http://{host}:{rig.http_port}/netftapi2.xml")
             print(f"  UR RTDE       tcp://{rtde_host}:{rtde_port}")
             print("Ctrl-C to stop.", flush=True)
-            stop.wait(args.duration)
+            _report_while_running(rig, stop, args.duration)
             stats = rig.stats()
         print(
             f"flexserve sim: stopped after {stats.plant_time_s:.1f} s of plant time; "
             f"{stats.delivered} F/T samples served, {stats.dropped} dropped, {stats.padded} padded, "
-            f"{stats.late_blocks} late blocks, {stats.axial_clips} axial clips, {stats.watchdog_trips} twist-watchdog trips"
+            f"{stats.late_blocks} late blocks (at worst {1e3 * stats.max_behind_s:.1f} ms behind real time), "
+            f"{stats.unconverged_blocks} unconverged contact samples, {stats.axial_clips} axial clips, "
+            f"{stats.watchdog_trips} twist-watchdog trips"
         )
         return 0
     except OSError as error:  # e.g. a port in use

@@ -42,13 +42,16 @@ class ContactParameters:
     stiffness_N_m: normal penalty stiffness k (2e4 N/m: 0.1 mm penetration at 2 N).
     damping_Ns_m: normal damping c (a little: damping ratio ~0.2 against the tip's modal mass).
     friction_coefficient: Coulomb mu.
-    slip_speed_m_s: regularisation speed v_s of tanh(|v_t| / v_s).
+    slip_speed_m_s: regularisation speed v_s of tanh(|v_t| / v_s): 3 mm/s, a quarter of the
+    slides' 12 mm/s, where the friction is 99.9 % of mu f_n. Slower regularisation only makes the
+    stick-slip transitions stiffer for the plant's implicit solve (at 1 mm/s they took it up to
+    ~50 Newton evaluations per block), not the sliding more Coulomb-like.
     """
 
     stiffness_N_m: float = 2.0e4
     damping_Ns_m: float = 5.0
     friction_coefficient: float = 0.3
-    slip_speed_m_s: float = 1.0e-3
+    slip_speed_m_s: float = 3.0e-3
 
     def __post_init__(self) -> None:
         for name in ("stiffness_N_m", "slip_speed_m_s"):

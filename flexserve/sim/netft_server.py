@@ -12,7 +12,9 @@ Behaviour follows ``shared/reference/protocols.md`` §1.9 (and what the ``netft`
 * 0x0042: software bias - the newest raw reading is latched and subtracted from later records.
 * One device thread samples the :class:`WrenchSource` at ``rate_hz`` on a ~1 ms tick (samples due =
   floor(elapsed * rate), so the average rate does not drift) and sends each tick's records as a burst.
-  The source is sampled whether or not anyone streams, like the real sensor.
+  The source is sampled whether or not anyone streams, like the real sensor. The records are encoded
+  into a preallocated buffer; without faults to inject each one goes out by a plain ``sendto`` of
+  its 36-byte slice, in a tight loop.
 * ``GET /netftapi2.xml`` and ``GET /netftcalapi.xml`` (cpf, cpt, unit strings, RDT rate and buffer
   size) from an ``http.server`` thread on ``host:http_port``.
 * Seeded fault injection (:class:`Axia80Faults`): dropped, duplicated, reordered (swapped with the next)
@@ -37,6 +39,7 @@ import numpy as np
 
 from flexserve.devices.rdt import (
     RDT_PORT,
+    RECORD_DTYPE,
     RECORD_SIZE,
     SEQUENCE_MODULUS,
     START_COMMANDS,
@@ -282,6 +285,14 @@ class SimulatedAxia80:
         self._http: http.server.ThreadingHTTPServer | None = None
         self._threads: list[threading.Thread] = []
         self._failure: BaseException | None = None
+        self._si_per_count = self.config.calibration.si_per_count()
+        self._records = np.zeros(self._max_batch, dtype=RECORD_DTYPE)  # the send buffer
+        self._record_bytes = memoryview(self._records.view(np.uint8))
+
+    @property
+    def _max_batch(self) -> int:
+        """Records sampled per wake-up at most (bounded work; a late thread catches up over several)."""
+        return max(1, int(self.config.rate_hz * 0.05))
 
     # ------------------------------------------------------------------------------- lifecycle
     def start(self) -> "SimulatedAxia80":
@@ -382,7 +393,7 @@ class SimulatedAxia80:
         cfg, sock = self.config, self._sock
         assert sock is not None
         tick_ns = int(cfg.tick_s * _NS_PER_S)
-        max_batch = max(1, int(cfg.rate_hz * 0.05))  # bounded work per wake-up, catch-up continues
+        max_batch = self._max_batch
         t0 = time.monotonic_ns()
         produced = 0
         next_tick = t0 + tick_ns
@@ -451,7 +462,7 @@ class SimulatedAxia80:
         status = np.asarray(status, dtype=np.uint32)
         if wrench.shape != (n, 6) or status.shape != (n,):
             raise ValueError(f"WrenchSource.next_wrenches({n}) returned shapes {wrench.shape}, {status.shape}")
-        raw = cfg.calibration.si_to_counts(wrench)
+        raw = np.rint(wrench / self._si_per_count).astype(np.int64)  # Calibration.si_to_counts, factors kept
         self._last_raw = raw[-1].copy()
         c.samples += n
         stream = self._stream
@@ -466,19 +477,43 @@ class SimulatedAxia80:
             c.ft_stalled_records += m if self._last_ft_sent is not None else m - 1
             ft = np.full(m, frozen, dtype=np.int64)
         self._last_ft_sent = int(ft[-1])
-        counts = np.clip(raw[:m] - self._bias, _INT32_MIN, _INT32_MAX)
         rdt = np.arange(stream.next_rdt, stream.next_rdt + m, dtype=np.int64) % SEQUENCE_MODULUS
         stream.next_rdt = int(rdt[-1] + 1) % SEQUENCE_MODULUS
-        payload = stream.carry + encode_records(rdt, ft, status[:m] | np.uint32(faults.status_bits), counts)
         if stream.remaining is not None:
             stream.remaining -= m
+        counts = np.minimum(np.maximum(raw[:m] - self._bias, _INT32_MIN), _INT32_MAX)
+        status_words = status[:m] | np.uint32(faults.status_bits)
+        if stream.records_per_datagram == 1 and self._held is None and not self._any_fault(faults):
+            records = self._records[:m]
+            records["rdt_sequence"], records["ft_sequence"], records["status"], records["counts"] = rdt, ft, status_words, counts
+            self._send_each(m, stream.owner)
+        else:
+            self._send_through_faults(stream, encode_records(rdt, ft, status_words, counts))
+        if stream.remaining == 0:
+            self._end_stream()
+
+    def _send_each(self, m: int, owner: tuple[str, int]) -> None:
+        """The first m records of the send buffer, one datagram each, straight to the socket."""
+        assert self._sock is not None
+        sendto, view, c = self._sock.sendto, self._record_bytes, self._counters
+        sent = 0
+        for start in range(0, m * RECORD_SIZE, RECORD_SIZE):
+            try:
+                sendto(view[start : start + RECORD_SIZE], owner)
+                sent += 1
+            except OSError:
+                c.send_errors += 1
+        c.records_sent += sent
+        c.datagrams_sent += sent
+
+    def _send_through_faults(self, stream: _Stream, records: bytes) -> None:
+        """Encoded records through the buffered-datagram layout and the fault model."""
+        payload = stream.carry + records
         size = RECORD_SIZE * stream.records_per_datagram
         whole = len(payload) - len(payload) % size
         stream.carry = payload[whole:]
         for start in range(0, whole, size):
             self._emit(payload[start : start + size], stream.owner)
-        if stream.remaining == 0:
-            self._end_stream()
 
     def _emit(self, datagram: bytes, owner: tuple[str, int]) -> None:
         """Send one record datagram through the fault model."""
@@ -522,6 +557,11 @@ class SimulatedAxia80:
             faults.drop_probability + faults.duplicate_probability + faults.reorder_probability
             + faults.wrong_length_probability
         ) > 0.0
+
+    @classmethod
+    def _any_fault(cls, faults: Axia80Faults) -> bool:
+        """Whether any datagram could be dropped, doubled, held or preceded by junk, or nothing sent."""
+        return faults.silent or cls._any_random_fault(faults)
 
     def _sendto(self, datagram: bytes, owner: tuple[str, int]) -> None:
         assert self._sock is not None

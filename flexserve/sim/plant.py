@@ -6,10 +6,12 @@ Block by block of sensor samples (7812 Hz default) the plant
 2. places the tip: r_tip = p_tcp + R_tcp (r_tcp_nozzle + R_tcp_nozzle e_r), e_r from the fine
    :class:`~flexserve.sim.beam_plant.BeamPlant`'s q (``model.tip_position``, eq. 22/25);
 3. solves the contact forces of a whole block implicitly: with the axial force held over the block
-   the first-order-hold beam is linear, X = X_free + H U, so a Newton iteration on all transverse
-   tip forces U = (f_y, f_z) of the block at once, with the contact Jacobians, keeps the stiff
-   friction (mu f_n / v_s, hundreds of N s/m) and the penalty stable at the sensor rate without
-   substeps, and costs a few vectorised evaluations per block instead of Python work per sample;
+   the first-order-hold beam is linear, X = X_free + H U, so a damped Newton iteration on all
+   transverse tip forces U = (f_y, f_z) of the block at once, with the contact Jacobians, keeps the
+   stiff friction (mu f_n / v_s, hundreds of N s/m) and the penalty stable at the sensor rate
+   without substeps. It costs one or two vectorised evaluations per block while sliding or
+   pressing, more at a stick-slip transition, never more than ``max_contact_evaluations`` per
+   (half) block;
 4. maps the world contact force into the nozzle frame: f_c = (-p, f_y, f_z); p (compression positive)
    is clipped below ``max_axial_fraction`` of the buckling load, flagged per sample;
 5. steps the beam (the BeamPlant's exact FOH discretisation, axial force held over the block at
@@ -24,6 +26,7 @@ The beam is not loaded by the TCP's acceleration (clamped, non-moving root as in
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +48,9 @@ AXIA80_M20_RANGE = (500.0, 500.0, 900.0, 20.0, 20.0, 20.0)
 
 FT_OUT_OF_RANGE_STATUS = int(RdtStatus.FT_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0xC0000000
 GAGE_OUT_OF_RANGE_STATUS = int(RdtStatus.GAGE_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0x88000000
+MAX_LIFTED_BINS = 128  # axial-force bins of lifted beams kept (each ~1 MB at 32-sample blocks)
+#: Longest change of a sample's transverse tip speed in one Newton step, in slip speeds v_s.
+SLIP_STEP_SPEEDS = 5.0
 
 
 @dataclass(frozen=True)
@@ -54,10 +60,13 @@ class PlantConfig:
     holder_mass_kg / holder_com_sensor_m: the rigid tool below the sensor (holder + nozzle) and its
     centre of mass in the sensor frame. max_axial_fraction: p is clipped at this fraction of the
     beam's buckling load. ft_range: calibrated ranges for the 105 % rule; gage_limit_fraction: a
-    single axis beyond this multiple of its range saturates the gages. max_newton_iterations: of the
-    implicit contact solve per block; max_block_samples: longest block solved at once (its axial
-    force is held; longer steps are split). axial_resolution_N: the beam's discretisation is cached per p rounded to this (0.05 N changes
-    K(p) by 0.2 % of the buckling margin; each new bin costs one matrix exponential).
+    single axis beyond this multiple of its range saturates the gages. max_contact_evaluations:
+    budget of residual evaluations of one block's contact solve (a block that exhausts it is solved
+    again as two halves with a budget each, down to single samples);
+    contact_tolerance_N: the solve has converged when its Newton correction is below this at every
+    sample; max_block_samples: longest block solved at once (its axial force is held; longer steps
+    are split). axial_resolution_N: the beam's discretisation is cached per p rounded to this
+    (0.05 N changes K(p) by 0.2 % of the buckling margin; each new bin costs one matrix exponential).
     """
 
     sample_rate_hz: float = 7812.0
@@ -72,7 +81,8 @@ class PlantConfig:
     ft_range: tuple[float, float, float, float, float, float] = AXIA80_M20_RANGE
     out_of_range_fraction: float = 1.05
     gage_limit_fraction: float = 1.5
-    max_newton_iterations: int = 8
+    max_contact_evaluations: int = 40
+    contact_tolerance_N: float = 1e-3
     max_block_samples: int = 32
     axial_resolution_N: float = 0.05
 
@@ -89,8 +99,12 @@ class PlantConfig:
             raise ValueError("PlantConfig: need 0 < out_of_range_fraction <= gage_limit_fraction")
         if not self.axial_resolution_N > 0:
             raise ValueError(f"PlantConfig.axial_resolution_N = {self.axial_resolution_N!r}: must be > 0")
-        if not (1 <= self.max_newton_iterations <= 50 and 1 <= self.max_block_samples <= 256):
-            raise ValueError("PlantConfig: max_newton_iterations must be in 1..50 and max_block_samples in 1..256")
+        if not 2 <= self.max_contact_evaluations <= 200:
+            raise ValueError(f"PlantConfig.max_contact_evaluations = {self.max_contact_evaluations!r}: must be in 2..200")
+        if not 0 < self.contact_tolerance_N <= 0.1:
+            raise ValueError(f"PlantConfig.contact_tolerance_N = {self.contact_tolerance_N!r}: must be in (0, 0.1]")
+        if not 1 <= self.max_block_samples <= 256:
+            raise ValueError(f"PlantConfig.max_block_samples = {self.max_block_samples!r}: must be in 1..256")
 
 
 @dataclass(frozen=True)
@@ -162,35 +176,40 @@ class _LiftedBeam:
     Per plane, x_k = Phi x_{k-1} + (Gamma0 - Gamma1) u_{k-1} + Gamma1 u_k. Over a block of B new
     samples with the axial force held, X = X_free + H U: X_free is the response to the state and the
     last force, H (B, B, 2N) the lower-triangular Toeplitz matrix of S[m], the response of x_k to
-    u_{k-m}: S[0] = Gamma1, S[m] = Phi^(m-1) (Phi Gamma1 + Gamma0 - Gamma1).
+    u_{k-m}: S[0] = Gamma1, S[m] = Phi^(m-1) (Phi Gamma1 + Gamma0 - Gamma1). Both are one matrix
+    product per block: X_free[k] = (Phi x + (Gamma0 - Gamma1) u) Phi^k from the stacked powers of
+    Phi, and H U from H laid out as (B, B 2N); the top-left n x n corner of H is the H of n samples.
     """
 
     def __init__(self, beam: BeamPlant, p_N: float, max_block: int) -> None:
         phi, gamma0, gamma1, c, d = beam.discretisation(p_N)
+        ns = phi.shape[0]
         self.phi_t, self.gamma_a, self.c_t, self.d = phi.T.copy(), gamma0 - gamma1, c.T.copy(), d
-        self.responses = np.empty((max_block, phi.shape[0]))
-        self.responses[0] = response = gamma1
+        responses = np.empty((max_block, ns))
+        responses[0] = response = gamma1
+        powers = np.empty((max_block, ns, ns))  # (Phi^T)^k
+        powers[0] = np.eye(ns)
         for m in range(1, max_block):
             response = phi @ response + (self.gamma_a if m == 1 else 0.0)
-            self.responses[m] = response
-        self._toeplitz: dict[int, np.ndarray] = {}
+            responses[m] = response
+            powers[m] = powers[m - 1] @ self.phi_t
+        self._powers = powers.transpose(1, 0, 2).reshape(ns, max_block * ns)
+        lag = np.subtract.outer(np.arange(max_block), np.arange(max_block))
+        self._toeplitz_full = np.where((lag >= 0)[:, :, None], responses[np.clip(lag, 0, None)], 0.0)
+        self._toeplitz: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def toeplitz(self, n: int) -> np.ndarray:
-        """H (n, n, 2N) for a block of n samples."""
+    def toeplitz(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """H (n, n, 2N) for a block of n samples, and H laid out as (n, n 2N) for ``U @ H``."""
         if n not in self._toeplitz:
-            lag = np.subtract.outer(np.arange(n), np.arange(n))
-            self._toeplitz[n] = np.where((lag >= 0)[:, :, None], self.responses[np.clip(lag, 0, None)], 0.0)
+            H = np.ascontiguousarray(self._toeplitz_full[:n, :n])
+            self._toeplitz[n] = (H, np.ascontiguousarray(H.transpose(1, 0, 2)).reshape(n, -1))
         return self._toeplitz[n]
 
     def free_response(self, x: np.ndarray, u: np.ndarray, n: int) -> np.ndarray:
         """X_free (2, n, 2N): the next n states if the new forces were zero."""
-        free = np.empty((2, n, self.phi_t.shape[0]))
-        x = x @ self.phi_t + u[:, None] * self.gamma_a
-        free[:, 0] = x
-        for k in range(1, n):
-            x = x @ self.phi_t
-            free[:, k] = x
-        return free
+        ns = self.phi_t.shape[0]
+        y = x @ self.phi_t + u[:, None] * self.gamma_a
+        return (y @ self._powers[:, : n * ns]).reshape(2, n, ns)
 
     def reaction(self, states: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """Q_m = C x + D u (eq. 17) as (n, 2, 2) from X (2, n, 2N) and U (2, n)."""
@@ -212,13 +231,19 @@ class Plant:
         self.max_axial_force_N = cfg.max_axial_fraction * self.model.buckling_load_N()
         self.samples = 0  # samples produced so far; sample k is at time k / rate
         self.axial_clip_count = 0
-        self.unconverged_blocks = 0  # contact solves that hit max_newton_iterations (re-solved in halves)
+        self.unconverged_blocks = 0  # single samples whose contact solve exhausted its budget
+        self.contact_evaluations = 0  # residual evaluations of the contact solve, all blocks
         self._p = 0.0  # axial force at the last sample
         self._force_rate = np.zeros(2)  # transverse tip force change per sample at the end of the last block
         self._R_tcp_nozzle = cfg.mount.R_tcp_nozzle
         self._r_tcp_nozzle = cfg.mount.r_tcp_nozzle_m
         self._R_tcp_sensor = cfg.mount.R_tcp_sensor
-        self._lifted_cache: dict[int, _LiftedBeam] = {}
+        # the sensor wrench is linear in (p, Q_m): rows = mount.root_to_wrench of each unit input (eq. 17)
+        unit = np.eye(5)
+        self._root_to_wrench = np.concatenate(cfg.mount.root_to_wrench(unit[:, 1:].reshape(5, 2, 2), unit[:, 0]), axis=1)
+        self._lifted_cache: collections.OrderedDict[int, _LiftedBeam] = collections.OrderedDict()
+        self._orientation_key: bytes | None = None  # rotation vector of the cached constant orientation
+        self._orientation_one: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
 
     @property
     def time_s(self) -> float:
@@ -228,9 +253,35 @@ class Plant:
     def _lifted(self) -> _LiftedBeam:
         """The lifted beam for the axial force of the last sample (held over the next block)."""
         key = round(self._p / self.config.axial_resolution_N)
-        if key not in self._lifted_cache:
-            self._lifted_cache[key] = _LiftedBeam(self.beam, self._p, self.config.max_block_samples)
-        return self._lifted_cache[key]
+        cache = self._lifted_cache
+        if key in cache:
+            cache.move_to_end(key)
+        else:
+            if len(cache) >= MAX_LIFTED_BINS:
+                cache.popitem(last=False)  # least recently used
+            cache[key] = _LiftedBeam(self.beam, self._p, self.config.max_block_samples)
+        return cache[key]
+
+    def _orientation(self, rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """R_world_nozzle (n, 3, 3), the TCP -> nozzle-root lever (n, 3) [m] and the holder's weight
+        on the sensor (n, 6) [N, N m], for the TCP orientations of a block.
+
+        A block whose TCP orientation does not change (the slides, the held sinusoid) gets views
+        of one set of matrices, kept for the next such block.
+        """
+        n = len(rotvec)
+        if np.array_equal(rotvec, np.broadcast_to(rotvec[0], rotvec.shape)):
+            key = rotvec[0].tobytes()
+            if self._orientation_key != key:
+                self._orientation_key = key
+                self._orientation_one = self._frames(Rotation.from_rotvec(rotvec[0]).as_matrix()[None])
+            R_wn, lever, weight = self._orientation_one
+            return np.broadcast_to(R_wn, (n, 3, 3)), np.broadcast_to(lever, (n, 3)), np.broadcast_to(weight, (n, 6))
+        return self._frames(Rotation.from_rotvec(rotvec).as_matrix())
+
+    def _frames(self, R_tcp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        weight = holder_weight_wrench(R_tcp @ self._R_tcp_sensor, self.config)
+        return R_tcp @ self._R_tcp_nozzle, R_tcp @ self._r_tcp_nozzle, weight
 
     def step(self, n: int) -> PlantBlock:
         """Produce the next ``n`` samples (solved in chunks of at most ``max_block_samples``)."""
@@ -248,17 +299,17 @@ class Plant:
     def _solve_block(self, t: np.ndarray, motion: TcpMotion, external: np.ndarray) -> PlantBlock:
         """The samples at times ``t`` for this TCP motion and prescribed tip force; commits the state.
 
-        A contact solve that does not converge (an impact, a crease) is done again as two half
-        blocks, down to single samples, rather than carrying an unconverged force into the state.
+        A contact solve that exhausts its budget (a stick-slip transition, a crease) is done again
+        as two half blocks, each with its own budget, down to single samples (less coupling: the
+        halves converge in fewer steps); a single sample that still does not converge keeps its
+        last iterate and is counted. A block of B samples thus costs at most 2B - 1 budgets.
         """
         cfg, model, beam, n = self.config, self.model, self.beam, len(t)
-        R_tcp = Rotation.from_rotvec(motion.rotvec).as_matrix()
-        R_wn = R_tcp @ self._R_tcp_nozzle
-        lever_root = R_tcp @ self._r_tcp_nozzle  # TCP -> nozzle root, world
+        R_wn, lever_root, weight = self._orientation(motion.rotvec)
         surface = self.scenario.surface
         lifted = self._lifted()
         free = lifted.free_response(beam.x, beam.u, n)
-        H = lifted.toeplitz(n)
+        H, H_rows = lifted.toeplitz(n)
         contact: ContactState | None = None
         if surface is None:
             force_nozzle, U = external, external[:, 1:].T.copy()  # prescribed forces only
@@ -269,6 +320,7 @@ class Plant:
                 surface,
                 free,
                 H,
+                H_rows,
                 R_wn,
                 motion.position_m + lever_root,
                 motion.velocity_m_s + _cross(motion.angular_velocity_rad_s, lever_root),
@@ -276,10 +328,12 @@ class Plant:
                 external,
             )
             force_nozzle, U, contact, converged = self._solve_contact(block)
-            if not converged and n > 1:
-                halves = (slice(None, n // 2), slice(n // 2, None))
-                return PlantBlock.concatenate([self._solve_block(t[h], _rows(motion, h), external[h]) for h in halves])
-        X = free + np.matmul(U[None], H).transpose(1, 0, 2)
+            if not converged:
+                if n > 1:
+                    halves = (slice(None, n // 2), slice(n // 2, None))
+                    return PlantBlock.concatenate([self._solve_block(t[h], _rows(motion, h), external[h]) for h in halves])
+                self.unconverged_blocks += 1
+        X = free + (U @ H_rows).reshape(free.shape)
         self._force_rate = U[:, -1] - (U[:, -2] if n > 1 else beam.u)
         beam.x, beam.u = X[:, -1].copy(), U[:, -1].copy()
         q, qdot = X[:, :, : model.n_dof].transpose(1, 0, 2), X[:, :, model.n_dof :].transpose(1, 0, 2)
@@ -295,10 +349,7 @@ class Plant:
 
         e_r = model.tip_position(q[:, 0], q[:, 1])
         tip_world = motion.position_m + lever_root + (R_wn @ e_r[:, :, None])[:, :, 0]
-        force_sensor, torque_sensor = cfg.mount.root_to_wrench(reaction, p)
-        wrench_true = np.concatenate([force_sensor, torque_sensor], axis=1) + holder_weight_wrench(
-            R_tcp @ self._R_tcp_sensor, cfg
-        )
+        wrench_true = np.column_stack([p, reaction.reshape(n, 4)]) @ self._root_to_wrench + weight
         if contact is None:
             in_contact, penetration = np.zeros(n, dtype=bool), np.full(n, np.nan)
             normal, point = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
@@ -328,35 +379,47 @@ class Plant:
         )
 
     def _solve_contact(self, block: _ContactBlock) -> tuple[np.ndarray, np.ndarray, ContactState, bool]:
-        """Newton on the block's transverse tip forces U (2, B), with backtracking.
+        """Damped Newton on the block's transverse tip forces U (2, B), within an evaluation budget.
 
-        The guess extrapolates the last force linearly. A correction below ``accept_N`` is taken
-        without another evaluation (the next one would be ~its square); larger steps are halved
-        until the residual drops (the regularised friction is tanh-like: full steps can overshoot).
-        Returns the nozzle-frame forces (B, 3) = (-p, f_y, f_z), U, the contact state and whether
-        the solve converged within ``max_newton_iterations``.
+        The guess extrapolates the last force linearly. Each Newton step is first shortened so that
+        it changes no sample's transverse tip speed by more than ``SLIP_STEP_SPEEDS`` slip speeds
+        (the regularised friction is a tanh of the slip speed: a longer step jumps across its knee
+        at a stick-slip transition and cycles), then halved until the squared residual decreases
+        (Armijo). A correction below ``contact_tolerance_N`` at every sample is taken without
+        another evaluation (the next one would be ~its square). Returns the nozzle-frame forces
+        (B, 3) = (-p, f_y, f_z), U, the contact state and whether the solve converged.
         """
-        accept_N = 1e-3
+        cfg = self.config
         n = block.free.shape[1]
+        budget = cfg.max_contact_evaluations
+        speed_step = SLIP_STEP_SPEEDS * cfg.contact.slip_speed_m_s
         U = self.beam.u[:, None] + np.outer(self._force_rate, np.arange(1, n + 1))
         residual, jacobian, force, state = block.evaluate(U)
-        for _ in range(self.config.max_newton_iterations):
+        merit, used = float(np.sum(residual * residual)), 1
+        while True:
             if jacobian is None:  # out of contact everywhere: no stiffness, the step is exact
+                self.contact_evaluations += used
                 return force, U + residual, state, True
             dU = np.linalg.solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
-            size = float(np.max(np.abs(dU)))
-            if size < accept_N:
+            if float(np.max(np.abs(dU))) < cfg.contact_tolerance_N:
                 force[:, 0] += np.einsum("kpj,pj->k", block.d_axial, dU)  # axial force, to first order
+                self.contact_evaluations += used
                 return force, U + dU, state, True
-            norm, step = float(np.max(np.abs(residual))), 1.0
-            trial = block.evaluate(U + dU)
-            while np.max(np.abs(trial[0])) >= norm and step > 0.05:
-                step *= 0.5
+            if used >= budget:
+                self.contact_evaluations += used
+                return force, U, state, False
+            speed_change = float(np.max(np.abs(dU @ block.tip_speed_response)))
+            step = min(1.0, speed_step / speed_change) if speed_change > 0 else 1.0
+            while True:
                 trial = block.evaluate(U + step * dU)
+                used += 1
+                trial_merit = float(np.sum(trial[0] * trial[0]))
+                if trial_merit <= (1.0 - 1e-4 * step) * merit or used >= budget or step < 1e-3:
+                    break
+                step *= 0.5
             U = U + step * dU
             residual, jacobian, force, state = trial
-        self.unconverged_blocks += 1
-        return force, U, state, False
+            merit = trial_merit
 
 
 def _rows(motion: TcpMotion, rows: slice) -> TcpMotion:
@@ -383,33 +446,38 @@ class _ContactBlock:
     frame), with its Jacobian from the contact Jacobians and the exact dX/dU.
     """
 
-    def __init__(self, model, contact, surface, free, H, R_wn, root, root_velocity, omega, external) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, model, contact, surface, free, H, H_rows, R_wn, root, root_velocity, omega, external) -> None:  # type: ignore[no-untyped-def]
         n_dof, B = model.n_dof, free.shape[1]
-        self.model, self.contact, self.surface, self.free, self.H = model, contact, surface, free, H
+        self.model, self.contact, self.surface, self.free, self.H, self.H_rows = model, contact, surface, free, H, H_rows
+        self.tip_speed_response = H[:, :, 2 * n_dof - 2].T  # transverse tip speeds change by dU @ this
         self.R_wn, self.root, self.root_velocity, self.omega, self.external = R_wn, root, root_velocity, omega, external
         # tip derivatives w.r.t. U[p, j] in the nozzle frame: E (B, 3, 2, B) for e, Ed for its rate
         self.E = np.zeros((B, 3, 2, B))
         self.E[:, 1, 0] = self.E[:, 2, 1] = H[:, :, n_dof - 2]
         self.Ed = np.zeros((B, 3, 2, B))
         self.Ed[:, 1, 0] = self.Ed[:, 2, 1] = H[:, :, 2 * n_dof - 2]
-        wx, wy, wz = (R_wn.transpose(0, 2, 1) @ omega[:, :, None])[:, :, 0].T  # omega in nozzle axes
-        zero = np.zeros(B)
-        self.omega_skew_nozzle = np.stack(
-            [np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1
-        )
+        self.rotating = bool(np.any(omega))
+        if self.rotating:
+            wx, wy, wz = (R_wn.transpose(0, 2, 1) @ omega[:, :, None])[:, :, 0].T  # omega in nozzle axes
+            zero = np.zeros(B)
+            self.omega_skew_nozzle = np.stack(
+                [np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1
+            )
         self.eye = np.eye(2 * B)
         self.d_axial = np.zeros((B, 2, B))
 
     def evaluate(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, ContactState]:
         """(residual (2, B), Jacobian (2B, 2B) or None out of contact, nozzle forces (B, 3), contact state)."""
         model, n_dof, R_wn = self.model, self.model.n_dof, self.R_wn
-        X = self.free + np.matmul(U[None], self.H).transpose(1, 0, 2)
+        X = self.free + (U @ self.H_rows).reshape(self.free.shape)
         q, qd = X[:, :, :n_dof], X[:, :, n_dof:]
         qU, qdU = q @ model.K_geo, qd @ model.K_geo  # U_L = K_geo (eq. 26)
         e = np.stack([model.length_m - 0.5 * np.sum(qU * q, axis=(0, 2)), q[0, :, -2], q[1, :, -2]], axis=1)
         ed = np.stack([-np.sum(qU * qd, axis=(0, 2)), qd[0, :, -2], qd[1, :, -2]], axis=1)
         offset = (R_wn @ e[:, :, None])[:, :, 0]
-        velocity = self.root_velocity + _cross(self.omega, offset) + (R_wn @ ed[:, :, None])[:, :, 0]
+        velocity = self.root_velocity + (R_wn @ ed[:, :, None])[:, :, 0]
+        if self.rotating:
+            velocity += _cross(self.omega, offset)
         state = contact_force(self.root + offset, velocity, self.surface, self.contact)
         force = (state.force_world_N[:, None, :] @ R_wn)[:, 0] + self.external  # nozzle frame
         residual = force[:, 1:].T - U
@@ -427,7 +495,9 @@ class _ContactBlock:
         A = R_t @ state.d_force_d_position @ R_wn
         Bv = R_t @ state.d_force_d_velocity @ R_wn
         E = self.E.reshape(B, 3, 2 * B)
-        dE = self.Ed.reshape(B, 3, 2 * B) + self.omega_skew_nozzle @ E
+        dE = self.Ed.reshape(B, 3, 2 * B)
+        if self.rotating:
+            dE = dE + self.omega_skew_nozzle @ E
         d_force = (A @ E + Bv @ dE).reshape(B, 3, 2, B)
         self.d_axial = d_force[:, 0]
         jacobian = d_force[:, 1:].transpose(1, 0, 2, 3).reshape(2 * B, 2 * B) - self.eye

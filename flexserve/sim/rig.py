@@ -2,8 +2,11 @@
 
 A plant thread produces blocks of ~4 ms of samples (32 at 7812 Hz: the block-implicit contact
 solve costs about half as much per sample as with 2 ms blocks), paced on the monotonic clock by
-absolute sample times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift), one block
-ahead of real time. The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
+absolute sample times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift),
+``lead_blocks`` blocks ahead of real time (two: a block whose contact solve needs several Newton
+steps, at a stick-slip transition, then still comes before its samples are due). How far the plant
+is behind real time, if at all, is in :meth:`SimulatedRig.stats` (``behind_s``, ``max_behind_s``,
+late blocks and padded samples). The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
 next n readings in order from a bounded queue, stream sample k = plant sample k0 + k: a bounded
 wait and padding if the plant is behind, overflow dropped, each counted) and the
 :class:`~flexserve.sim.rtde_server.RobotStateSource` of the RTDE server (the TCP state of the plant
@@ -25,7 +28,7 @@ from typing import Any, Self
 
 import numpy as np
 
-from flexserve.control.registers import ExecutorConfig, RegisterExecutor, RegisterLayout
+from flexserve.control.registers import RegisterLayout
 from flexserve.sim.netft_server import (
     MAX_RDT_RATE_HZ,
     Axia80Faults,
@@ -33,6 +36,7 @@ from flexserve.sim.netft_server import (
     SimulatedAxia80Config,
 )
 from flexserve.sim.plant import Plant, PlantBlock, PlantConfig
+from flexserve.sim.register_executor import ExecutorConfig, RegisterExecutor
 from flexserve.sim.rtde_server import (
     RTDEFaults,
     SimulatedURConfig,
@@ -65,8 +69,9 @@ def sensor_noise(level: str, seed: int) -> SensorNoise:
 class RigConfig:
     """Where the simulated devices listen and how the plant runs. Ports 0 = any free port (tests).
 
-    http_port None: no calibration web page. block_s: plant block length; queue_s: F/T queue bound;
-    wait_s: longest wait for a late plant.
+    http_port None: no calibration web page. block_s: plant block length; lead_blocks: how many
+    blocks ahead of real time the plant runs (the twist scenario executes a register command that
+    much later); queue_s: F/T queue bound; wait_s: longest wait for a late plant.
     twist_register_offset: the ``twist`` scenario executes the command path of
     :mod:`flexserve.control.registers`: (vx, vy, vz, wx, wy, wz) [m/s, rad/s, base frame] in
     input_double_register_{offset..offset+5}, the watchdog counter and the enable flag in
@@ -82,6 +87,7 @@ class RigConfig:
     seed: int = 0
     noise: str = "axia80"
     block_s: float = 0.004
+    lead_blocks: int = 2
     queue_s: float = 0.25
     wait_s: float = 0.05
     history_s: float = 2.0
@@ -98,6 +104,8 @@ class RigConfig:
         for name in ("block_s", "queue_s", "wait_s", "history_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"RigConfig.{name} = {getattr(self, name)!r}: must be > 0")
+        if not (isinstance(self.lead_blocks, int) and 1 <= self.lead_blocks <= 16):
+            raise ValueError(f"RigConfig.lead_blocks = {self.lead_blocks!r}: must be an integer 1..16")
         if not 0 <= self.twist_register_offset <= 42:
             raise ValueError(f"RigConfig.twist_register_offset = {self.twist_register_offset!r}: must be 0..42")
 
@@ -116,9 +124,11 @@ class RigStats:
     dropped: int  # oldest samples dropped because the server fell behind
     skipped: int  # plant samples not served: before the stream's start, or late ones padded for
     padded: int  # readings repeated because the plant was late beyond the bounded wait
-    late_blocks: int  # blocks produced after their due time by more than one block
+    late_blocks: int  # blocks finished after their first sample was due
+    behind_s: float  # how far the newest plant sample is behind real time now (<= 0: ahead) [s]
+    max_behind_s: float  # the most it has been behind (0: never) [s]
     axial_clips: int  # samples whose axial force was clipped below buckling
-    unconverged_blocks: int  # contact solves that hit the Newton iteration limit
+    unconverged_blocks: int  # samples whose contact solve exhausted its evaluation budget
     watchdog_trips: int  # the twist executor stopped the robot (counter stalled or a non-finite value)
     plant_time_s: float
 
@@ -197,6 +207,7 @@ class SimulatedRig:
         self._thread: threading.Thread | None = None
         self._failure: BaseException | None = None
         self._t0 = 0.0
+        self._max_behind_s = 0.0
         # the controller side of the command path: what flexserve_speedl.script does on a real UR,
         # one cycle per plant block, with the watchdog scaled to ~0.1 s
         offset = self.config.twist_register_offset
@@ -294,6 +305,8 @@ class SimulatedRig:
                 skipped=c["skipped"],
                 padded=c["padded"],
                 late_blocks=c["late_blocks"],
+                behind_s=self.plant_time_now_s() - self.plant.time_s,
+                max_behind_s=self._max_behind_s,
                 axial_clips=self.plant.axial_clip_count,
                 unconverged_blocks=self.plant.unconverged_blocks,
                 watchdog_trips=self.executor.trips,
@@ -316,17 +329,20 @@ class SimulatedRig:
 
     # -- the plant thread --------------------------------------------------------------------------
     def _run(self) -> None:
+        lead = (self.config.lead_blocks - 1) * self._block
         try:
             while not self._stop.is_set():
-                # block [s+1, s+B] is made when sample s is due: one block ahead of real time
-                delay = self._t0 + self.plant.samples / self._rate - time.monotonic()
+                # block [s+1, s+B] is made when sample s - (lead_blocks - 1) B is due
+                delay = self._t0 + (self.plant.samples - lead) / self._rate - time.monotonic()
                 if delay > 0:
                     self._stop.wait(delay)
                     continue
-                if -delay > self._block / self._rate:
+                self._produce()
+                behind = time.monotonic() - self._t0 - (self.plant.samples - self._block + 1) / self._rate
+                if behind > 0:  # the block's first sample was due before it was ready
                     with self._cond:
                         self._counts["late_blocks"] += 1
-                self._produce()
+                        self._max_behind_s = max(self._max_behind_s, behind)
         except BaseException as error:  # surfaced by close()
             log.exception("simulated rig: plant thread failed")
             self._failure = error
@@ -398,18 +414,18 @@ class SimulatedRig:
                 block = candidate
                 if candidate.time_s[0] * self._rate <= index + 0.5:
                     break
-        i = int(np.clip(index - round(block.time_s[0] * self._rate), 0, len(block) - 1))
-        # external wrench on the tool about the TCP, base axes (UR's sign convention unverified)
-        force = block.tip_force_world_N[i]
-        tcp_force = np.concatenate([force, np.cross(block.tip_world_m[i] - block.tcp_position_m[i], force)])
-        joints = np.array(NOMINAL_JOINTS_RAD)
-        joints[0] = math.atan2(block.tcp_position_m[i, 1], block.tcp_position_m[i, 0])
+        i = min(max(index - round(block.time_s[0] * self._rate), 0), len(block) - 1)
+        # external wrench on the tool about the TCP, base axes (UR's sign convention unverified):
+        # (f, r x f) with r = tip - TCP; plain floats, one sample (np.cross costs ~20 us a call)
+        fx, fy, fz = block.tip_force_world_N[i].tolist()
+        position = block.tcp_position_m[i].tolist()
+        rx, ry, rz = (block.tip_world_m[i] - block.tcp_position_m[i]).tolist()
         return {
-            "actual_TCP_pose": np.concatenate([block.tcp_position_m[i], block.tcp_rotvec[i]]),
-            "actual_TCP_speed": np.concatenate([block.tcp_velocity_m_s[i], block.tcp_angular_velocity_rad_s[i]]),
-            "actual_TCP_force": tcp_force,
-            "actual_q": joints,
-            "actual_qd": np.zeros(6),
+            "actual_TCP_pose": (*position, *block.tcp_rotvec[i].tolist()),
+            "actual_TCP_speed": (*block.tcp_velocity_m_s[i].tolist(), *block.tcp_angular_velocity_rad_s[i].tolist()),
+            "actual_TCP_force": (fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx),
+            "actual_q": (math.atan2(position[1], position[0]), *NOMINAL_JOINTS_RAD[1:]),
+            "actual_qd": (0.0,) * 6,
             "robot_mode": ROBOT_MODE_RUNNING,
             "safety_mode": SAFETY_MODE_NORMAL,
         }

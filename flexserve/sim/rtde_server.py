@@ -243,6 +243,7 @@ class _Connection:
     period_cycles: float = 1.0
     next_cycle: float = 0.0
     streaming: bool = False
+    events: int = 0  # what the selector watches for on this socket (0: not registered)
 
 
 class SimulatedURController:
@@ -401,8 +402,8 @@ class SimulatedURController:
                 elif timeout < _SELECT_RESOLUTION_S:
                     time.sleep(max(timeout, 0.0))  # sub-millisecond precision for the cycle edge
                     timeout = 0.0
-                else:
-                    timeout -= _SELECT_RESOLUTION_S  # epoll rounds up to whole ms: wake early
+                else:  # epoll rounds up to whole ms: wait whole ms that end before the edge, once
+                    timeout = math.floor(timeout / _SELECT_RESOLUTION_S) * _SELECT_RESOLUTION_S
                 for key, mask in selector.select(timeout):
                     self._dispatch(key.fileobj, mask, faults)
         except Exception:  # a bug here must not leave clients hanging on a silent socket
@@ -410,19 +411,20 @@ class SimulatedURController:
             raise
 
     def _set_events(self, connection: _Connection, events: int) -> None:
-        selector = self._selector
-        try:
-            key = selector.get_key(connection.sock)
-        except KeyError:
-            if events:
-                selector.register(connection.sock, events, connection)
+        """(Re-)register the connection for these events; nothing to do when they are unchanged."""
+        if events == connection.events:
             return
+        selector = self._selector
         if not events:
             selector.unregister(connection.sock)
-        elif key.events != events:
+        elif connection.events:
             selector.modify(connection.sock, events, connection)
+        else:
+            selector.register(connection.sock, events, connection)
+        connection.events = events
 
     def _unregister(self, connection: _Connection) -> None:
+        connection.events = 0
         try:
             self._selector.unregister(connection.sock)
         except (KeyError, ValueError):

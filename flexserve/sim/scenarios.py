@@ -65,7 +65,7 @@ class Scenario(Protocol):
 
 def _smoothstep(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """sigma(tau) = (1 - cos(pi tau)) / 2 on [0, 1] and d sigma / d tau (zero slope at both ends)."""
-    tau = np.clip(tau, 0.0, 1.0)
+    tau = np.minimum(np.maximum(tau, 0.0), 1.0)  # np.clip costs ~10x more on small arrays
     return 0.5 * (1.0 - np.cos(np.pi * tau)), 0.5 * np.pi * np.sin(np.pi * tau)
 
 
@@ -163,6 +163,7 @@ class SurfaceSlide(_Scripted):
     _curve_ends: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
     _up_start: np.ndarray = field(init=False, repr=False, compare=False)
     _up_end: np.ndarray = field(init=False, repr=False, compare=False)
+    _phase_ends: tuple[float, float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for key in ("speed_m_s", "approach_s", "lift_s", "return_s", "lift_m", "profile_step_m", "contact_force_N"):
@@ -193,6 +194,8 @@ class SurfaceSlide(_Scripted):
         object.__setattr__(self, "_offset_world", rotation @ rigid_tip_offset_tcp_m(self.mount, self.beam))
         object.__setattr__(self, "_up_start", -axis * (clearance + curve[0] @ axis))
         object.__setattr__(self, "_up_end", -axis * (clearance + curve[-1] @ axis))
+        ends = np.cumsum([self.approach_s, self.dwell_s, length / self.speed_m_s, self.lift_s, self.return_s])
+        object.__setattr__(self, "_phase_ends", tuple(float(e) for e in ends))
 
     @property
     def slide_length_m(self) -> float:
@@ -201,37 +204,41 @@ class SurfaceSlide(_Scripted):
     @property
     def phase_ends_s(self) -> tuple[float, float, float, float, float]:
         """End times of approach, dwell, slide, lift and return (the last is the period) [s]."""
-        ends = np.cumsum(
-            [self.approach_s, self.dwell_s, self.slide_length_m / self.speed_m_s, self.lift_s, self.return_s]
-        )
-        return tuple(float(e) for e in ends)  # type: ignore[return-value]
+        return self._phase_ends
 
     def _tip_target(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rigid-tip target position (n, 3) and its velocity (n, 3) [m, m/s]."""
-        t_approach, t_dwell, t_slide, t_lift, period = self.phase_ends_s
+        """Rigid-tip target position (n, 3) and its velocity (n, 3) [m, m/s].
+
+        Each phase's formula is evaluated only on its own samples (a block of a few ms lies in
+        one phase, or two at a boundary).
+        """
+        t_approach, t_dwell, t_slide, t_lift, period = self._phase_ends
         t = np.mod(np.atleast_1d(np.asarray(time_s, dtype=float)), period)
         first, last = self._curve_ends
-
-        sigma, dsigma = _smoothstep(t / self.approach_s)
-        position = first + (1.0 - sigma)[:, None] * self._up_start
-        velocity = -(dsigma / self.approach_s)[:, None] * self._up_start
-
-        s = np.clip((t - t_dwell) * self.speed_m_s, 0.0, self.slide_length_m)
-        sliding = (t >= t_dwell) & (t < t_slide)
-        position = np.where(((t >= t_approach) | sliding)[:, None], self._curve(s), position)
-        velocity = np.where((t >= t_approach)[:, None] & ~sliding[:, None], 0.0, velocity)
-        velocity = np.where(sliding[:, None], self._curve_rate(s) * self.speed_m_s, velocity)
-
-        sigma, dsigma = _smoothstep((t - t_slide) / self.lift_s)
-        lifting = (t >= t_slide) & (t < t_lift)
-        position = np.where(lifting[:, None], last + sigma[:, None] * self._up_end, position)
-        velocity = np.where(lifting[:, None], (dsigma / self.lift_s)[:, None] * self._up_end, velocity)
-
-        sigma, dsigma = _smoothstep((t - t_lift) / self.return_s)
-        returning = t >= t_lift
-        span = first + self._up_start - last - self._up_end
-        position = np.where(returning[:, None], last + self._up_end + sigma[:, None] * span, position)
-        velocity = np.where(returning[:, None], (dsigma / self.return_s)[:, None] * span, velocity)
+        position, velocity = np.empty(t.shape + (3,)), np.empty(t.shape + (3,))
+        phase = np.searchsorted((t_approach, t_dwell, t_slide, t_lift), t, side="right")
+        for index in np.unique(phase):
+            rows = phase == index
+            tau = t[rows]
+            if index == 0:  # approach: down along the tool axis onto the path's start
+                sigma, dsigma = _smoothstep(tau / self.approach_s)
+                position[rows] = first + (1.0 - sigma)[:, None] * self._up_start
+                velocity[rows] = -(dsigma / self.approach_s)[:, None] * self._up_start
+            elif index == 1:  # dwell at the start
+                position[rows], velocity[rows] = first, 0.0
+            elif index == 2:  # slide along the tabulated rigid-tip curve
+                s = np.minimum(np.maximum((tau - t_dwell) * self.speed_m_s, 0.0), self.slide_length_m)
+                position[rows] = self._curve(s)
+                velocity[rows] = self._curve_rate(s) * self.speed_m_s
+            elif index == 3:  # lift off the end of the path
+                sigma, dsigma = _smoothstep((tau - t_slide) / self.lift_s)
+                position[rows] = last + sigma[:, None] * self._up_end
+                velocity[rows] = (dsigma / self.lift_s)[:, None] * self._up_end
+            else:  # return above the path to above its start
+                span = first + self._up_start - last - self._up_end
+                sigma, dsigma = _smoothstep((tau - t_lift) / self.return_s)
+                position[rows] = last + self._up_end + sigma[:, None] * span
+                velocity[rows] = (dsigma / self.return_s)[:, None] * span
         return position, velocity
 
     def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,8 +13,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flexserve.control.registers import (
-    ExecutorConfig,
-    RegisterExecutor,
     RegisterLayout,
     RegisterWriter,
     decode_registers,
@@ -22,6 +20,7 @@ from flexserve.control.registers import (
     next_counter,
 )
 from flexserve.devices.rtde_protocol import INPUT_VARIABLES, Recipe
+from flexserve.sim.register_executor import ExecutorConfig, RegisterExecutor
 
 SCRIPT = Path(__file__).resolve().parents[2] / "deploy" / "urscript" / "flexserve_speedl.script"
 TWIST = np.array([0.01, -0.02, 0.005, 0.1, 0.0, -0.05])

@@ -8,6 +8,8 @@ import pytest
 from flexserve.model import BeamParameters
 from flexserve.sim.beam_plant import BeamPlant
 
+pytestmark = pytest.mark.unit
+
 RATE_HZ = 7812.0
 
 

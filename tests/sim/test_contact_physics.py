@@ -10,6 +10,8 @@ import pytest
 from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface
 from flexserve.sim.contact import ContactParameters, TabulatedSurface, contact_force
 
+pytestmark = pytest.mark.unit
+
 PARAMS = ContactParameters(stiffness_N_m=2e4, damping_Ns_m=5.0, friction_coefficient=0.3, slip_speed_m_s=1e-3)
 TILTED = PlaneSurface.tilted(20.0, level_direction=(0.0, 1.0, 0.0), point_m=(0.1, 0.0, 0.05))
 

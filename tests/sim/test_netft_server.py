@@ -20,6 +20,8 @@ from flexserve.sim.netft_server import (
     SinusoidWrenchSource,
 )
 
+pytestmark = pytest.mark.live
+
 RECORD = struct.Struct(">IIIiiiiii")
 START_INFINITE = bytes.fromhex("12 34 00 02 00 00 00 00")
 STOP = bytes.fromhex("12 34 00 00 00 00 00 00")

@@ -30,6 +30,8 @@ from flexserve.sim.scenarios import (
 )
 from flexserve.sim.sensor import SensorNoise
 
+pytestmark = pytest.mark.unit
+
 QUIET = PlantConfig(noise=SensorNoise.noise_free())
 
 
@@ -136,7 +138,8 @@ def test_sliding_friction_is_mu_fn_against_the_motion() -> None:
     f_t = force - f_n[:, None] * normal
     assert np.all(block.in_contact[sliding])
     assert np.all(np.abs(f_n - 2.0) < 0.3)  # the scripted height presses ~2 N
-    np.testing.assert_allclose(np.linalg.norm(f_t, axis=1), 0.3 * f_n, rtol=1e-3)  # tanh(12 mm/s / 1 mm/s) ~ 1
+    slip = plant.config.contact.slip_speed_m_s
+    np.testing.assert_allclose(np.linalg.norm(f_t, axis=1), 0.3 * f_n * np.tanh(0.012 / slip), rtol=1e-3)  # tanh(12 mm/s / v_s)
     direction = (
         block.tcp_velocity_m_s[sliding] - np.sum(block.tcp_velocity_m_s[sliding] * normal, axis=1)[:, None] * normal
     )
@@ -144,20 +147,66 @@ def test_sliding_friction_is_mu_fn_against_the_motion() -> None:
     assert np.all(cosine < -0.999)
 
 
-def test_membrane_slide_keeps_the_contact_force_between_1_and_3_N() -> None:
+def test_membrane_slide_keeps_the_contact_force_between_1_and_3_N_inside_the_friction_cone() -> None:
     membrane = tabulated_membrane()
     slide = SurfaceSlide(
         "membrane-fast", membrane, (0.395, -0.025), (0.505, -0.025), speed_m_s=0.04, approach_s=0.3, dwell_s=0.1
     )
     plant = Plant(slide, QUIET)
     _, dwell, end, _, _ = slide.phase_ends_s
-    block = run(plant, end)
+    block = run(plant, end, block=32)
     sliding = block.time_s > dwell + 0.1
     f_n = np.sum(block.tip_force_world_N[sliding] * block.normal_world[sliding], axis=1)
     assert np.all(block.in_contact[sliding])
     assert 1.0 < f_n.min() and f_n.max() < 3.0
     assert plant.axial_clip_count == 0
     assert block.tip_world_m[sliding, 2].max() > 0.017  # it went over the peak
+    # Coulomb: the tangential force never exceeds mu f_n, over the creases and the stick-slip onset
+    # (the reported force is the solve's last iterate: consistent with the state within its tolerance)
+    touching = block.in_contact
+    normal, force = block.normal_world[touching], block.tip_force_world_N[touching]
+    along = np.sum(force * normal, axis=1)
+    tangential = np.linalg.norm(force - along[:, None] * normal, axis=1)
+    cone = plant.config.contact.friction_coefficient * along + plant.config.contact_tolerance_N
+    assert np.all(tangential <= cone)
+    assert plant.unconverged_blocks == 0
+
+
+@pytest.mark.parametrize("name", ["plane", "membrane"])
+def test_contact_solve_converges_within_its_budget_at_the_stick_slip_onset(name: str) -> None:
+    """The slides start from rest on the surface: the tip sticks, the nozzle bends, the tip slips.
+    Every block of that transition converges (no sample left unconverged) and no block needs more
+    than its evaluation budget, so its cost is bounded."""
+    plant = Plant(name, QUIET)
+    _, dwell, _, _, _ = plant.scenario.phase_ends_s
+    while plant.time_s < dwell - 0.05:
+        plant.step(32)
+    evaluations = []
+    while plant.time_s < dwell + 0.3:
+        before = plant.contact_evaluations
+        block = plant.step(32)
+        evaluations.append(plant.contact_evaluations - before)
+        assert block.in_contact.all()
+    assert plant.unconverged_blocks == 0
+    assert max(evaluations) <= plant.config.max_contact_evaluations
+    # it did slip: the tip moves with the TCP at the end and friction is mu f_n
+    f_n = np.sum(block.tip_force_world_N * block.normal_world, axis=1)
+    tangential = np.linalg.norm(block.tip_force_world_N - f_n[:, None] * block.normal_world, axis=1)
+    slip = plant.config.contact.slip_speed_m_s
+    np.testing.assert_allclose(tangential, 0.3 * f_n * np.tanh(0.012 / slip), rtol=2e-2)
+
+
+def test_lifted_free_response_is_the_beam_stepped_sample_by_sample() -> None:
+    """X_free from the stacked powers of Phi = the BeamPlant's FOH step with zero new force."""
+    plant = Plant("free", QUIET)
+    rng = np.random.default_rng(1)
+    x, u = rng.normal(size=plant.beam.x.shape) * 1e-4, rng.normal(size=2)
+    lifted = plant._lifted()
+    free = lifted.free_response(x, u, 20)
+    beam = BeamPlant(plant.config.beam, plant.config.sample_rate_hz, p_resolution_N=plant.config.axial_resolution_N)
+    beam.x, beam.u = x.copy(), u.copy()
+    reference = beam.step_block(np.zeros((20, 2)), 0.0)
+    np.testing.assert_allclose(free[:, :, : plant.model.n_dof].transpose(1, 0, 2), reference.q, rtol=1e-9, atol=1e-18)
 
 
 def test_free_motion_reads_the_holder_weight_plus_bias_and_noise() -> None:
@@ -233,5 +282,9 @@ def test_registry_scenarios_run_and_bad_config_names_the_field() -> None:
         assert len(Plant(name, QUIET).step(8)) == 8
     with pytest.raises(ValueError, match="max_axial_fraction"):
         PlantConfig(max_axial_fraction=1.5)
+    with pytest.raises(ValueError, match="max_contact_evaluations"):
+        PlantConfig(max_contact_evaluations=1)
+    with pytest.raises(ValueError, match="contact_tolerance_N"):
+        PlantConfig(contact_tolerance_N=0.0)
     with pytest.raises(ValueError, match="Plant.step"):
         Plant(make_scenario("free"), QUIET).step(0)

@@ -14,10 +14,13 @@ import pytest
 
 from flexserve.devices.rdt import RdtCommand, decode_records, pack_request
 from flexserve.devices.rtde import RTDEConnection
+from flexserve.sim.cli import behind_line
 from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.rig import RigConfig, SimulatedRig, sensor_noise
 from flexserve.sim.scenarios import FreeMotion
 from flexserve.sim.sensor import SensorNoise
+
+pytestmark = pytest.mark.live
 
 RATE_HZ = 2000.0  # with 8 ms blocks: keeps the plant ahead of real time on a loaded 2-core machine
 BLOCK_S = 0.008
@@ -229,5 +232,31 @@ def test_config_errors_name_the_key() -> None:
         RigConfig(ft_rate_hz=9000.0)
     with pytest.raises(ValueError, match="noise"):
         sensor_noise("loud", 0)
+    with pytest.raises(ValueError, match="lead_blocks"):
+        RigConfig(lead_blocks=0)
     with pytest.raises(ValueError, match="ft_rate_hz"):
         SimulatedRig(RigConfig(ft_rate_hz=1000.0), Plant("free", replace(PlantConfig(), sample_rate_hz=2000.0)))
+
+
+class SlowFreeMotion(FreeMotion):
+    """Free motion whose every block costs 3 block periods of wall time: a plant that cannot keep up."""
+
+    def motion(self, time_s: np.ndarray):  # type: ignore[no-untyped-def]
+        time.sleep(3 * BLOCK_S)
+        return super().motion(time_s)
+
+
+def test_a_plant_behind_real_time_says_by_how_much() -> None:
+    rig = quiet_rig("127.0.0.36", scenario=SlowFreeMotion(), lead_blocks=1)
+    rig.start(servers=False)
+    try:
+        before = rig.stats()
+        time.sleep(0.3)
+        after = rig.stats()
+    finally:
+        rig.close()
+    assert after.late_blocks > before.late_blocks
+    assert after.max_behind_s > BLOCK_S and after.behind_s > BLOCK_S  # ~2 block periods lost per block
+    line = behind_line(before, after, 0.3)
+    assert line is not None and "behind real time" in line and f"{after.late_blocks - before.late_blocks} late" in line
+    assert behind_line(after, after, 0.3) is None  # nothing new: no line

@@ -32,6 +32,8 @@ from flexserve.sim.rtde_server import (
     StaticRobotSource,
 )
 
+pytestmark = pytest.mark.live
+
 h = bytes.fromhex
 # Catch up on every late cycle (never skip) so timestamp steps stay exact on a loaded machine.
 CATCH_UP = 10_000

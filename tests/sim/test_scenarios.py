@@ -17,6 +17,8 @@ from flexserve.sim.scenarios import (
     rigid_tip_offset_tcp_m,
 )
 
+pytestmark = pytest.mark.unit
+
 SCRIPTED = ("plane", "membrane", "sinusoid", "free")
 
 
