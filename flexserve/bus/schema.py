@@ -23,57 +23,52 @@ defaults): a decoder ignores fields it does not know and fills defaults for miss
 a missing required field is an error naming the message and the fields. A different MAJOR is an
 error naming the message and both versions.
 
-JSON encoding (every message except :class:`WrenchBatch`)
----------------------------------------------------------
+JSON encoding (every message; the bus form of all but the binary ones)
+------------------------------------------------------------------------
 One UTF-8 JSON object: ``{"message_type": "<class name>", "schema_version": "1.0", "robot_id": ...,
 "stamp_ns": ..., <fields>}``. Arrays are nested lists in C (row-major) order with the documented
 shape; booleans are JSON booleans; NaN and ±inf (unknown / unavailable) are ``null`` (decoders read
 ``null`` in a float field as NaN). ns stamps exceed 2^53: JavaScript readers need a BigInt-aware
-parser or accept a rounding of about 256 ns.
+parser or accept a rounding of about 256 ns. :func:`encode_json` gives this form of any message
+(``flexserve echo`` prints it; recordings store it for every message but the fixed-layout ones).
 
-Binary encoding (:class:`WrenchBatch`, the 7.8 kHz stream)
-----------------------------------------------------------
+Binary encoding (the streams: :class:`WrenchBatch` at 7.8 kHz, :class:`Estimate`, :class:`PlantTruth`)
+-------------------------------------------------------------------------------------------------------
 Little-endian throughout::
 
     offset  type      field
     0       4 bytes   magic b"FXSB"
     4       u8        schema major
     5       u8        schema minor
-    6       u8        message type id (1 = WrenchBatch)
+    6       u8        message type id (1 = WrenchBatch, 3 = Estimate, 64 = PlantTruth)
     7       u8        L = length of robot_id in bytes
     8       u32       n = number of samples
-    12      u32       D = offset of the first array (24 + L rounded up to a multiple of 8)
+    12      u32       D = offset of the first array (a multiple of 8)
     16      i64       stamp_ns
-    24      L bytes   robot_id (ASCII), then zero padding up to D
-    D       arrays, each n x (row size), C order, in this order:
-            i64[n]    host_receive_ns   (host wall-clock arrival of the datagram) [ns]
-            i64[n]    sample_stamp_ns   (reconstructed sample time, :mod:`flexserve.core.timesync`) [ns]
-            f64[n,6]  wrench_sensor     (Fx, Fy, Fz [N], Tx, Ty, Tz [N m]), sensor frame
-            u32[n]    rdt_sequence
-            u32[n]    ft_sequence
-            u32[n]    status            (sensor status word, protocols.md §1.6)
+    24      L bytes   robot_id (ASCII)
+    24+L    only for messages with fields other than (n, fixed sizes...) number arrays (Estimate):
+            u32 J, then J bytes of UTF-8 JSON {"dims": {name: size}, "fields": {name: value}}: the
+            sizes of named dimensions (Estimate: "n_dof" = 2N) and the other fields in their JSON
+            form (Estimate: estimator, n_elements, invalid_reason as a list of n strings)
+    ...     zero padding up to D
+    D       the (n, row) number arrays, each C order, in declaration order:
+            WrenchBatch: i64[n] host_receive_ns, i64[n] sample_stamp_ns, f64[n,6] wrench_sensor,
+                         u32[n] rdt_sequence, u32[n] ft_sequence, u32[n] status
+            Estimate:    i64[n] sample_stamp_ns, u32[n] ft_sequence, f64[n,2,n_dof] q,
+                         f64[n,3] tip_position_nozzle, tip_position_world, tip_force_nozzle,
+                         tip_force_world, f64[n] axial_force_N, f64[n,3] contact_point_world,
+                         contact_velocity_world, normal_world, bool[n] in_contact, bool[n] valid
+                         (bool = one byte, 0 or 1)
 
-Size = D + 76 n bytes (1 248 B for n = 16 and robot id "ur5e"). The arrays are 8-byte aligned, so
-C, Rust or numpy readers can view them in place (``np.frombuffer(buf, "<i8", n, D)`` ...). A newer
-minor version may append arrays after ``status`` and header fields before D: readers use D and
-ignore trailing bytes.
+WrenchBatch: size = D + 76 n bytes (1 248 B for n = 16 and robot id "ur5e"). The arrays are 8-byte
+aligned where their element size is 8, so C, Rust or numpy readers can view them in place
+(``np.frombuffer(buf, "<i8", n, D)`` ...). A newer minor version may append arrays after the last
+one and header fields before D: readers use D and ignore trailing bytes.
 
-Cost (2-core dev machine under load, Python 3.11, numpy 2.4; median of 2000 calls; decode includes
-the field checks of construction)::
-
-    WrenchBatch n = 16   binary: encode   3 µs, decode  15 µs, 1 248 B
-                         JSON:   encode  60 µs, decode  45 µs, 2 855 B
-    WrenchBatch n = 70   binary: encode   3 µs, decode  15 µs, 5 352 B
-                         JSON:   encode 250 µs, decode 150 µs, 11 944 B
-    Estimate    n = 1    JSON:   encode  36 µs, decode  39 µs,   927 B
-    Estimate    n = 5    JSON:   encode  90 µs, decode  72 µs, 3 123 B
-
-At 7.8 kHz in 16-sample blocks (490 messages/s) JSON would cost ~3 % of a core to encode and as
-much again in every subscriber, growing with n; binary costs 0.15 % and stays flat, so the raw
-wrench is binary. Estimates are batched: one :class:`Estimate` carries the n (typically 1-5)
-estimates of one processing block, which are ready at the same instant anyway, so batching adds no
-latency; an extra sample costs ~14 µs to encode against ~36 µs for an extra message (plus a zenoh
-put per message).
+Why binary: JSON's cost grows with n and is paid again by every subscriber (a WrenchBatch of 16
+samples costs ~20x more to encode as JSON than in binary, an Estimate ~5x); the daemon publishes
+~500 of each per second. The daemon builds its own messages with :meth:`Message.trusted` (no
+coercion: its arrays already have the declared types); decoding foreign bytes checks every field.
 """
 
 from __future__ import annotations
@@ -83,7 +78,7 @@ import math
 import struct
 import typing
 from dataclasses import MISSING, dataclass, fields
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, Any, ClassVar, Self
 
 import numpy as np
 
@@ -92,6 +87,7 @@ from flexserve.bus.keys import validate_robot_id
 SCHEMA_VERSION = "1.0"
 BINARY_MAGIC = b"FXSB"
 _BINARY_HEADER = struct.Struct("<4sBBBBIIq")  # magic, major, minor, type id, L, n, D, stamp_ns
+_SECTION_LENGTH = struct.Struct("<I")  # length of the JSON section of a binary message
 
 
 def _parse_version(text: object, where: str) -> tuple[int, int]:
@@ -214,8 +210,10 @@ class Message:
 
     MESSAGE_TYPE_ID: ClassVar[int] = 0
     SPECS: ClassVar[tuple[_FieldSpec, ...]] = ()
-    BINARY: ClassVar[bool] = False
-    BINARY_LAYOUT: ClassVar[tuple[tuple[str, np.dtype, tuple[int, ...]], ...]] = ()  # (field, dtype, row shape)
+    BINARY: ClassVar[bool] = False  # travels in the binary encoding (else JSON)
+    BINARY_LAYOUT: ClassVar[tuple[tuple[str, np.dtype, tuple[int | str, ...]], ...]] = ()  # (field, dtype, row shape)
+    BINARY_EXTRAS: ClassVar[tuple[str, ...]] = ()  # binary: the fields carried in the JSON section
+    FIXED_LAYOUT: ClassVar[bool] = False  # binary with only (n, fixed sizes...) number arrays: no JSON section
 
     robot_id: str
     stamp_ns: int
@@ -244,6 +242,24 @@ class Message:
     def _check(self) -> None:
         """Message-specific constraints beyond types and shapes (override; raise SchemaError)."""
 
+    @classmethod
+    def trusted(cls, **values: Any) -> Self:
+        """Build a message from values already of the declared types and shapes, without coercing or
+        checking them: for the messages the daemon makes from its own arrays at hundreds per second.
+        Foreign bytes never take this path: :func:`decode` checks every field."""
+        message = object.__new__(cls)
+        for f in fields(cls):
+            if f.name in values:
+                value = values[f.name]
+            elif f.default is not MISSING:
+                value = f.default
+            elif f.default_factory is not MISSING:
+                value = f.default_factory()
+            else:
+                raise SchemaError(f"{cls.__name__}: missing required field {f.name!r}")
+            object.__setattr__(message, f.name, value)
+        return message
+
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
@@ -271,8 +287,9 @@ def _values_equal(a: Any, b: Any) -> bool:
 def message(type_id: int, *, binary: bool = False):
     """Class decorator: make a frozen keyword-only dataclass of a Message subclass and register it.
 
-    ``binary=True`` selects the binary codec, which admits only array fields with a leading "n"
-    dimension (stored in declaration order, see the module docstring).
+    ``binary=True`` selects the binary codec: number arrays with a leading "n" dimension are stored
+    in declaration order; everything else (scalars, string arrays, the sizes of named dimensions)
+    goes in the JSON section (see the module docstring).
     """
 
     def register(cls: type[Message]) -> type[Message]:
@@ -282,14 +299,12 @@ def message(type_id: int, *, binary: bool = False):
         cls.BINARY = binary
         if binary:
             body = [s for s in cls.SPECS if s.name not in _HEADER_FIELDS]
-            if any(
-                s.kind != "array"
-                or s.array.shape[:1] != ("n",)
-                or not all(isinstance(d, int) for d in s.array.shape[1:])
-                for s in body
-            ):
-                raise TypeError(f"{cls.__name__}: binary messages take only (n, fixed sizes...) array fields")
-            cls.BINARY_LAYOUT = tuple((s.name, np.dtype(s.array.dtype), s.array.shape[1:]) for s in body)
+            arrays = [s for s in body if s.kind == "array" and s.array.dtype != STR and s.array.shape[:1] == ("n",)]
+            if not arrays:
+                raise TypeError(f"{cls.__name__}: a binary message needs at least one (n, ...) number array")
+            cls.BINARY_LAYOUT = tuple((s.name, np.dtype(s.array.dtype), s.array.shape[1:]) for s in arrays)
+            cls.BINARY_EXTRAS = tuple(s.name for s in body if s not in arrays)
+            cls.FIXED_LAYOUT = not cls.BINARY_EXTRAS and all(isinstance(d, int) for _, _, row in cls.BINARY_LAYOUT for d in row)
         if any(s.name == _TYPE_KEY for s in cls.SPECS):
             raise TypeError(f"{cls.__name__}: field name {_TYPE_KEY!r} is reserved")
         if cls.__name__ in _REGISTRY_BY_NAME or type_id in _REGISTRY_BY_ID:
@@ -358,7 +373,7 @@ class RobotState(Message):
     runtime_state: int
 
 
-@message(type_id=3)
+@message(type_id=3, binary=True)
 class Estimate(Message):
     """The n estimates of one processing block (500 Hz samples), all from one estimator.
 
@@ -647,18 +662,22 @@ def _decode_json(data: bytes) -> Message:
 
 
 def _encode_binary(msg: Message) -> bytes:
+    cls = type(msg)
     robot = msg.robot_id.encode("ascii")
-    data_offset = -(-(_BINARY_HEADER.size + len(robot)) // 8) * 8
     n = msg.n_samples
-    major, minor = _parse_version(msg.schema_version, type(msg).__name__)
-    header = _BINARY_HEADER.pack(
-        BINARY_MAGIC, major, minor, msg.MESSAGE_TYPE_ID, len(robot), n, data_offset, msg.stamp_ns
-    )
-    parts = [header, robot, bytes(data_offset - len(header) - len(robot))]
-    parts += [
-        np.ascontiguousarray(getattr(msg, name), dtype=dtype).tobytes() for name, dtype, _row in type(msg).BINARY_LAYOUT
-    ]
-    return b"".join(parts)
+    arrays = [np.ascontiguousarray(getattr(msg, name), dtype=dtype) for name, dtype, _row in cls.BINARY_LAYOUT]
+    section = b""
+    if not cls.FIXED_LAYOUT:
+        dims = {d: size for (_, _, row), a in zip(cls.BINARY_LAYOUT, arrays) for d, size in zip(row, a.shape[1:]) if isinstance(d, str)}
+        specs = {s.name: s for s in cls.SPECS}
+        fields_ = {name: _json_value(specs[name], getattr(msg, name)) for name in cls.BINARY_EXTRAS}
+        blob = json.dumps({"dims": dims, "fields": fields_}, separators=(",", ":"), allow_nan=False).encode()
+        section = _SECTION_LENGTH.pack(len(blob)) + blob
+    data_offset = -(-(_BINARY_HEADER.size + len(robot) + len(section)) // 8) * 8
+    major, minor = _parse_version(msg.schema_version, cls.__name__)
+    header = _BINARY_HEADER.pack(BINARY_MAGIC, major, minor, msg.MESSAGE_TYPE_ID, len(robot), n, data_offset, msg.stamp_ns)
+    padding = bytes(data_offset - len(header) - len(robot) - len(section))
+    return b"".join([header, robot, section, padding, *(a.tobytes() for a in arrays)])
 
 
 def _decode_binary(data: bytes) -> Message:
@@ -670,26 +689,63 @@ def _decode_binary(data: bytes) -> Message:
         raise SchemaError(f"binary payload: unknown message type id {type_id}")
     name = cls.__name__
     _check_version(name, f"{major}.{minor}")
-    if data_offset < _BINARY_HEADER.size + robot_len or data_offset % 8:
+    robot_end = _BINARY_HEADER.size + robot_len
+    if data_offset < robot_end or data_offset % 8 or data_offset > len(data):
         raise SchemaError(f"{name}: data offset {data_offset} inconsistent with robot_id length {robot_len}")
     try:
-        robot_id = data[_BINARY_HEADER.size : _BINARY_HEADER.size + robot_len].decode("ascii")
+        robot_id = data[_BINARY_HEADER.size : robot_end].decode("ascii")
     except UnicodeDecodeError:
         raise SchemaError(f"{name}: robot_id is not ASCII") from None
+    dims: dict[str, int] = {}
+    extras: dict[str, Any] = {}
+    if not cls.FIXED_LAYOUT:
+        dims, extras = _decode_section(data, robot_end, data_offset, name)
     arrays = {}
     offset = data_offset
     for field_name, dtype, row in cls.BINARY_LAYOUT:
-        count = n * math.prod(row)
+        shape = tuple(dims.get(d, -1) if isinstance(d, str) else d for d in row)
+        if any(not isinstance(d, int) or d < 0 for d in shape):
+            raise SchemaError(f"{name}: the JSON section gives no valid size for the dimensions of {field_name} {row}")
+        count = n * math.prod(shape)
         end = offset + count * dtype.itemsize
         if end > len(data):
             raise SchemaError(
                 f"{name}: payload of {len(data)} bytes ends inside {field_name} (needs {end} for n = {n})"
             )
-        arrays[field_name] = np.frombuffer(data, dtype, count, offset).reshape((n, *row))
+        arrays[field_name] = np.frombuffer(data, dtype, count, offset).reshape((n, *shape))
         offset = end
     if offset != len(data) and (major, minor) <= _OWN_VERSION:
         raise SchemaError(f"{name}: {len(data) - offset} trailing bytes after the arrays for n = {n}")
-    return cls(robot_id=robot_id, stamp_ns=stamp_ns, schema_version=f"{major}.{minor}", **arrays)
+    missing = [f for f in cls.BINARY_EXTRAS if f not in extras and next(s for s in cls.SPECS if s.name == f).required]
+    if missing:
+        raise SchemaError(f"{name}: the JSON section lacks the required field(s) {', '.join(map(repr, missing))}")
+    known = {f: extras[f] for f in cls.BINARY_EXTRAS if f in extras}
+    try:
+        return cls(robot_id=robot_id, stamp_ns=stamp_ns, schema_version=f"{major}.{minor}", **arrays, **known)
+    except SchemaError:
+        raise
+    except (TypeError, ValueError) as error:
+        raise SchemaError(f"{name}: {error}") from None
+
+
+def _decode_section(data: bytes, start: int, data_offset: int, name: str) -> tuple[dict[str, int], dict[str, Any]]:
+    """The JSON section of a binary message: u32 length, then {"dims": {...}, "fields": {...}}."""
+    if start + _SECTION_LENGTH.size > data_offset:
+        raise SchemaError(f"{name}: no room for the JSON section before the data offset {data_offset}")
+    (length,) = _SECTION_LENGTH.unpack_from(data, start)
+    begin = start + _SECTION_LENGTH.size
+    if begin + length > data_offset:
+        raise SchemaError(f"{name}: the JSON section of {length} bytes runs past the data offset {data_offset}")
+    try:
+        document = json.loads(data[begin : begin + length])
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise SchemaError(f"{name}: the JSON section is not JSON ({error})") from None
+    if not isinstance(document, dict) or not isinstance(document.get("dims", {}), dict) or not isinstance(document.get("fields", {}), dict):
+        raise SchemaError(f"{name}: the JSON section must be an object with 'dims' and 'fields' objects")
+    dims = document.get("dims", {})
+    if not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**31 for v in dims.values()):
+        raise SchemaError(f"{name}: the JSON section's dims must be sizes (integers >= 0)")
+    return dims, document.get("fields", {})
 
 
 def message_types() -> dict[str, type[Message]]:

@@ -4,12 +4,25 @@ One block of F/T samples (with the robot state already interpolated to each samp
 
     tare / holder gravity → sensor-to-root mapping → [full-rate estimators, e.g. the UIO]
     → decimation to the estimation rate → [decimated estimators, e.g. quasi-static WLS]
-    → contact point and velocity (eq. 21–25) → surface normal (eq. 30–32) → validity
+    → alignment to the slowest estimator's lag → contact point and velocity (eq. 21–25)
+    → surface normal (eq. 30–32) → validity
 
 and comes out as one :class:`PipelineOutput` at the estimation rate. The daemon feeds it from the
 devices, ``flexserve reproduce`` and replay feed it from simulations or recordings: the same code.
 The first estimator named in the configuration is the *primary*: it drives the contact point and
 the normal; the others are computed beside it for comparison.
+
+Columnar throughout: the TCP orientation is converted once per block (rotation vector → quaternion
+and matrix for the raw samples, the window-mean quaternion → matrix and rotation vector for the
+estimates), and every estimator, the holder's gravity and the contact kinematics share those.
+Estimators are held through :class:`~flexserve.estimation.estimator.Estimator`: typed blocks in
+and out. A smoother's estimates trail its inputs (``lag_steps``); everything in one output is
+aligned to the largest lag, so each estimate is stamped with the time it describes.
+
+A tare measures the sensor noise besides the bias; with ``noise_from_tare`` the estimators are
+rebuilt for it (their per-tick state carried over). :meth:`EstimationPipeline.health` reports it,
+the weights in use and whether the tool matches its configuration
+(:mod:`flexserve.estimation.consistency`).
 """
 
 from __future__ import annotations
@@ -20,8 +33,10 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flexserve.estimation.consistency import ToolConsistency, ToolConsistencyConfig
 from flexserve.estimation.contact import ContactKinematics, contact_kinematics
-from flexserve.estimation.decimation import Decimator
+from flexserve.estimation.decimation import FieldDecimator
+from flexserve.estimation.estimator import Estimator, RootReactionBlock
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
 from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
 from flexserve.estimation.quasistatic import QuasiStaticEstimator, WrenchNoise
@@ -33,11 +48,19 @@ from flexserve.model import BeamModel, BeamParameters, ToolMount
 EstimatorName = Literal["quasistatic", "kalman", "uio"]
 ESTIMATOR_NAMES = ("quasistatic", "kalman", "uio")
 GRAVITY_WORLD_MPS2 = np.array([0.0, 0.0, -9.80665])
+#: A tare whose spread on an axis is below this is a frozen or clipped signal, not noise [N, N·m].
+MIN_MEASURED_NOISE = 1e-7
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Everything the pipeline needs; defaults = the paper's nozzle on the default mount."""
+    """Everything the pipeline needs; defaults = the paper's nozzle on the default mount.
+
+    ``quasistatic_elements`` / ``kalman_elements``: each estimator's own beam discretisation (the
+    UIO's is in ``uio``, N = 1 as in the paper). ``noise_from_tare``: a tare's measured noise
+    replaces ``noise`` in the weights. ``normal_restart_after_s``: a contact after this long without
+    one restarts the normal estimate from minus the tool axis.
+    """
 
     beam: BeamParameters = field(default_factory=BeamParameters)
     mount: ToolMount = field(default_factory=ToolMount)
@@ -45,10 +68,13 @@ class PipelineConfig:
     estimation_rate_hz: float = 500.0
     estimators: tuple[EstimatorName, ...] = ("quasistatic",)
     noise: WrenchNoise = field(default_factory=WrenchNoise)
+    noise_from_tare: bool = True
     uio: UIOConfig = field(default_factory=UIOConfig)  # its own beam discretisation (N = 1); runs at sensor_rate_hz
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
-    kalman_elements: int = 5  # the Kalman filter's own beam discretisation
+    kalman_elements: int = 2
+    quasistatic_elements: int = 2
     normal: NormalEstimatorConfig = field(default_factory=NormalEstimatorConfig)
+    consistency: ToolConsistencyConfig = field(default_factory=ToolConsistencyConfig)
     contact_force_threshold_N: float = 0.3
     holder_mass_kg: float = 0.0
     holder_com_sensor_m: tuple[float, float, float] = (0.0, 0.0, 0.02)
@@ -58,8 +84,10 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if not self.estimators or not set(self.estimators) <= set(ESTIMATOR_NAMES) or len(set(self.estimators)) != len(self.estimators):
             raise ValueError(f"estimators = {self.estimators!r}: a non-empty list of distinct {', '.join(ESTIMATOR_NAMES)}")
-        if not (isinstance(self.kalman_elements, int) and 1 <= self.kalman_elements <= 20):
-            raise ValueError(f"kalman_elements = {self.kalman_elements!r}: must be an integer in [1, 20]")
+        for name in ("kalman_elements", "quasistatic_elements"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int) and 1 <= value <= 20):
+                raise ValueError(f"{name} = {value!r}: must be an integer in [1, 20]")
         for name in ("sensor_rate_hz", "estimation_rate_hz", "contact_force_threshold_N"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: must be a finite number > 0")
@@ -90,10 +118,15 @@ class RobotBlock:
     tcp_speed: np.ndarray
     stale: np.ndarray
 
+    @classmethod
+    def from_pose(cls, tcp_pose: np.ndarray, tcp_speed: np.ndarray, stale: np.ndarray) -> RobotBlock:
+        """From UR poses (n, 6) (position, rotation vector), twists (n, 6) and stale flags (n,)."""
+        return cls(np.asarray(tcp_pose, float), np.asarray(tcp_speed, float), np.asarray(stale, bool))
+
 
 @dataclass(frozen=True)
 class PipelineOutput:
-    """k estimates at the estimation rate (k may be 0)."""
+    """k estimates at the estimation rate (k may be 0), all describing the times ``time_s``."""
 
     time_s: np.ndarray  # (k,)
     tcp_pose: np.ndarray  # (k, 6)
@@ -112,56 +145,155 @@ class PipelineOutput:
         return int(self.time_s.shape[0])
 
 
+@dataclass(frozen=True)
+class EstimatorHealth:
+    """What the estimators currently assume and whether the data agree (for the daemon's status key).
+
+    measured_noise_std: (6,) 1 sigma per axis of the last tare (Fx Fy Fz [N], Tx Ty Tz [N·m]); NaN
+    before any. weights_noise: the noise the estimators' weights are made for (the tare's, or the
+    configured one). predicted_force_std_N: the primary's 1-sigma tip-force noise per plane at p = 0.
+    tool_residual_ratio: the WLS residual over the sensor noise (~1 when the tool matches; NaN
+    without loaded data). measured_lever_arm_m / configured_lever_arm_m: the root moment per newton
+    of tip force, measured and from the configured tool. note: one sentence with the numbers when
+    something is wrong (tool mismatch, a frozen tare window), else "".
+    """
+
+    measured_noise_std: tuple[float, float, float, float, float, float]
+    weights_noise: WrenchNoise
+    predicted_force_std_N: float
+    tool_residual_ratio: float
+    measured_lever_arm_m: float
+    configured_lever_arm_m: float
+    note: str
+
+
+class _Align:
+    """Delays a stream of row blocks so that it lines up with a slower one: drops the first ``drop``
+    rows (they describe times before the stream began) and holds back the newest ``hold``."""
+
+    def __init__(self, drop: int, hold: int) -> None:
+        self._drop, self._hold = drop, hold
+        self._pending: dict[str, np.ndarray] | None = None
+
+    def push(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self._drop:
+            dropped = min(self._drop, len(next(iter(rows.values()))))
+            rows = {name: value[dropped:] for name, value in rows.items()}
+            self._drop -= dropped
+        if not self._hold:
+            return rows
+        joined = rows if self._pending is None else {n: np.concatenate([self._pending[n], v]) for n, v in rows.items()}
+        ready = max(0, len(next(iter(joined.values()))) - self._hold)
+        self._pending = {name: value[ready:] for name, value in joined.items()}
+        return {name: value[:ready] for name, value in joined.items()}
+
+
+def _continuous_quaternions(quat: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """Flip signs so consecutive quaternions (n, 4) lie in one hemisphere (q and -q are one rotation),
+    continuing from ``previous`` (the last one of the block before): their window means are then the
+    chordal mean rotation once normalised."""
+    reference = np.concatenate([quat[:1] if previous is None else previous[None], quat[:-1]])
+    flips = np.cumprod(np.where(np.einsum("ij,ij->i", quat, reference) < 0, -1.0, 1.0))
+    return quat * flips[:, None]
+
+
 class EstimationPipeline:
     """Stateful wiring of the pure estimators; feed consecutive blocks with :meth:`process`."""
 
     def __init__(self, config: PipelineConfig = PipelineConfig()) -> None:
         self.config = config
-        self.model = BeamModel(config.beam)
-        self._decimator = Decimator(config.sensor_rate_hz, config.estimation_rate_hz)
-        per_estimate = self._decimator.samples_per_output
-        # estimators at the estimation rate: name -> (their beam model, estimate(Q_m, p))
-        self._decimated: dict[str, tuple[BeamModel, object]] = {}
-        self._wls = None
-        if "quasistatic" in config.estimators:
-            self._wls = QuasiStaticEstimator(self.model, config.mount, config.noise, per_estimate, config.max_compression_fraction)
-            self._decimated["quasistatic"] = (self.model, self._wls.estimate)
-        if "kalman" in config.estimators:
-            model = BeamModel(replace(config.beam, n_elements=config.kalman_elements))
-            kalman = KalmanEstimator(model, config.mount, config.noise, config.estimation_rate_hz, per_estimate, config.kalman)
-            self._decimated["kalman"] = (model, kalman.estimate)
-        self._uio = (
-            UnknownInputObserver(replace(config.uio, sample_rate_hz=config.sensor_rate_hz), config.beam)
-            if "uio" in config.estimators
-            else None
-        )
+        self.model = BeamModel(replace(config.beam, n_elements=config.quasistatic_elements))
+        self._window = FieldDecimator(config.sensor_rate_hz, config.estimation_rate_hz)
+        self.noise = config.noise
+        self.measured_noise_std = np.full(6, np.nan)
+        self._tare_note = ""
+        self._estimators: dict[str, Estimator] = {name: self._build(name, config.noise) for name in config.estimators}
+        self._full_rate = {name: FieldDecimator(config.sensor_rate_hz, config.estimation_rate_hz)
+                           for name in config.estimators if name == "uio"}
+        self.models = {name: e.model for name, e in self._estimators.items()}
+        self._wls = self._estimators.get("quasistatic") or self._build("quasistatic", config.noise)
+        self._consistency = ToolConsistency(self._wls, config.beam.length_m, 1.0 / config.estimation_rate_hz, config.consistency)
+        lag = max(e.lag_steps for e in self._estimators.values())
+        self._aligners = {name: _Align(e.lag_steps, lag - e.lag_steps) for name, e in self._estimators.items()}
+        self._window_align = _Align(0, lag)
         self._compression_limit_N = config.max_compression_fraction * self.model.buckling_load_N()
-        self.models = {name: model for name, (model, _) in self._decimated.items()}
-        if self._uio is not None:
-            self.models["uio"] = self._uio.model
         self.normal_estimator = NormalEstimator(config.normal)
         self.bias = np.zeros(6)
-        self._tare_gravity = np.zeros(6)
         self._samples_out_of_contact = np.inf
+        self._last_quat: np.ndarray | None = None
+
+    def _build(self, name: str, noise: WrenchNoise) -> Estimator:
+        c = self.config
+        per_estimate = self._window.samples_per_output
+        if name == "quasistatic":
+            return QuasiStaticEstimator(self.model, c.mount, noise, per_estimate, c.max_compression_fraction)
+        if name == "kalman":
+            model = BeamModel(replace(c.beam, n_elements=c.kalman_elements))
+            return KalmanEstimator(model, c.mount, noise, c.estimation_rate_hz, per_estimate, c.kalman)
+        return UnknownInputObserver(replace(c.uio, sample_rate_hz=c.sensor_rate_hz), c.beam)  # noise-independent design
 
     # --- commands -------------------------------------------------------------------------------
     def tare(self, sensor: SensorBlock, robot: RobotBlock) -> None:
-        """Take the bias from a force-free block: mean reading minus the holder's weight in that pose.
+        """Take the bias from a force-free block (mean reading minus the holder's weight in that pose)
+        and its noise (the spread about it); with ``noise_from_tare`` the estimators' weights follow.
 
         It applies from the next sample on (the estimation window open at that moment mixes both).
         """
-        self.bias = tare(sensor.wrench_sensor).bias - self._holder_wrench(robot.tcp_pose).mean(axis=0)
+        rotation = Rotation.from_rotvec(np.asarray(robot.tcp_pose)[:, 3:]).as_matrix()
+        measured = tare(np.asarray(sensor.wrench_sensor) - self._holder_wrench(rotation))
+        self.bias = measured.bias
+        self.measured_noise_std = measured.noise_std
+        frozen = measured.noise_std < MIN_MEASURED_NOISE
+        if frozen.any():
+            axes = ", ".join(np.array(["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"])[frozen])
+            self._tare_note = (f"the tare window did not vary on {axes} (a frozen or clipped signal): "
+                               "the configured noise stays in the weights")
+            return
+        self._tare_note = ""
+        if self.config.noise_from_tare:
+            self.set_noise(WrenchNoise.measured(measured.noise_std))
+
+    def set_noise(self, noise: WrenchNoise) -> None:
+        """Rebuild the noise-weighted estimators for ``noise``, keeping their per-tick state."""
+        self.noise = noise
+        for name, old in self._estimators.items():
+            if name == "uio":
+                continue
+            new = self._build(name, noise)
+            new.state = old.state
+            self._estimators[name] = new
+        self._wls = self._estimators.get("quasistatic") or self._build("quasistatic", noise)
+        self._consistency.wls = self._wls
 
     def prepare_uio(self, p_N: float) -> None:
         """Make the UIO's design for axial force ``p_N`` now (each takes ~0.1 s; do it before streaming)."""
-        if self._uio is not None:
-            self._uio.design(p_N)
+        uio = self._estimators.get("uio")
+        if uio is not None:
+            uio.design(p_N)
 
     def predicted_force_noise_N(self, p_N: float = 0.0) -> float:
-        """1-sigma noise of the primary (quasi-static) tip-force estimate per plane, from its weights."""
-        if self._wls is None:
+        """1-sigma noise of the primary tip-force estimate per plane (NaN for the UIO, which has no model of it)."""
+        primary = self._estimators[self.config.estimators[0]]
+        if not hasattr(primary, "predicted_noise"):
             return float("nan")
-        return float(self._wls.predicted_noise(np.array([p_N])).tip_force_std_N.max())
+        return float(primary.predicted_noise(np.array([p_N])).tip_force_std_N.max())
+
+    def health(self) -> EstimatorHealth:
+        """The noise measured and in use, and the tool-consistency evidence (see :class:`EstimatorHealth`)."""
+        evidence = self._consistency.evidence()
+        return EstimatorHealth(
+            measured_noise_std=tuple(float(v) for v in self.measured_noise_std),
+            weights_noise=self.noise,
+            predicted_force_std_N=self.predicted_force_noise_N(),
+            tool_residual_ratio=evidence.residual_ratio,
+            measured_lever_arm_m=evidence.measured_lever_arm_m,
+            configured_lever_arm_m=evidence.configured_lever_arm_m,
+            note=" ".join(n for n in (evidence.note, self._tare_note) if n),
+        )
+
+    def samples_until_next_estimate(self) -> int:
+        """F/T samples still needed to close the open estimation window (the daemon waits for them)."""
+        return self._window.decimator.samples_to_close()
 
     def reset_normal(self) -> None:
         """Forget the normal estimate; it restarts from minus the tool axis at the next sample."""
@@ -172,77 +304,76 @@ class EstimationPipeline:
         self.normal_estimator.config = config
 
     # --- the path of one block ------------------------------------------------------------------
-    def _holder_wrench(self, tcp_pose: np.ndarray) -> np.ndarray:
+    def _holder_wrench(self, rotation_world_tcp: np.ndarray) -> np.ndarray:
         """Wrench (n, 6) the holder's weight applies to the sensor, in the sensor frame."""
         if self.config.holder_mass_kg == 0.0:
-            return np.zeros((np.shape(tcp_pose)[0], 6))
-        r_world_sensor = Rotation.from_rotvec(tcp_pose[:, 3:]).as_matrix() @ self.config.mount.R_tcp_sensor
+            return np.zeros((rotation_world_tcp.shape[0], 6))
+        r_world_sensor = rotation_world_tcp @ self.config.mount.R_tcp_sensor
         force = self.config.holder_mass_kg * np.einsum("nji,j->ni", r_world_sensor, GRAVITY_WORLD_MPS2)
         return np.hstack([force, np.cross(np.asarray(self.config.holder_com_sensor_m), force)])
 
     def process(self, sensor: SensorBlock, robot: RobotBlock) -> PipelineOutput:
         config = self.config
-        n = sensor.time_s.shape[0]
-        wrench = sensor.wrench_sensor - self.bias - self._holder_wrench(robot.tcp_pose)
+        pose = np.asarray(robot.tcp_pose, dtype=float)
+        finite_pose = np.isfinite(pose).all(axis=1)
+        rotation = Rotation.from_rotvec(np.where(finite_pose[:, None], pose[:, 3:], 0.0))
+        quat = _continuous_quaternions(rotation.as_quat(), self._last_quat)
+        if len(quat):
+            self._last_quat = quat[-1]
+        wrench = sensor.wrench_sensor - self.bias - self._holder_wrench(rotation.as_matrix())
         root_reaction, axial_force = config.mount.wrench_to_root(wrench[:, :3], wrench[:, 3:])
-        finite = np.isfinite(wrench).all(axis=1) & np.isfinite(robot.tcp_pose).all(axis=1)
-        columns = [root_reaction.reshape(n, 4), axial_force[:, None], robot.tcp_pose[:, :3],
-                   Rotation.from_rotvec(robot.tcp_pose[:, 3:]).as_matrix().reshape(n, 9), robot.tcp_speed,
-                   robot.stale[:, None].astype(float), (~finite)[:, None].astype(float),
-                   np.asarray(sensor.saturated, bool)[:, None].astype(float)]
-        full_rate: dict[str, DeflectionEstimate] = {}
-        if self._uio is not None:
-            full_rate["uio"] = self._uio.update(np.where(finite[:, None, None], root_reaction, 0.0), np.where(finite, axial_force, 0.0))
-            e = full_rate["uio"]
-            columns += [e.q.reshape(n, -1), e.qdot.reshape(n, -1), e.tip_force_N]
-        block = self._decimator.process(np.hstack(columns), flags=sensor.status.astype(np.int64), times=sensor.time_s)
-        k = block.n_windows
-        v = block.values
-        q_m, p = v[:, :4].reshape(k, 2, 2), v[:, 4]
-        tcp_pose = np.hstack([v[:, 5:8], Rotation.from_matrix(v[:, 8:17].reshape(k, 3, 3)).as_rotvec()]) if k else np.zeros((0, 6))
-        tcp_speed, stale, non_finite, saturated = v[:, 17:23], v[:, 23] > 0, v[:, 24] > 0, v[:, 25] > 0
+        finite = np.isfinite(wrench).all(axis=1) & finite_pose
+        saturated = np.asarray(sensor.saturated, bool)
+        root_reaction = np.where(finite[:, None, None], root_reaction, 0.0)
+        axial_force = np.where(finite, axial_force, 0.0)
+        fields = {"root_reaction": root_reaction, "axial_force_N": axial_force,
+                  "position_m": np.where(finite_pose[:, None], pose[:, :3], 0.0), "quaternion": quat,
+                  "tcp_speed": np.asarray(robot.tcp_speed, float), "stale": np.asarray(robot.stale, bool),
+                  "non_finite": ~finite, "saturated": saturated}
+        window = self._window.process(fields, flags=np.asarray(sensor.status).astype(np.int64), times=sensor.time_s)
+        w = window.means
+        non_finite, saturated_w = w["non_finite"] > 0, w["saturated"] > 0
+        usable = ~(non_finite | saturated_w)
+        inputs = RootReactionBlock(np.where(non_finite[:, None, None], 0.0, w["root_reaction"]),
+                                   np.where(non_finite, 0.0, w["axial_force_N"]), usable)
+        self._consistency.update(inputs)
+
         estimates: dict[str, DeflectionEstimate] = {}
-        q_m, p_clean = np.where(non_finite[:, None, None], 0.0, q_m), np.where(non_finite, 0.0, p)
-        for name in config.estimators:
-            if name == "uio":
-                estimates[name] = self._decimated_uio(v[:, 26:], p)
+        for name, estimator in self._estimators.items():
+            if name in self._full_rate:
+                full = estimator.estimate(RootReactionBlock(root_reaction, axial_force, finite & ~saturated))
+                means = self._full_rate[name].process(full.fields()).means
+                estimate = DeflectionEstimate(**means)
             else:
-                estimates[name] = self._decimated[name][1](q_m, p_clean)
-        primary = estimates[config.estimators[0]]
-        primary_model = self.models[config.estimators[0]]
-        contact = contact_kinematics(primary_model, config.mount, tcp_pose, tcp_speed, primary)
+                estimate = estimator.estimate(inputs)
+            estimates[name] = DeflectionEstimate(**self._aligners[name].push(estimate.fields()))
+        status, times = window.block.flags, window.block.times  # both given to the decimator
+        aligned = self._window_align.push({"time_s": times, "position_m": w["position_m"], "quaternion": w["quaternion"],
+                                           "tcp_speed": w["tcp_speed"], "stale": w["stale"] > 0, "non_finite": non_finite,
+                                           "saturated": saturated_w, "axial_force_N": inputs.axial_force_N, "status": status})
+        k = aligned["time_s"].shape[0]
+        if k:
+            window_rotation = Rotation.from_quat(aligned["quaternion"])  # normalised by scipy: the chordal mean
+            rotation_k, rotvec_k = window_rotation.as_matrix(), window_rotation.as_rotvec()
+        else:
+            rotation_k, rotvec_k = np.zeros((0, 3, 3)), np.zeros((0, 3))
+        tcp_pose = np.hstack([aligned["position_m"], rotvec_k])
+        primary_name = config.estimators[0]
+        primary, primary_model = estimates[primary_name], self.models[primary_name]
+        contact = contact_kinematics(primary_model, config.mount, tcp_pose, aligned["tcp_speed"], primary, rotation_k)
         force_magnitude = np.linalg.norm(np.column_stack([primary.axial_force_N, primary.tip_force_N]), axis=1)
         in_contact = force_magnitude > config.contact_force_threshold_N
-        status = block.flags if block.flags is not None else np.zeros(k, np.int64)
-        reasons = self._invalid_reasons(saturated, stale, non_finite, p)
-        valid = np.array([r == "" for r in reasons], dtype=bool)
+        conditions = [aligned["saturated"], aligned["non_finite"], aligned["stale"], aligned["axial_force_N"] > self._compression_limit_N]
+        valid = ~np.logical_or.reduce(conditions)
+        reasons = np.full(k, "") if valid.all() else np.select(
+            conditions, ["sensor saturated", "non-finite input", "robot stream stale", "axial force near buckling"], "")
         normals = self._normals(contact, in_contact & valid)
         return PipelineOutput(
-            time_s=block.times if block.times is not None else np.zeros(k),
-            tcp_pose=tcp_pose, estimates=estimates, primary=config.estimators[0],
+            time_s=aligned["time_s"], tcp_pose=tcp_pose, estimates=estimates, primary=primary_name,
             tip_nozzle_m=primary_model.tip_position(primary.q[:, 0], primary.q[:, 1]),
             contact=contact, normal_world=normals, in_contact=in_contact, valid=valid,
-            invalid_reason=reasons, status=status,
+            invalid_reason=tuple(reasons.tolist()), status=aligned["status"],
         )
-
-    def _decimated_uio(self, columns: np.ndarray, p: np.ndarray) -> DeflectionEstimate:
-        k, n_dof = columns.shape[0], self._uio.model.n_dof
-        q = columns[:, : 2 * n_dof].reshape(k, 2, n_dof)
-        qdot = columns[:, 2 * n_dof : 4 * n_dof].reshape(k, 2, n_dof)
-        return DeflectionEstimate(q=q, qdot=qdot, tip_deflection_m=q[:, :, -2], tip_force_N=columns[:, 4 * n_dof :], axial_force_N=p)
-
-    def _invalid_reasons(self, saturated: np.ndarray, stale: np.ndarray, non_finite: np.ndarray, p: np.ndarray) -> tuple[str, ...]:
-        limit = self._compression_limit_N
-        reasons = []
-        for saturated, is_stale, bad, axial in zip(saturated, stale, non_finite, p):
-            reasons.append(
-                "sensor saturated" if saturated
-                else "non-finite input" if bad
-                else "robot stream stale" if is_stale
-                else "axial force near buckling" if axial > limit
-                else ""
-            )
-        return tuple(reasons)
 
     def _normals(self, contact: ContactKinematics, adapt: np.ndarray) -> np.ndarray:
         """Run the normal law; restart it from minus the tool axis when a new contact begins (E8).
@@ -252,14 +383,14 @@ class EstimationPipeline:
         """
         k = adapt.shape[0]
         restart_samples = self.config.normal_restart_after_s * self.config.estimation_rate_hz
-        onsets = []
-        for i in range(k):
-            if adapt[i]:
-                if self._samples_out_of_contact >= restart_samples:
-                    onsets.append(i)
-                self._samples_out_of_contact = 0
-            else:
-                self._samples_out_of_contact += 1
+        # samples out of contact before each sample, continuing the count of the previous block
+        index = np.arange(k)
+        last_contact = np.maximum.accumulate(np.where(adapt, index, -1))
+        previous = np.concatenate([[-1], last_contact[:-1]]) if k else last_contact
+        gap = np.where(previous >= 0, index - previous - 1, self._samples_out_of_contact + index)
+        onsets = np.flatnonzero(adapt & (gap >= restart_samples)).tolist()
+        if k:
+            self._samples_out_of_contact = (k - 1 - last_contact[-1]) if last_contact[-1] >= 0 else self._samples_out_of_contact + k
         out = np.empty((k, 3))
         dt = 1.0 / self.config.estimation_rate_hz
         for start, stop in zip([0] + onsets, onsets + [k]):

@@ -50,8 +50,8 @@ rotation by slerp. A query up to ``max_extrapolation_s`` past the newest state (
 usually a little newer than the last RTDE package) is extrapolated with the reported twist and
 flagged ``extrapolated``; later queries, queries before the buffer and queries across a gap longer
 than ``max_gap_s`` are flagged not ``valid`` (stale robot stream) instead of being guessed. A call
-costs ~120 µs (scipy Rotation overhead), nearly independent of the number of queries: call it
-once per block with all its sample times.
+is vectorised over the queries (numpy quaternions, :mod:`flexserve.model.rotations`): call it once per
+block with all its sample times.
 """
 
 from __future__ import annotations
@@ -62,6 +62,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from flexserve.model.rotations import quat_conjugate, quat_from_rotvec, quat_multiply, quat_rotate, rotvec_from_quat
 
 _U32 = 2**32
 
@@ -352,7 +354,7 @@ class ControllerClock(SequenceClock):
 class PoseSamples:
     """The TCP pose and twist at n query times, base frame.
 
-    position_base (n, 3) [m]; rotation_base: TCP orientation (a scipy Rotation of n);
+    position_base (n, 3) [m]; quaternion_base (n, 4): TCP orientation, scalar last (x, y, z, w);
     linear_velocity_base (n, 3) [m/s]; angular_velocity_base (n, 3) [rad/s];
     valid (n,): inside the buffered span (or a short extrapolation) and not across a gap;
     extrapolated (n,): past the newest state, predicted with its twist.
@@ -360,16 +362,21 @@ class PoseSamples:
     """
 
     position_base: np.ndarray
-    rotation_base: Rotation
+    quaternion_base: np.ndarray
     linear_velocity_base: np.ndarray
     angular_velocity_base: np.ndarray
     valid: np.ndarray
     extrapolated: np.ndarray
 
     @property
+    def rotation_base(self) -> Rotation:
+        """The orientations as a scipy Rotation (for callers that want its API; not on the hot path)."""
+        return Rotation.from_quat(self.quaternion_base)
+
+    @property
     def tcp_pose_base(self) -> np.ndarray:
         """(n, 6): position [m] and rotation vector [rad], the RTDE ``actual_TCP_pose`` layout."""
-        return np.hstack([self.position_base, self.rotation_base.as_rotvec()])
+        return np.hstack([self.position_base, rotvec_from_quat(self.quaternion_base)])
 
 
 class PoseInterpolator:
@@ -422,7 +429,7 @@ class PoseInterpolator:
             return 0
         self._stamp_ns = np.concatenate([self._stamp_ns, stamp_ns[keep]])[-self.capacity :]
         self._position = np.concatenate([self._position, pose[keep, :3]])[-self.capacity :]
-        self._quaternion = np.concatenate([self._quaternion, Rotation.from_rotvec(pose[keep, 3:]).as_quat()])[
+        self._quaternion = np.concatenate([self._quaternion, quat_from_rotvec(pose[keep, 3:])])[
             -self.capacity :
         ]
         self._twist = np.concatenate([self._twist, speed[keep]])[-self.capacity :]
@@ -434,9 +441,8 @@ class PoseInterpolator:
         n, m = len(query_ns), len(self._stamp_ns)
         if m == 0:
             nan3 = np.full((n, 3), np.nan)
-            return PoseSamples(
-                nan3, Rotation.identity(n), nan3.copy(), nan3.copy(), np.zeros(n, bool), np.zeros(n, bool)
-            )
+            identity = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+            return PoseSamples(nan3, identity, nan3.copy(), nan3.copy(), np.zeros(n, bool), np.zeros(n, bool))
         t = (self._stamp_ns - self._stamp_ns[0]).astype(np.float64)
         q = (query_ns - self._stamp_ns[0]).astype(np.float64)
         # bracketing states i, i+1 (clipped; out-of-span rows are handled below)
@@ -448,10 +454,7 @@ class PoseInterpolator:
         twist = self._twist[i] + frac[:, None] * (self._twist[j] - self._twist[i])
         # slerp R_i exp(frac log(R_i^-1 R_j)), as a body-frame increment on a base state
         base = i.copy()
-        increment = (
-            frac[:, None]
-            * (Rotation.from_quat(self._quaternion[i]).inv() * Rotation.from_quat(self._quaternion[j])).as_rotvec()
-        )
+        increment = frac[:, None] * rotvec_from_quat(quat_multiply(quat_conjugate(self._quaternion[i]), self._quaternion[j]))
         valid = (q >= 0) & (q <= t[-1]) & (dt <= self._max_gap_ns)
 
         ahead = q - t[-1]
@@ -459,11 +462,11 @@ class PoseInterpolator:
         if extrapolated.any():  # constant twist from the newest state: exp(w h) R = R exp((R^T w) h)
             h = ahead[extrapolated, None] * 1e-9
             last_twist = self._twist[-1]
-            omega_body = Rotation.from_quat(self._quaternion[-1]).inv().apply(last_twist[3:])
+            omega_body = quat_rotate(quat_conjugate(self._quaternion[-1]), last_twist[3:])
             position[extrapolated] = self._position[-1] + h * last_twist[:3]
             base[extrapolated] = m - 1
             increment[extrapolated] = h * omega_body
             twist[extrapolated] = last_twist
             valid |= extrapolated
-        rotation = Rotation.from_quat(self._quaternion[base]) * Rotation.from_rotvec(increment)
+        rotation = quat_multiply(self._quaternion[base], quat_from_rotvec(increment))
         return PoseSamples(position, rotation, twist[:, :3], twist[:, 3:], valid, extrapolated)

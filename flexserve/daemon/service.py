@@ -281,7 +281,8 @@ class Daemon:
             self._start_sensor()
             time.sleep(READ_TIMEOUT_S)
             return None
-        return self.ft.read_block(READ_TIMEOUT_S)
+        # wake once per estimation window, right when it closes (the raw batch goes out with it)
+        return self.ft.read_block(READ_TIMEOUT_S, min_records=self.pipeline.samples_until_next_estimate())
 
     def _start_sensor(self) -> None:
         """Start the F/T client in a thread of its own (its calibration fetch may take seconds), retrying

@@ -459,15 +459,17 @@ class NetFTClient:
             raise RuntimeError("NetFTClient not started")
         return self._settings
 
-    def read_block(self, timeout_s: float | None = 0.0) -> WrenchBlock:
-        """All records staged so far as one block; waits up to ``timeout_s`` for the first one.
+    def read_block(self, timeout_s: float | None = 0.0, min_records: int = 1) -> WrenchBlock:
+        """All records staged so far as one block; waits up to ``timeout_s`` for ``min_records`` of them.
 
-        Returns an empty block on timeout or after close. ``timeout_s=None`` waits indefinitely.
+        Returns what has arrived (maybe an empty block) on timeout or after close. ``timeout_s=None``
+        waits indefinitely. ``min_records`` lets a consumer wake once per unit of work (the daemon: once
+        per estimation window) instead of once per datagram.
         """
         intake = self._require_intake()
         with self._cond:
-            if intake.pending == 0 and timeout_s != 0.0:
-                self._cond.wait_for(lambda: intake.pending > 0 or self._stop.is_set(), timeout=timeout_s)
+            if intake.pending < min_records and timeout_s != 0.0:
+                self._cond.wait_for(lambda: intake.pending >= min_records or self._stop.is_set(), timeout=timeout_s)
             staged = intake.swap()
         return intake.account(staged)  # outside the lock: the reader keeps reading meanwhile
 

@@ -80,6 +80,13 @@ class Decimator:
         """r = f_in / f_out, the mean window length [input samples]."""
         return self._num / self._den
 
+    def samples_to_close(self) -> int:
+        """Input samples still needed to close the open window (>= 1): a reader that waits for this
+        many runs once per output, right when the output is ready."""
+        length = ((self._phase + 1) * self._num) // self._den - (self._phase * self._num) // self._den
+        pending = 0 if self._pending_values is None else self._pending_values.shape[0]
+        return max(1, length - pending)
+
     def reset(self) -> None:
         """Drop the partial window (e.g. after a gap in the sensor stream); the next sample opens a window."""
         self._phase = 0  # index of the open window modulo the period den
@@ -140,3 +147,56 @@ class Decimator:
         self._pending_flags = None if flag_buffer is None else flag_buffer[closed:].copy()
         self._pending_times = None if time_buffer is None else time_buffer[closed:].copy()
         return DecimatedBlock(values=means, counts=counts, flags=out_flags, times=out_times)
+
+
+@dataclass(frozen=True)
+class DecimatedFields:
+    """Window means of named arrays (each (k, ...)) by name, and the packed block they came from
+    (its counts, flags and times)."""
+
+    means: dict[str, np.ndarray]
+    block: DecimatedBlock
+
+
+class FieldDecimator:
+    """A :class:`Decimator` over named arrays of any trailing shape: one block mean for all of them.
+
+    The layout (name → trailing shape) is fixed by the first call; each call packs the fields into
+    one (n, m) array, decimates it once and unpacks the window means by name, so callers never
+    index columns.
+    """
+
+    def __init__(self, input_rate_hz: float, output_rate_hz: float = 500.0) -> None:
+        self.decimator = Decimator(input_rate_hz, output_rate_hz)
+        self._layout: tuple[tuple[str, tuple[int, ...], int, int], ...] | None = None
+
+    @property
+    def samples_per_output(self) -> float:
+        return self.decimator.samples_per_output
+
+    def reset(self) -> None:
+        self.decimator.reset()
+
+    def _columns(self, fields: dict[str, np.ndarray]) -> tuple[tuple[str, tuple[int, ...], int, int], ...]:
+        layout, start = [], 0
+        for name, array in fields.items():
+            shape = np.shape(array)[1:]
+            width = int(np.prod(shape, dtype=np.int64))
+            layout.append((name, shape, start, start + width))
+            start += width
+        return tuple(layout)
+
+    def process(self, fields: dict[str, np.ndarray], flags: np.ndarray | None = None,
+                times: np.ndarray | None = None) -> DecimatedFields:
+        """Feed n samples of every field (arrays (n, ...), float or bool); return the closed windows' means."""
+        layout = self._columns(fields)
+        if self._layout is None:
+            self._layout = layout
+        elif layout != self._layout:
+            raise ValueError(f"FieldDecimator.process: fields {[f[:2] for f in layout]}, earlier calls {[f[:2] for f in self._layout]}")
+        n = len(next(iter(fields.values())))
+        packed = np.hstack([np.asarray(fields[name], dtype=float).reshape(n, -1) for name, *_ in layout])
+        block = self.decimator.process(packed, flags=flags, times=times)
+        k = block.n_windows
+        means = {name: block.values[:, a:b].reshape((k, *shape)) for name, shape, a, b in layout}
+        return DecimatedFields(means, block)

@@ -67,6 +67,7 @@ from flexserve.bus.schema import (
     Message,
     decode,
     encode,
+    encode_json,
     message_types,
 )
 from flexserve.record.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
@@ -158,7 +159,7 @@ class RecordingWriter:
         if channel is None:
             if view:
                 name, encoding, schema, message_encoding = f"{SCHEMA_PREFIX}{cls.__name__}.sample", "jsonschema", sample_json_schema(cls), "json"
-            elif cls.BINARY:
+            elif cls.FIXED_LAYOUT:
                 name, encoding, schema, message_encoding = f"{SCHEMA_PREFIX}{cls.__name__}", BINARY_SCHEMA_ENCODING, binary_layout(cls), BINARY_MESSAGE_ENCODING
             else:
                 name, encoding, schema, message_encoding = f"{SCHEMA_PREFIX}{cls.__name__}", "jsonschema", json_schema(cls), "json"
@@ -172,7 +173,9 @@ class RecordingWriter:
         """Store ``msg`` (encoded as on the bus)."""
         if msg.robot_id != self.robot_id:
             raise ValueError(f"{self.path}: records robot_id {self.robot_id!r}, got a {type(msg).__name__} of {msg.robot_id!r}")
-        self.write_payload(type(msg), encode(msg), log_time_ns, msg.stamp_ns, msg)
+        cls = type(msg)
+        data = encode(msg) if cls.FIXED_LAYOUT or not cls.BINARY else encode_json(msg)  # see the module docstring
+        self.write_payload(cls, data, log_time_ns, msg.stamp_ns, msg)
 
     def write_payload(self, cls: type[Message], data: bytes, log_time_ns: int, stamp_ns: int, msg: Message | None = None) -> None:
         """Store the bus bytes of a ``cls`` message of this writer's robot (checked by the caller).
@@ -185,7 +188,7 @@ class RecordingWriter:
             self._last_flush = time.monotonic()  # the chunk's age counts from its first message
         self._writer.add_message(channel, log_time_ns, data, stamp_ns, self.messages & 0xFFFFFFFF)
         self.messages += 1
-        if cls.BINARY and self.samples:
+        if cls.FIXED_LAYOUT and self.samples:
             msg = msg if msg is not None else decode(data, cls)
             view = self._channel(name + SAMPLE_SUFFIX, cls, view=True)
             for stamp, document in zip(msg.sample_stamp_ns.tolist(), sample_documents(msg)):

@@ -45,6 +45,7 @@ from flexserve.bus.schema import (
     SchemaError,
     WrenchBatch,
     decode,
+    encode_json,
 )
 from flexserve.config_loader import shipped_file
 from flexserve.config_loader import ConfigError
@@ -182,8 +183,9 @@ class Recorder:
                 return
             self._stop_config.wait(CONFIG_RETRY_S)
 
-    def _valid(self, payloads: list[bytes], cls: type[Message]) -> list[bytes]:
-        """The payloads that are ``cls`` messages of this robot; the others counted as malformed."""
+    def _valid(self, payloads: list[bytes], cls: type[Message], as_json: bool = False) -> list[bytes]:
+        """The payloads that are ``cls`` messages of this robot; the others counted as malformed.
+        ``as_json``: return them in their JSON form (what recordings store of binary non-fixed messages)."""
         good = []
         for payload in payloads:
             try:
@@ -196,7 +198,7 @@ class Recorder:
                 self.counts.malformed += 1
                 self.counts.last_error = f"{cls.__name__} of robot_id {msg.robot_id!r} on a key of {self.robot_id!r}"
                 continue
-            good.append(payload)
+            good.append(encode_json(msg) if as_json else payload)
         return good
 
     def poll(self) -> int:
@@ -217,8 +219,12 @@ class Recorder:
                 continue
             cls = stream.message_type
             log_time = time.time_ns()
+            if cls.BINARY and not cls.FIXED_LAYOUT:  # an Estimate: stored as JSON, which Foxglove and any tool read
+                payloads = self._valid(payloads, cls, as_json=True)
+                if not payloads:
+                    continue
             try:  # the cheap check of a whole drain; on any problem, message by message
-                if cls.BINARY:
+                if cls.FIXED_LAYOUT:
                     columns, _counts = binary_columns(payloads, cls)
                 else:
                     columns = json_columns(payloads, cls, ("robot_id", "stamp_ns"))
@@ -228,7 +234,7 @@ class Recorder:
                 payloads = self._valid(payloads, cls)
                 if not payloads:
                     continue
-                columns = binary_columns(payloads, cls)[0] if cls.BINARY else json_columns(payloads, cls, ("robot_id", "stamp_ns"))
+                columns = binary_columns(payloads, cls)[0] if cls.FIXED_LAYOUT else json_columns(payloads, cls, ("robot_id", "stamp_ns"))
             if cls is WrenchBatch:
                 self.counts.add_wrench(columns["sample_stamp_ns"], columns["rdt_sequence"])
             for payload, stamp in zip(payloads, columns["stamp_ns"].tolist()):

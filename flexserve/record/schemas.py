@@ -151,8 +151,8 @@ def sample_documents(msg: Message) -> list[bytes]:
 
 def binary_layout(cls: type[Message]) -> dict[str, Any]:
     """Description of ``cls``'s binary encoding (header, then the (n, row) arrays in order)."""
-    if not cls.BINARY:
-        raise ValueError(f"{cls.__name__} has no binary encoding")
+    if not cls.FIXED_LAYOUT:
+        raise ValueError(f"{cls.__name__} has no fixed-layout binary encoding")
     return {
         "title": f"flexserve.{cls.__name__}",
         "schema_version": SCHEMA_VERSION,

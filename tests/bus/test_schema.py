@@ -124,7 +124,7 @@ def test_every_registered_message_is_exercised():
 
 def test_json_layout_is_plain_json_with_nulls_for_nan():
     msg = estimate(2)
-    document = json.loads(encode(msg))  # strict JSON: no NaN tokens
+    document = json.loads(encode_json(msg))  # strict JSON: no NaN tokens
     assert document["message_type"] == "Estimate" and document["schema_version"] == SCHEMA_VERSION
     assert document["stamp_ns"] == STAMP  # exact integer, no float rounding
     assert document["contact_point_world"][0] == [None, None, None]
@@ -217,7 +217,7 @@ def test_garbage_gives_schema_error_only(data):
 
 
 def test_newer_major_version_is_refused_naming_message_and_versions():
-    document = json.loads(encode(estimate(1)))
+    document = json.loads(encode_json(estimate(1)))
     document["schema_version"] = "2.0"
     with pytest.raises(SchemaError, match=r"Estimate.*2\.0.*1\.0"):
         decode(json.dumps(document).encode())
@@ -240,7 +240,7 @@ def test_newer_minor_version_ignores_unknown_fields_and_trailing_arrays():
 
 
 def test_missing_fields():
-    document = json.loads(encode(estimate(1)))
+    document = json.loads(encode_json(estimate(1)))
     del document["q"], document["valid"]
     with pytest.raises(SchemaError, match=r"Estimate.*'q'.*'valid'"):
         decode(json.dumps(document).encode())
@@ -337,13 +337,41 @@ JSON_VALUES = st.recursive(
 )
 
 
-@given(field=st.sampled_from(sorted(json.loads(encode(estimate(2))))), value=JSON_VALUES)
+@given(field=st.sampled_from(sorted(json.loads(encode_json(estimate(2))))), value=JSON_VALUES)
 @settings(max_examples=150, deadline=None)
 def test_any_wrong_json_field_gives_schema_error_only(field, value):
-    document = json.loads(encode(estimate(2)))
+    document = json.loads(encode_json(estimate(2)))
     document[field] = value
     try:
         decoded = decode(json.dumps(document).encode())
     except SchemaError:
         return
     assert isinstance(decoded, Estimate)
+
+
+def test_estimate_binary_layout_byte_by_byte():
+    """The documented layout: header, robot id, the JSON section, then the arrays at D, in order."""
+    msg = estimate(3, n_elements=2)
+    data = encode(msg)
+    magic, major, minor, type_id, robot_len, n, offset, stamp = struct.unpack_from("<4sBBBBIIq", data)
+    assert (magic, type_id, robot_len, n, stamp) == (b"FXSB", 3, 4, 3, STAMP) and offset % 8 == 0
+    (length,) = struct.unpack_from("<I", data, 24 + robot_len)
+    section = json.loads(data[28 + robot_len : 28 + robot_len + length])
+    assert section["dims"] == {"n_dof": 4} and section["fields"]["estimator"] == "quasistatic"
+    assert section["fields"]["invalid_reason"] == list(msg.invalid_reason)
+    np.testing.assert_array_equal(np.frombuffer(data, "<i8", 3, offset), msg.sample_stamp_ns)
+    q_at = offset + 3 * 8 + 3 * 4
+    np.testing.assert_array_equal(np.frombuffer(data, "<f8", 3 * 2 * 4, q_at).reshape(3, 2, 4), msg.q)
+    assert decode(data) == msg and decode(encode(Estimate.trusted(**{f: getattr(msg, f) for f in msg.__dataclass_fields__}))) == msg
+
+
+@pytest.mark.fuzz
+@settings(max_examples=10_000, deadline=None)
+@given(st.integers(0, 400), st.binary(min_size=1, max_size=8))
+def test_fuzz_a_corrupted_binary_estimate_is_a_schema_error(position, garbage):
+    data = bytearray(encode(estimate(2)))
+    data[position % len(data) : position % len(data) + len(garbage)] = garbage
+    try:
+        decode(bytes(data))
+    except SchemaError:
+        pass

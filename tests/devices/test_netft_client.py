@@ -146,7 +146,7 @@ def test_stalled_ft_sequence_is_counted():
         dev.set_faults(Axia80Faults())
         collect(ft, 0.05)
         stalled = dev.stats().ft_stalled_records
-        wait_for(lambda: ft.health().ft_stalls >= stalled, 2.0)
+        wait_for(lambda: (ft.read_block(0.0), ft.health().ft_stalls >= stalled)[1], 2.0)  # counted when taken
         health = ft.health()
     assert stalled > 50 and health.ft_stalls == stalled
 

@@ -30,6 +30,7 @@ from flexserve.bus.schema import (
     SchemaError,
     WrenchBatch,
     encode,
+    encode_json,
 )
 from flexserve.record.mcap_io import (
     RECORDING_METADATA,
@@ -84,9 +85,9 @@ def test_generated_json_schemas_accept_the_bus_payloads_and_refuse_wrong_ones() 
     validators: dict = {}
     for msg in every_message()[:12] + every_message()[-2:]:
         cls = type(msg)
-        schema = sample_json_schema(cls) if cls.BINARY else json_schema(cls)
+        schema = sample_json_schema(cls) if cls.FIXED_LAYOUT else json_schema(cls)
         validator = validators.setdefault(cls, jsonschema.Draft202012Validator(schema))
-        documents = sample_documents(msg)[:3] if cls.BINARY else [encode(msg)]
+        documents = sample_documents(msg)[:3] if cls.FIXED_LAYOUT else [encode_json(msg)]
         for document in documents:
             validator.validate(json.loads(document))
     bad = json.loads(encode(robot_state(0)))

@@ -1,0 +1,71 @@
+"""Unit quaternions on blocks of rotations, in numpy: what the per-block pose path needs, cheaply.
+
+scipy's :class:`~scipy.spatial.transform.Rotation` is exact but costs tens of µs per call on the
+few dozen rotations of one F/T block; these vectorised forms cost a few µs. Quaternions are
+``(n, 4)`` arrays in scipy's scalar-last order ``(x, y, z, w)``; rotation vectors ``(n, 3)`` are
+axis times angle [rad], as UR's TCP pose and scipy's ``as_rotvec`` (angle in [0, pi]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_SMALL = 1e-8  # below this angle [rad] the series forms are exact to double precision
+
+
+def quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """exp: rotation vectors (n, 3) -> unit quaternions (n, 4)."""
+    r = np.asarray(rotvec, dtype=np.float64)
+    angle = np.sqrt(np.einsum("ij,ij->i", r, r))
+    half = 0.5 * angle
+    small = angle < _SMALL
+    # sin(angle/2)/angle, with its series 1/2 - angle^2/48 near 0
+    scale = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return np.column_stack([r * scale[:, None], np.cos(half)])
+
+
+def rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
+    """log: unit quaternions (n, 4) -> rotation vectors (n, 3) with angle in [0, pi]."""
+    q = np.asarray(quat, dtype=np.float64)
+    q = q * np.where(q[:, 3:4] < 0, -1.0, 1.0)  # q and -q are one rotation: take w >= 0
+    xyz, w = q[:, :3], q[:, 3]
+    norm = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    angle = 2.0 * np.arctan2(norm, w)
+    small = norm < _SMALL
+    scale = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, norm))
+    return xyz * scale[:, None]
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b (rotation b first, then a), row by row (or broadcast)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
+def quat_conjugate(quat: np.ndarray) -> np.ndarray:
+    """The inverse rotation of unit quaternions."""
+    return np.asarray(quat, dtype=np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def quat_rotate(quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """R(q) v for rows of quaternions and vectors (broadcast): v + 2w (u x v) + 2 u x (u x v)."""
+    q = np.asarray(quat, dtype=np.float64)
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * np.cross(u, vectors)
+    return vectors + w * t + np.cross(u, t)
+
+
+def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
+    """Unit quaternions (n, 4) -> rotation matrices (n, 3, 3)."""
+    x, y, z, w = np.moveaxis(np.asarray(quat, dtype=np.float64), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
