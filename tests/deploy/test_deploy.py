@@ -94,8 +94,10 @@ def test_access_control_trusts_certificates_not_interfaces_or_zids() -> None:
     assert all(rule["permission"] == "allow" for rule in granted)
     ingress = {m for rule in granted if "ingress" in rule["flows"] for m in rule["messages"]}
     assert ingress == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"}
+    # the only queries anyone may make: the config, and /tf_static's cache (ROS 2 late joiners); never
+    # a command, never a ROS 2 service
     assert [rule["key_exprs"] for rule in granted if "query" in rule["messages"] and "ingress" in rule["flows"]] == [
-        [keys.any_robot(keys.CONFIG)]]
+        [keys.any_robot(keys.CONFIG)], ["*/tf_static/**"]]
     assert keys.COMMAND_WILDCARD in rules["operate"]["key_exprs"]  # "flexserve/**" never matches @cmd
 
 

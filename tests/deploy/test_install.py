@@ -3,6 +3,7 @@ then `flexserve run` and `flexserve view` from another working directory find th
 
 from __future__ import annotations
 
+import json
 import signal
 import site
 import subprocess
@@ -12,6 +13,8 @@ import venv
 from pathlib import Path
 
 import pytest
+
+from flexserve.testing import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -60,7 +63,12 @@ def test_a_regular_install_finds_its_defaults_from_any_folder(installed, tmp_pat
                                         "print(flexserve.__file__); print(c.shipped_file('flexserve.toml'))"],
                                        cwd=tmp_path, text=True).split()
     assert str(REPO) not in location[0] and Path(location[1]).is_file()  # the installed copy, not the checkout
-    out = _start_then_stop([str(installed / "bin" / "flexserve"), "run"], tmp_path, "flexserve run: robot")
+    # the shipped defaults for everything but the Zenoh port (the default 7447 may be taken on a busy host)
+    zenoh_file = tmp_path / "zenoh.json5"
+    zenoh_file.write_text(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{free_port()}"]}}))
+    (tmp_path / "flexserve.toml").write_text('[zenoh]\nconfig_file = "zenoh.json5"\n')
+    out = _start_then_stop([str(installed / "bin" / "flexserve"), "run", "--config", "flexserve.toml"], tmp_path,
+                           "flexserve run: robot")
     assert "flexserve run: robot 'ur5e'" in out and "Traceback" not in out, out
     out = _start_then_stop([str(installed / "bin" / "flexserve"), "view", "--port", "0"], tmp_path, "http://")
     assert "Traceback" not in out, out
