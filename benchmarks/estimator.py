@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from flexserve.estimation.decimation import Decimator
+from flexserve.estimation.estimator import RootReactionBlock
 from flexserve.estimation.kalman import KalmanEstimator
 from flexserve.estimation.quasistatic import QuasiStaticEstimator, WrenchNoise
 from flexserve.estimation.result import DeflectionEstimate
@@ -59,22 +60,26 @@ def sensor_stream(mount: ToolMount, n: int, seed: int) -> np.ndarray:
 Stage = Callable[[np.ndarray], DeflectionEstimate | None]
 
 
-def decimated(mount: ToolMount, estimate: Callable[[np.ndarray, np.ndarray], DeflectionEstimate] | None) -> Stage:
+def _inputs(q_m: np.ndarray, p: np.ndarray) -> RootReactionBlock:
+    return RootReactionBlock(q_m, p, np.ones(p.shape[0], bool))
+
+
+def decimated(mount: ToolMount, estimate: Callable[[RootReactionBlock], DeflectionEstimate] | None) -> Stage:
     """Decimate a block of tared readings to 500 Hz, map to the root, run ``estimate`` (None: stop there)."""
     decimator = Decimator(SENSOR_RATE_HZ, ESTIMATION_RATE_HZ)
 
     def stage(readings: np.ndarray) -> DeflectionEstimate | None:
         block = decimator.process(readings)
         q_m, p = mount.wrench_to_root(block.values[:, :3], block.values[:, 3:])
-        return None if estimate is None else estimate(q_m, p)
+        return None if estimate is None else estimate(_inputs(q_m, p))
 
     return stage
 
 
-def raw_rate(mount: ToolMount, estimate: Callable[[np.ndarray, np.ndarray], DeflectionEstimate]) -> Stage:
+def raw_rate(mount: ToolMount, estimate: Callable[[RootReactionBlock], DeflectionEstimate]) -> Stage:
     def stage(readings: np.ndarray) -> DeflectionEstimate:
         q_m, p = mount.wrench_to_root(readings[:, :3], readings[:, 3:])
-        return estimate(q_m, p)
+        return estimate(_inputs(q_m, p))
 
     return stage
 
@@ -84,22 +89,22 @@ def pipelines(mount: ToolMount) -> dict[str, Stage]:
     spe = SENSOR_RATE_HZ / ESTIMATION_RATE_HZ
     stages: dict[str, Stage] = {
         "decimation + mapping only": decimated(mount, None),
-        "quasi-static WLS (N=1), 500 Hz": decimated(
-            mount, QuasiStaticEstimator(BeamModel(BeamParameters()), mount, WrenchNoise(), spe).estimate
+        "quasi-static WLS (N=2), 500 Hz": decimated(
+            mount, QuasiStaticEstimator(BeamModel(BeamParameters(n_elements=2)), mount, WrenchNoise(), spe).estimate
         ),
-        "Kalman (N=5), 500 Hz": decimated(
+        "Kalman smoother (N=2, lag 2), 500 Hz": decimated(
             mount,
-            KalmanEstimator(BeamModel(BeamParameters(n_elements=5)), mount, WrenchNoise(), ESTIMATION_RATE_HZ, spe).estimate,
+            KalmanEstimator(BeamModel(BeamParameters(n_elements=2)), mount, WrenchNoise(), ESTIMATION_RATE_HZ, spe).estimate,
         ),
     }
     if _available("flexserve.estimation.uio"):
         from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
 
         stages["UIO (N=1), 7812 Hz, no decimation"] = raw_rate(
-            mount, UnknownInputObserver(UIOConfig(sample_rate_hz=SENSOR_RATE_HZ)).update
+            mount, UnknownInputObserver(UIOConfig(sample_rate_hz=SENSOR_RATE_HZ)).estimate
         )
         stages["UIO (N=1), 500 Hz"] = decimated(
-            mount, UnknownInputObserver(UIOConfig(sample_rate_hz=ESTIMATION_RATE_HZ)).update
+            mount, UnknownInputObserver(UIOConfig(sample_rate_hz=ESTIMATION_RATE_HZ)).estimate
         )
     return stages
 
@@ -111,13 +116,15 @@ def contact_and_normal(mount: ToolMount) -> Callable[[DeflectionEstimate], None]
     from flexserve.estimation.contact import contact_kinematics
     from flexserve.estimation.normal import NormalEstimator
 
-    model = BeamModel(BeamParameters())
+    models: dict[int, BeamModel] = {}  # by the estimate's element count
     normal = NormalEstimator(initial_normal=(0.0, 0.0, 1.0))
     pose = np.array([0.4, -0.1, 0.3, np.pi, 0.0, 0.0])
     speed = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
 
     def step(estimate: DeflectionEstimate) -> None:
         n = estimate.n_samples
+        elements = estimate.n_dof // 2
+        model = models.setdefault(elements, BeamModel(BeamParameters(n_elements=elements)))
         kinematics = contact_kinematics(model, mount, np.tile(pose, (n, 1)), np.tile(speed, (n, 1)), estimate)
         normal.update(kinematics.velocity_mps, kinematics.force_N, np.ones(n, bool), 1.0 / ESTIMATION_RATE_HZ)
 

@@ -72,8 +72,9 @@ class _NozzleFrame:
     root_offset_m: np.ndarray
 
     @classmethod
-    def of(cls, tcp_pose: np.ndarray, mount: ToolMount) -> _NozzleFrame:
-        r_e = Rotation.from_rotvec(tcp_pose[:, 3:]).as_matrix()
+    def of(cls, tcp_pose: np.ndarray, mount: ToolMount, rotation_world_tcp: np.ndarray | None = None) -> _NozzleFrame:
+        """From the poses, or from their rotation matrices R_e (n, 3, 3) when the caller has them."""
+        r_e = Rotation.from_rotvec(tcp_pose[:, 3:]).as_matrix() if rotation_world_tcp is None else rotation_world_tcp
         return cls(rotation=r_e @ mount.R_tcp_nozzle, root_offset_m=r_e @ mount.r_tcp_nozzle_m)
 
     def to_world(self, vectors_nozzle: np.ndarray) -> np.ndarray:
@@ -158,11 +159,13 @@ def contact_kinematics(
     tcp_pose: np.ndarray,
     tcp_speed: np.ndarray,
     estimate: DeflectionEstimate,
+    rotation_world_tcp: np.ndarray | None = None,
 ) -> ContactKinematics:
     """p_c, pdot_c, f_c and the tool axis for a block of deflection estimates (n samples).
 
     e_r and edot_r come from the beam model (eq. 25, with foreshortening); the contact force on the
-    tip in the nozzle frame is (-p, f_y, f_z).
+    tip in the nozzle frame is (-p, f_y, f_z). ``rotation_world_tcp`` (n, 3, 3): R_e of the poses if
+    the caller already has it (one rotation conversion per block, shared), else it is computed.
     """
     tcp_pose = _block("tcp_pose", tcp_pose, 6)
     tcp_speed = _block("tcp_speed", tcp_speed, 6)
@@ -171,7 +174,7 @@ def contact_kinematics(
     tip = model.tip_position(q[:, 0], q[:, 1])
     tip_rate = model.tip_velocity(q[:, 0], q[:, 1], qdot[:, 0], qdot[:, 1])
     force_nozzle = np.column_stack([-estimate.axial_force_N, estimate.tip_force_N])
-    frame = _NozzleFrame.of(tcp_pose, mount)
+    frame = _NozzleFrame.of(tcp_pose, mount, rotation_world_tcp)
     return ContactKinematics(
         point_m=tcp_pose[:, :3] + frame.lever_m(tip),  # eq. 21
         velocity_mps=_velocity(frame, tcp_speed, tip, tip_rate),  # eq. 23-25

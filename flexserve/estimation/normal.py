@@ -4,19 +4,40 @@ While the nozzle tip slides on a surface, the contact velocity and eta = f_c x p
 tangent to it (eq. 27, 29), so the normal n minimises n^T (gamma1 L1 + gamma2 L2) n, where L1 and
 L2 are forgetting averages of the regressor outer products (eq. 31, 32). The gradient flow
 
-    ndot = -P(n) g,   g = (gamma1 L1 + gamma2 L2) n,   P(n) = I - n n^T          (eq. 30)
+    ndot = -P(n) A n,   A = gamma1 L1 + gamma2 L2,   P(n) = I - n n^T          (eq. 30)
 
-is a rotation of n with angular velocity omega = g x n, because (g x n) x n = n (n.g) - g = -P(n) g.
-It is integrated by the exponential map of the sphere over each step (a rotation by |omega| dt
-about omega), so |n| = 1 holds to round-off forever, unlike explicit Euler (model-notes E8).
+is the normalised flow of the linear system xdot = -A x: for A held over a step, n(t) =
+e^{-A t} n(0) / |e^{-A t} n(0)| solves it exactly (differentiate x/|x|). Each sample is integrated
+that way (A is symmetric 3 x 3: e^{-A dt} from its eigen-decomposition), so |n| = 1 holds to
+round-off forever, unlike explicit Euler (model-notes E8).
 
 Discretisation per sample (step dt, regressors held over the step):
-    L <- exp(-beta dt) L + (1 - exp(-beta dt)) / beta * w(x) x x^T          (eq. 31/32, exact)
-    n <- cos(|d| dt) n + sin(|d| dt) d / |d|,  d = -P(n) g(L, n)             (eq. 30, exp map)
+    L <- exp(-beta dt) L + (1 - exp(-beta dt)) / beta0 * w(x) x x^T          (eq. 31/32, exact)
+    n <- e^{-A dt} n / |e^{-A dt} n|                                           (eq. 30, exact)
+
+with beta0 = ``beta_per_s``. With constant forgetting (``max_beta_per_s`` = ``beta_per_s``) this is
+the paper's law exactly (beta = beta0). **Adaptive forgetting** (the default): at a crease the true
+normal jumps and the old regressors in L1, L2 pull the estimate towards the old tangent plane, so
+the memory is shortened while the current estimate contradicts the sliding condition:
+
+    e = mean over ``prediction_error_time_s`` of n . x2,   x2 = eta scaled to unit size,
+    beta = beta0 + (max_beta - beta0) min(1, e^2 / e_ref^2)
+
+(eq. 29 violated on average: the signed mean, so that zero-mean noise on the regressor does not
+shorten the memory, while the persistent violation after a crease does). Only the force regressor
+counts: a motion of the tip along the true normal (a force controller pressing, the nozzle's
+compliance) violates eq. 27 without anything wrong with n, whereas eta = f x pdot stays tangent
+for it (f and the friction lie in the plane of n and pdot); with eq. 27 in e the adaptive memory
+destabilised the closed loop of :mod:`flexserve.experiments.control_experiment`.
+
+and the input is scaled by beta/beta0 with it, so that L stays a forgetting *average* and the rate
+gamma/beta0 does not drop while the memory is short. On a plane or a smooth patch e ~ 0 and the
+law is the paper's with beta0.
 
 Regressor weight w(x): ``"normalised"`` 1 / (eps^2 + |x|^2) (default, model-notes §8: the rate is
 then about gamma / beta whatever the speed) or the paper's ``"paper"`` 1 / (1 + |x|^2) in SI units
-(then gamma must be ~1e5 at 10-20 mm/s, E8).
+(then gamma must be ~1e5 at 10-20 mm/s, E8). The law exactly as printed is ``weighting = "paper"``,
+``max_beta_per_s = beta_per_s``.
 
 Hemisphere: the law converges to +n* or -n*, whichever hemisphere n(0) lies in (E8). The surface
 normal points out of the surface towards the tool, so start from minus the nozzle axis in world,
@@ -42,34 +63,55 @@ __all__ = ["NormalEstimator", "NormalEstimatorConfig", "NormalEstimatorState"]
 
 @dataclass(frozen=True)
 class NormalEstimatorConfig:
-    """Gains of the adaptive law (30)-(32); defaults per model-notes §8 (rate ~ gamma/beta = 5 1/s).
+    """Gains of the adaptive law (30)-(32).
+
+    Defaults: normalised regressors, gamma = 100, beta0 = 10 1/s (rate ~ gamma/beta0 = 10 1/s,
+    memory 1/beta0 = 0.1 s), adaptive forgetting up to 200 1/s (memory 5 ms) when eq. 29 is
+    violated by e_ref = 0.05 (~3 deg) over 10 ms. Faster gains (e.g. 500 / 20 / 400) track the
+    membrane's creases about twice as fast in open loop, but the force controller moves along the
+    estimate, and with them its force error on the membrane grows tenfold
+    (:mod:`flexserve.experiments.control_experiment`); these keep both. On a curved surface the error is mostly lag,
+    about (turn rate) x (1/beta + beta/gamma), so these are much faster than model-notes §8's
+    25 / 5 1/s; the membrane's creases need the adaptive memory to re-converge within 0.1 s
+    (``flexserve reproduce``, rows "normal ..."). The paper's law as printed: ``weighting =
+    "paper"``, ``max_beta_per_s = beta_per_s`` and gammas ~1e5 (model-notes E8).
 
     gamma1: gain on the contact-velocity regressor pdot_c (eq. 31) [1/s with "normalised"].
     gamma2: gain on the force regressor eta = f_c x pdot_c (eq. 32); 0 disables it (then n is
         unobservable for straight sliding: only its component along pdot_c is corrected).
-    beta_per_s: forgetting rate of L1, L2 [1/s]; 0 = no forgetting.
+    beta_per_s: forgetting rate beta0 of L1, L2 [1/s]; 0 = no forgetting (then no adaptive forgetting).
+    max_beta_per_s: the largest forgetting rate of the adaptive memory [1/s]; equal to beta_per_s
+        (or below it) = constant forgetting, the paper's law.
+    prediction_error_ref: e at which the forgetting reaches max_beta_per_s (unit regressors).
+    prediction_error_time_s: averaging time of the signed prediction errors e_1, e_2 [s].
     weighting: "normalised" 1/(eps^2 + |x|^2) or "paper" 1/(1 + |x|^2) (SI units).
     eps_velocity_mps: eps of the pdot_c weight [m/s] ("normalised" only).
     eps_eta_Nmps: eps of the eta weight [N m/s] ("normalised" only).
-    min_sliding_speed_mps: below this |pdot_c| the tool is not sliding and adaptation freezes.
+    min_sliding_speed_mps: below this |pdot_c| (across the estimate) the tool is not sliding and
+        adaptation freezes. While the robot slows down the tip's own motion relative to the TCP (the
+        deflection relaxing, which the quasi-static estimate does not see) becomes a large part of
+        pdot_c and the estimate would follow it, so the bar is 3 mm/s.
     """
 
-    gamma1: float = 25.0
-    gamma2: float = 25.0
-    beta_per_s: float = 5.0
+    gamma1: float = 100.0
+    gamma2: float = 100.0
+    beta_per_s: float = 10.0
+    max_beta_per_s: float = 200.0
+    prediction_error_ref: float = 0.05
+    prediction_error_time_s: float = 0.01
     weighting: Literal["normalised", "paper"] = "normalised"
     eps_velocity_mps: float = 1e-3
     eps_eta_Nmps: float = 2e-3
-    min_sliding_speed_mps: float = 1e-3
+    min_sliding_speed_mps: float = 3e-3
 
     def __post_init__(self) -> None:
-        for name in ("gamma1", "gamma2", "beta_per_s", "min_sliding_speed_mps"):
+        for name in ("gamma1", "gamma2", "beta_per_s", "max_beta_per_s", "min_sliding_speed_mps"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0.0:
                 raise ValueError(f"NormalEstimatorConfig.{name} must be finite and >= 0, got {value!r}")
         if self.gamma1 + self.gamma2 <= 0.0:
             raise ValueError("NormalEstimatorConfig.gamma1 + gamma2 must be > 0 (no adaptation otherwise)")
-        for name in ("eps_velocity_mps", "eps_eta_Nmps"):
+        for name in ("eps_velocity_mps", "eps_eta_Nmps", "prediction_error_ref", "prediction_error_time_s"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0.0:
                 raise ValueError(f"NormalEstimatorConfig.{name} must be finite and > 0, got {value!r}")
@@ -85,6 +127,7 @@ class NormalEstimatorState:
 
     normal: current unit estimate n_c (world frame).
     L1, L2: the integrated regressor matrices of eq. 31 / 32 (3 x 3, symmetric).
+    prediction_error: the averaged signed error e of the adaptive forgetting.
     adapted_samples: samples that updated the estimate since the last reset.
     rejected_samples: samples skipped because an input was not finite.
     """
@@ -92,6 +135,7 @@ class NormalEstimatorState:
     normal: np.ndarray
     L1: np.ndarray
     L2: np.ndarray
+    prediction_error: float = 0.0
     adapted_samples: int = 0
     rejected_samples: int = 0
 
@@ -102,19 +146,6 @@ def _initial_state(initial_normal: np.ndarray) -> NormalEstimatorState:
     if not np.isfinite(norm) or norm == 0.0:
         raise ValueError(f"initial_normal must be a finite non-zero 3-vector, got {initial_normal!r}")
     return NormalEstimatorState(normal=normal / norm, L1=np.zeros((3, 3)), L2=np.zeros((3, 3)))
-
-
-def _rotate(vector: np.ndarray, unit_axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues' rotation of one 3-vector: the exponential map of the step, norm-preserving.
-
-    Written out rather than through ``scipy.spatial.transform.Rotation`` because it runs once per
-    sample (Rotation.from_rotvec(...).apply costs ~16 us). A rotation keeps |n| whatever its
-    current rounding error, whereas the equivalent geodesic formula cos(a) n + sin(a) d/|d|
-    assumes |n| = 1 and amplifies its rounding error near an equilibrium (it drifted to O(1) over
-    1e5 random steps).
-    """
-    cos_a, sin_a = np.cos(angle_rad), np.sin(angle_rad)
-    return cos_a * vector + sin_a * cross(unit_axis, vector) + ((1.0 - cos_a) * (unit_axis @ vector)) * unit_axis
 
 
 class NormalEstimator:
@@ -128,7 +159,8 @@ class NormalEstimator:
     def state(self) -> NormalEstimatorState:
         """A copy of the current state."""
         s = self._state
-        return NormalEstimatorState(s.normal.copy(), s.L1.copy(), s.L2.copy(), s.adapted_samples, s.rejected_samples)
+        return NormalEstimatorState(s.normal.copy(), s.L1.copy(), s.L2.copy(), s.prediction_error, s.adapted_samples,
+                                    s.rejected_samples)
 
     @property
     def normal(self) -> np.ndarray:
@@ -172,17 +204,21 @@ class NormalEstimator:
         speed_sq = np.einsum("ij,ij->i", velocity, velocity)
         adapt = contact & finite & (speed_sq >= cfg.min_sliding_speed_mps**2)
         eta = cross(force, velocity)  # eq. 29
-        # Exact integral of eq. 31/32 over one step with the regressor held: decay and input gain.
-        decay = np.exp(-cfg.beta_per_s * dt_s)
-        gain = -np.expm1(-cfg.beta_per_s * dt_s) / cfg.beta_per_s if cfg.beta_per_s > 0.0 else dt_s
-        w1 = gain * self._weights(speed_sq, cfg.eps_velocity_mps)
-        w2 = gain * self._weights(np.einsum("ij,ij->i", eta, eta), cfg.eps_eta_Nmps)
-        # Input increments of L1 and L2, one (3, 3) per sample, built for the whole block.
-        d_L1 = w1[:, None, None] * velocity[:, :, None] * velocity[:, None, :]
-        d_L2 = w2[:, None, None] * eta[:, :, None] * eta[:, None, :]
+        eta_sq = np.einsum("ij,ij->i", eta, eta)
+        beta0 = cfg.beta_per_s
+        # input gain of the exact step at beta0 (per unit of beta/beta0 when the memory is shortened)
+        gain0 = -np.expm1(-beta0 * dt_s) / beta0 if beta0 > 0.0 else dt_s
+        w1 = self._weights(speed_sq, cfg.eps_velocity_mps)
+        w2 = self._weights(eta_sq, cfg.eps_eta_Nmps)
+        x2 = eta / np.sqrt(cfg.eps_eta_Nmps**2 + eta_sq)[:, None]  # unit size, for e
+        d_L1 = w1[:, None, None] * velocity[:, :, None] * velocity[:, None, :]  # eq. 31 input, (n, 3, 3)
+        d_L2 = w2[:, None, None] * eta[:, :, None] * eta[:, None, :]  # eq. 32 input
+        adaptive = beta0 > 0.0 and cfg.max_beta_per_s > beta0
+        smoothing = -np.expm1(-dt_s / cfg.prediction_error_time_s)
 
         state = self._state
         L1, L2, normal = state.L1, state.L2, state.normal
+        error = state.prediction_error
         normals = np.empty_like(velocity)
         for k in range(velocity.shape[0]):
             # sliding means moving along the surface: the speed across the current estimate counts,
@@ -191,15 +227,19 @@ class NormalEstimator:
             if adapt[k] and speed_sq[k] - along * along < cfg.min_sliding_speed_mps**2:
                 adapt[k] = False
             if adapt[k]:
-                L1 = decay * L1 + d_L1[k]
-                L2 = decay * L2 + d_L2[k]
-                g = cfg.gamma1 * (L1 @ normal) + cfg.gamma2 * (L2 @ normal)
-                omega = cross(g, normal)  # ndot = omega x n = -P(n) g (eq. 30)
-                rate = np.sqrt(omega @ omega)
-                if rate > 0.0:
-                    normal = _rotate(normal, omega / rate, rate * dt_s)
+                beta, gain = beta0, gain0
+                if adaptive:
+                    error += smoothing * (normal @ x2[k] - error)
+                    beta = beta0 + (cfg.max_beta_per_s - beta0) * min(1.0, (error / cfg.prediction_error_ref) ** 2)
+                    gain = -np.expm1(-beta * dt_s) / beta0
+                decay = np.exp(-beta * dt_s)
+                L1 = decay * L1 + gain * d_L1[k]
+                L2 = decay * L2 + gain * d_L2[k]
+                eigenvalues, eigenvectors = np.linalg.eigh(cfg.gamma1 * L1 + cfg.gamma2 * L2)
+                flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ normal))  # e^{-A dt} n
+                normal = flowed / np.sqrt(flowed @ flowed)  # eq. 30, exact for A held over the step
             normals[k] = normal
-        state.L1, state.L2, state.normal = L1, L2, normal
+        state.L1, state.L2, state.normal, state.prediction_error = L1, L2, normal, float(error)
         state.adapted_samples += int(np.count_nonzero(adapt))
         state.rejected_samples += int(np.count_nonzero(~finite))
         return normals

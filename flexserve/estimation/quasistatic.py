@@ -35,6 +35,7 @@ at p = 5 N the same, and 17.9 / 4.6 if p is ignored; datasheet noise 3.0 / 3.0. 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
@@ -42,24 +43,46 @@ import scipy.linalg
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.model import BeamModel, ToolMount
 
+if TYPE_CHECKING:
+    from flexserve.estimation.estimator import RootReactionBlock
+
 
 @dataclass(frozen=True)
 class WrenchNoise:
-    """White noise of one raw F/T sample, 1 sigma per axis, sensor frame (before any averaging).
+    """White noise of one raw F/T sample, 1 sigma, sensor frame (before any averaging).
 
     Defaults are the assumed Axia80 figures of model-notes §5; a third-party datasheet for the
-    Axia80-M20 gives a coarser resolution of 0.125 N and 0.0075 N·m. A tare window measures it
-    (:func:`flexserve.estimation.tare.tare`).
+    Axia80-M20 gives a coarser resolution of 0.125 N and 0.0075 N·m. A tare window measures it per
+    axis (:meth:`measured`, from :func:`flexserve.estimation.tare.tare`); ``axis_std`` then holds
+    the six figures (Fx Fy Fz [N], Tx Ty Tz [N·m]) and the two scalars their RMS.
     """
 
     force_std_N: float = 0.02
     torque_std_Nm: float = 0.0005
+    axis_std: tuple[float, float, float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in ("force_std_N", "torque_std_Nm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"WrenchNoise.{name} = {value!r}: must be a finite number > 0")
+        if self.axis_std is not None and (len(self.axis_std) != 6 or not all(np.isfinite(v) and v > 0 for v in self.axis_std)):
+            raise ValueError(f"WrenchNoise.axis_std = {self.axis_std!r}: six finite numbers > 0 (Fx Fy Fz Tx Ty Tz)")
+
+    @classmethod
+    def measured(cls, std: np.ndarray) -> WrenchNoise:
+        """From the six sample standard deviations of a force-free window [N, N·m]."""
+        std = np.asarray(std, dtype=float)
+        if std.shape != (6,):
+            raise ValueError(f"WrenchNoise.measured: std has shape {std.shape}, expected (6,)")
+        return cls(float(np.sqrt(np.mean(std[:3] ** 2))), float(np.sqrt(np.mean(std[3:] ** 2))), tuple(float(v) for v in std))
+
+    @property
+    def std_per_axis(self) -> np.ndarray:
+        """(6,) 1 sigma of Fx Fy Fz [N], Tx Ty Tz [N·m]."""
+        if self.axis_std is not None:
+            return np.asarray(self.axis_std, dtype=float)
+        return np.array([self.force_std_N] * 3 + [self.torque_std_Nm] * 3)
 
 
 def root_reaction_covariance(mount: ToolMount, noise: WrenchNoise, samples_averaged: float = 1.0) -> np.ndarray:
@@ -73,8 +96,7 @@ def root_reaction_covariance(mount: ToolMount, noise: WrenchNoise, samples_avera
     unit = np.eye(6)
     q_m, _ = mount.wrench_to_root(unit[:, :3], unit[:, 3:])
     jacobian = q_m.reshape(6, 4).T
-    sensor_variance = np.array([noise.force_std_N**2] * 3 + [noise.torque_std_Nm**2] * 3)
-    return (jacobian * sensor_variance) @ jacobian.T / samples_averaged
+    return (jacobian * noise.std_per_axis**2) @ jacobian.T / samples_averaged
 
 
 def clip_compression(axial_force_N: np.ndarray, limit_N: float) -> tuple[np.ndarray, int]:
@@ -100,8 +122,11 @@ class QuasiStaticEstimator:
     ``samples_per_estimate`` is the number of raw sensor samples averaged into each input (the
     decimation ratio, e.g. 7812/500); it scales only the predicted noise, not the estimate.
     Compressions beyond ``max_compression_fraction`` of the buckling load are clipped to it (the
-    static model has no solution at P_cr); :attr:`clipped_samples` counts them.
+    static model has no solution at P_cr). No per-tick state (``state`` is None), no lag.
     """
+
+    lag_steps = 0
+    state = None
 
     def __init__(
         self,
@@ -118,7 +143,6 @@ class QuasiStaticEstimator:
         self.model = model
         self.noise = noise if noise is not None else WrenchNoise()
         self.max_compression_N = max_compression_fraction * model.buckling_load_N()
-        self.clipped_samples = 0
         self._weight = np.linalg.inv(root_reaction_covariance(mount, self.noise, samples_per_estimate)).reshape(2, 2, 2, 2)
         mu, v = scipy.linalg.eigh(model.K_geo, model.K_ben)  # K_geo V = K_ben V diag(mu), Vᵀ K_ben V = I
         self._mu = mu
@@ -149,16 +173,23 @@ class QuasiStaticEstimator:
         """Hᵀ W H per sample, (n, 2, 2), for H = diag(g, g)."""
         return np.einsum("ni,aibj,nj->nab", gain, self._weight, gain)
 
-    def estimate(self, root_reaction: np.ndarray, axial_force_N: np.ndarray) -> DeflectionEstimate:
-        """Q_m (n, 2, 2) [plane y, z] × (R_w [N], R_theta [N·m]) and p (n,) [N] → deflection estimates."""
-        y = np.asarray(root_reaction, dtype=float)
-        p, clipped = clip_compression(axial_force_N, self.max_compression_N)
-        self.clipped_samples += clipped
-        if y.shape != (p.shape[0], 2, 2):
-            raise ValueError(f"QuasiStaticEstimator: root_reaction has shape {y.shape}, expected ({p.shape[0]}, 2, 2)")
-        gain = self.root_gain(p)
-        rhs = np.einsum("ni,aibj,nbj->na", gain, self._weight, y)  # Hᵀ W y
+    def fit(self, root_reaction: np.ndarray, p_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """WLS F̂ (k, 2) and its normalised residual rᵀ W r (k,) with r = y - H F̂ (2 degrees of freedom).
+
+        root_reaction (k, 2, 2), p (k,) already clipped. The residual is χ²-distributed with 2
+        degrees of freedom when the tool is the configured one and the weights are the sensor's
+        noise: its mean is 2; a wrong length or E·I shows as a larger one (:mod:`flexserve.estimation.consistency`).
+        """
+        gain = self.root_gain(p_N)
+        rhs = np.einsum("ni,aibj,nbj->na", gain, self._weight, root_reaction)  # Hᵀ W y
         force = np.linalg.solve(self._information(gain), rhs[..., None])[..., 0]
+        residual = root_reaction - force[:, :, None] * gain[:, None, :]
+        return force, np.einsum("nai,aibj,nbj->n", residual, self._weight, residual)
+
+    def estimate(self, block: RootReactionBlock) -> DeflectionEstimate:
+        """Per-sample WLS tip force and static deflection of a block (eq. 14, 17 with q̈ = q̇ = 0)."""
+        p, _ = clip_compression(block.axial_force_N, self.max_compression_N)
+        force, _ = self.fit(np.asarray(block.root_reaction, dtype=float), p)
         influence = self.static_influence(p)
         q = force[:, :, None] * influence[:, None, :]
         return DeflectionEstimate(

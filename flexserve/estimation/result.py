@@ -58,6 +58,15 @@ class DeflectionEstimate:
         """2N, the free DOFs per plane of the estimator's beam model."""
         return int(self.q.shape[2])
 
+    def fields(self) -> dict[str, np.ndarray]:
+        """The arrays by name (for decimation or delay lines, which treat them alike)."""
+        return {"q": self.q, "qdot": self.qdot, "tip_deflection_m": self.tip_deflection_m,
+                "tip_force_N": self.tip_force_N, "axial_force_N": self.axial_force_N}
+
+    def rows(self, index: slice | np.ndarray) -> DeflectionEstimate:
+        """The estimates at ``index`` along the sample axis."""
+        return DeflectionEstimate(**{name: value[index] for name, value in self.fields().items()})
+
     @classmethod
     def concatenate(cls, estimates: list[DeflectionEstimate]) -> DeflectionEstimate:
         """Join consecutive blocks (all from the same estimator) along the sample axis."""

@@ -85,6 +85,7 @@ import control
 import numpy as np
 import scipy.linalg
 
+from flexserve.estimation.estimator import RootReactionBlock
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.model import BeamModel, BeamParameters
 
@@ -391,6 +392,9 @@ class UnknownInputObserver:
     counts measured axial forces beyond ``config.p_max_N`` (clipped to the grid).
     """
 
+    lag_steps = 0
+    state = None  # the design ignores the sensor noise, so the pipeline never rebuilds it: its state stays inside
+
     def __init__(self, config: UIOConfig | None = None, params: BeamParameters | None = None) -> None:
         self.config = config if config is not None else UIOConfig()
         base = params if params is not None else BeamParameters()
@@ -487,6 +491,14 @@ class UnknownInputObserver:
             self._last_estimate = x_hat[stop - 1]
             self._last_output = y[stop - 1]
         return self._estimate(x_hat, p, planes)
+
+    def estimate(self, block: RootReactionBlock) -> DeflectionEstimate:
+        """Both planes of a block at the sensor rate (:class:`~flexserve.estimation.estimator.Estimator`);
+        unusable samples enter as zeros (the observer has no way to skip one)."""
+        usable = np.asarray(block.usable, bool)
+        estimate = self.update(np.where(usable[:, None, None], block.root_reaction, 0.0), np.where(usable, block.axial_force_N, 0.0))
+        assert isinstance(estimate, DeflectionEstimate)
+        return estimate
 
     def _initial_state(self, design: UIODesign, key: int, planes: int) -> np.ndarray:
         """z for the next sample under ``design``; on a design change, recomputed so that x̂ carries over."""

@@ -68,13 +68,23 @@ class Calibration:
     first_frequency_hz: float
     damping_zeta1: float
     mass_per_length_kg_m: float
+    press_lever_arm_m: float = float("nan")
+    sensor_noise_std: tuple[float, float, float, float, float, float] | None = None
 
     def toml(self, beam: BeamParameters, source: str) -> str:
-        """The ``[beam]`` table to paste into web_config/flexserve.toml (density kept, area set)."""
+        """The ``[beam]`` table to paste into web_config/flexserve.toml (density kept, area set), and the
+        ``[estimation]`` noise lines measured over the force-free start."""
         area = self.mass_per_length_kg_m / beam.density_kg_m3
+        noise = [] if self.sensor_noise_std is None else [
+            "",
+            f"[estimation]                      # sensor noise over the force-free start of {source} (per raw sample)",
+            f"force_noise_std_N = {np.sqrt(np.mean(np.square(self.sensor_noise_std[:3]))):.4g}",
+            f"torque_noise_std_Nm = {np.sqrt(np.mean(np.square(self.sensor_noise_std[3:]))):.4g}",
+        ]
         return "\n".join([
             f"[beam]                            # identified by flexserve calibrate from {source}",
-            f"length_m = {self.length_m:.6g}                  # measured (not identified)",
+            (f"length_m = {self.length_m:.6g}                  # measured; the press's root moment per newton says "
+             f"{self.press_lever_arm_m * 1e3:.4g} mm (L + p c(p)): a different length or mount offset shows there"),
             (f"bending_stiffness_Nm2 = {self.bending_stiffness_Nm2:.5g}   # tip stiffness {self.tip_stiffness_N_m:.5g} N/m "
              f"(press of {self.press_force_span_N:.3g} N over {self.press_displacement_span_m * 1e3:.3g} mm, R^2 {self.press_r2:.5f})"),
             f"density_kg_m3 = {beam.density_kg_m3:.6g}",
@@ -82,6 +92,7 @@ class Calibration:
              f"from f1 = {self.first_frequency_hz:.5g} Hz"),
             f"damping_zeta1 = {self.damping_zeta1:.4g}              # half-power bandwidth of the {self.damped_frequency_hz:.5g} Hz peak",
             f"n_elements = {beam.n_elements}",
+            *noise,
         ])
 
 
@@ -94,6 +105,8 @@ class _Signals:
     tcp_m: np.ndarray  # (n, 3) TCP position at the F/T times, base frame
     R_world_nozzle: np.ndarray  # (3, 3) at the start
     noise_N: float  # 1 sigma of the transverse force in the baseline
+    root_reaction: np.ndarray  # (n, 2, 2) Q_m per plane, baseline removed
+    sensor_noise_std: np.ndarray  # (6,) 1 sigma of the raw wrench in the baseline [N, N m]
 
 
 def _load(recording: Recording, config: DaemonConfig) -> _Signals:
@@ -123,12 +136,13 @@ def _load(recording: Recording, config: DaemonConfig) -> _Signals:
     baseline = t < BASELINE_S
     if baseline.sum() < 50 or np.ptp(tcp[baseline], axis=0).max() > 2e-5:
         raise CalibrationError(f"{recording.path}: the first {BASELINE_S} s must be a force-free rest (the zero of the press)")
+    sensor_noise = np.std(wrench[baseline], axis=0, ddof=1)
     wrench = wrench - wrench[baseline].mean(axis=0)
     q_m, p = config.mount.wrench_to_root(wrench[:, :3], wrench[:, 3:])
     force = -q_m[:, :, 0]  # transverse tip force = minus the clamp's reaction (statics; model-notes §4)
     R_world_tcp = Rotation.from_rotvec(pose[0, 3:]).as_matrix()
     return _Signals(t, rate, force, p, tcp, R_world_tcp @ config.mount.R_tcp_nozzle,
-                    float(np.std(force[baseline], axis=0).max()))
+                    float(np.std(force[baseline], axis=0).max()), q_m, sensor_noise)
 
 
 def _smooth(x: np.ndarray, samples: int) -> np.ndarray:
@@ -161,8 +175,10 @@ def _release_index(s: _Signals) -> int:
     return max(0, i - lag) + int(np.argmax(before))
 
 
-def identify_press(s: _Signals, end: int, beam: BeamParameters, surface_stiffness_N_m: float) -> tuple[float, float, float, float, float, float]:
-    """(k [N/m], EI [N m^2], R^2, force span [N], displacement span [m], mean p [N]) of the loading ramp."""
+def identify_press(s: _Signals, end: int, beam: BeamParameters, surface_stiffness_N_m: float,
+                   ) -> tuple[float, float, float, float, float, float, float]:
+    """(k [N/m], EI [N m^2], R^2, force span [N], displacement span [m], mean p [N], lever arm [m]) of the
+    loading ramp; the lever arm is the root moment per newton of shear, Σ R_theta R_w / Σ R_w² (eq. 17 static)."""
     magnitude = _smooth(np.linalg.norm(s.force_tip_N[:end], axis=1), int(SMOOTH_S * s.rate_hz))
     peak = float(magnitude.max()) if end else 0.0
     if peak < 20 * s.noise_N:
@@ -200,7 +216,9 @@ def identify_press(s: _Signals, end: int, beam: BeamParameters, surface_stiffnes
 
     guess = k * beam.length_m**3 / 3.0
     ei = scipy.optimize.brentq(stiffness_error, guess / 3.0, guess * 3.0, xtol=guess * 1e-9)
-    return float(k), float(ei), r2, float(np.ptp(f)), float(np.ptp(d)), axial
+    shear, moment = s.root_reaction[window, :, 0], s.root_reaction[window, :, 1]
+    lever = float(np.sum(shear * moment) / np.sum(shear**2))
+    return float(k), float(ei), r2, float(np.ptp(f)), float(np.ptp(d)), axial, lever
 
 
 def identify_ringing(s: _Signals, release: int) -> tuple[float, float]:
@@ -241,13 +259,14 @@ def calibrate(recording: Recording, config: DaemonConfig, length_m: float | None
     beam = config.beam if length_m is None else replace(config.beam, length_m=length_m)
     signals = _load(recording, replace(config, beam=beam))
     release = _release_index(signals)
-    k, ei, r2, force_span, travel, axial = identify_press(signals, release, beam, surface_stiffness_N_m)
+    k, ei, r2, force_span, travel, axial, lever = identify_press(signals, release, beam, surface_stiffness_N_m)
     f_d, zeta = identify_ringing(signals, release)
     f_1 = f_d / np.sqrt(1.0 - zeta**2)
     trial = replace(beam, bending_stiffness_Nm2=ei, n_elements=FINE_ELEMENTS, damping_zeta1=0.0, damping_alpha_m_Ns_m2=None)
     f_model = BeamModel(trial).eigenfrequencies_hz(0.0)[0]
     rho_a = trial.mass_per_length_kg_m * (f_model / f_1) ** 2
-    return Calibration(beam.length_m, k, r2, force_span, travel, axial, ei, f_d, float(f_1), zeta, float(rho_a))
+    return Calibration(beam.length_m, k, r2, force_span, travel, axial, ei, f_d, float(f_1), zeta, float(rho_a), lever,
+                       tuple(float(v) for v in signals.sensor_noise_std))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

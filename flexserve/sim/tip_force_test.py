@@ -9,6 +9,7 @@ bias and white noise (:class:`~flexserve.sim.sensor.SensorNoise`). The tool rest
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -19,13 +20,21 @@ from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
 
 @dataclass(frozen=True)
 class TipForceTest:
-    """Settings of one run; defaults = 1 N, 1 Hz in plane y, no axial force, 7812 Hz, Axia80-class noise."""
+    """Settings of one run; defaults = 1 N, 1 Hz in plane y, no axial force, 7812 Hz, Axia80-class noise.
+
+    The axial force ``axial_force_N`` (compression positive) acts from ``rest_s`` on, with the tip force.
+
+    ``waveform``: "sine" A sin(2 pi f (t - rest_s)) or "step" A from ``rest_s + step_delay_s`` on
+    (the frequency is then unused).
+    """
 
     sample_rate_hz: float = 7812.0
     duration_s: float = 3.0
     rest_s: float = 0.5
     amplitude_N: float = 1.0
     frequency_hz: float = 1.0
+    waveform: Literal["sine", "step"] = "sine"
+    step_delay_s: float = 0.5
     plane: int = 0  # 0 = plane y, 1 = plane z
     axial_force_N: float = 0.0
     noise: SensorNoise = field(default_factory=SensorNoise)
@@ -43,6 +52,7 @@ class TipForceRun:
     tip_force_N: np.ndarray  # (n, 2) true transverse tip force
     axial_force_N: np.ndarray  # (n,)
     force_start_s: float
+    step_s: float | None = None  # when the step rises (step runs only)
 
     @property
     def rest(self) -> np.ndarray:
@@ -51,17 +61,23 @@ class TipForceRun:
 
 
 def run_tip_force_test(test: TipForceTest = TipForceTest()) -> TipForceRun:
-    """Simulate the plant from rest; the force is 0 before ``rest_s``, then A sin(2 pi f (t - rest_s))."""
+    """Simulate the plant from rest; the force is 0 before ``rest_s``, then the waveform."""
+    if test.waveform not in ("sine", "step"):
+        raise ValueError(f"TipForceTest.waveform = {test.waveform!r}: 'sine' or 'step'")
     n = int(round(test.duration_s * test.sample_rate_hz))
     t = np.arange(1, n + 1) / test.sample_rate_hz
-    active = t >= test.rest_s
     force = np.zeros((n, 2))
-    force[:, test.plane] = np.where(active, test.amplitude_N * np.sin(2 * np.pi * test.frequency_hz * (t - test.rest_s)), 0.0)
-    p = np.full(n, test.axial_force_N)
+    step_s = test.rest_s + test.step_delay_s if test.waveform == "step" else None
+    if step_s is not None:
+        force[:, test.plane] = np.where(t >= step_s, test.amplitude_N, 0.0)
+    else:
+        phase = 2 * np.pi * test.frequency_hz * (t - test.rest_s)
+        force[:, test.plane] = np.where(t >= test.rest_s, test.amplitude_N * np.sin(phase), 0.0)
+    p = np.where(t >= test.rest_s, test.axial_force_N, 0.0)  # untouched during the rest, as a tare needs
     out = BeamPlant(test.plant_params, test.sample_rate_hz).step_block(force, p)
     f_s, tau_s = test.mount.root_to_wrench(out.root_reaction, p)
     reading = ForceTorqueSensor(test.noise).read(np.hstack([f_s, tau_s]), t)
-    return TipForceRun(t, reading, out.tip_deflection_m, force, p, test.rest_s)
+    return TipForceRun(t, reading, out.tip_deflection_m, force, p, test.rest_s, step_s)
 
 
 def relative_rms_error_pct(estimate: np.ndarray, truth: np.ndarray) -> float:

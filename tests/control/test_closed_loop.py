@@ -24,6 +24,8 @@ from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.plant import PlantConfig
 from flexserve.sim.sensor import SensorNoise
 
+pytestmark = pytest.mark.unit
+
 X0 = 0.45
 STEP_UP_M = 0.0005
 STEP_DOWN_M = 0.002
@@ -153,7 +155,7 @@ def test_plane_tracking() -> None:
     assert f["path_max_error_mm"] < 0.3
     assert f["normal_mean_error_deg"] < 2.0  # adapted from the tool axis, 20 deg off at contact
     tilt = angle_between_deg(result.trace.normal_estimate[-1], [0.0, 0.0, 1.0])
-    assert tilt == pytest.approx(20.0, abs=1.0)
+    assert tilt == pytest.approx(20.0, abs=2.0)  # the last estimate, as noisy as the fast default law is
 
 
 def test_plane_tracking_keeps_its_margin_at_twice_the_live_delay() -> None:

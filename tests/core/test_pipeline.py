@@ -1,9 +1,12 @@
 """The block pipeline end to end on the fine plant: tare, mapping, decimation, estimators, validity."""
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from flexserve.devices.rdt import is_saturated
 import pytest
+
+pytestmark = pytest.mark.unit
 
 from flexserve.core.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
 from flexserve.reproduce import run_pipeline_on_tip_force
@@ -55,7 +58,7 @@ def test_kalman_as_primary_meets_targets_and_gives_a_tip_rate(noisy_run):
     time_s, estimates = run_pipeline_on_tip_force(noisy_run, PipelineConfig(estimators=("kalman", "quasistatic")))
     deflection, force = _errors(noisy_run, time_s, estimates["kalman"])
     assert deflection <= 1.5 and force <= 2.0
-    assert estimates["kalman"].n_dof == 10 and np.abs(estimates["kalman"].qdot).max() > 0
+    assert estimates["kalman"].n_dof == 4 and np.abs(estimates["kalman"].qdot).max() > 0
 
 
 def test_uio_beside_the_default_noise_free():
@@ -92,8 +95,6 @@ def test_non_finite_reading_is_flagged_not_propagated():
 
 def test_holder_gravity_is_compensated_across_orientations():
     """A 50 g holder, tared pointing down, reads zero force when the tool is tilted by 30°."""
-    from scipy.spatial.transform import Rotation
-
     config = PipelineConfig(holder_mass_kg=0.05, holder_com_sensor_m=(0.0, 0.0, 0.03))
     pipeline = EstimationPipeline(config)
     down, tilted = np.array([np.pi, 0, 0]), (Rotation.from_rotvec([0, 0.52, 0]) * Rotation.from_rotvec([np.pi, 0, 0])).as_rotvec()
@@ -101,7 +102,7 @@ def test_holder_gravity_is_compensated_across_orientations():
     readings = []
     for rotvec in (down, tilted):
         pose = np.tile(np.r_[0.4, 0.0, 0.2, rotvec], (160, 1))
-        readings.append(bias + pipeline._holder_wrench(pose))
+        readings.append(bias + pipeline._holder_wrench(Rotation.from_rotvec(pose[:, 3:]).as_matrix()))
     n = 160
     robot_down = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, down], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
     robot_tilted = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, tilted], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
@@ -127,3 +128,65 @@ def test_shipped_config_matches_the_built_in_defaults():
     np.testing.assert_allclose(shipped.mount.r_tcp_nozzle_m, built_in.mount.r_tcp_nozzle_m, atol=1e-12)
     assert shipped.beam == built_in.beam and shipped.normal == built_in.normal
     assert shipped.estimation.holder_mass_kg == 0.2  # the simulated holder (flexserve.sim.plant.PlantConfig)
+
+
+def test_a_smoother_and_the_quasi_static_estimate_come_out_aligned(noisy_run):
+    """The Kalman smoother's estimates trail by its lag; the pipeline stamps every estimate with the time it
+    describes, so both estimators agree on a slow load and the output has one time base."""
+    time_s, estimates = run_pipeline_on_tip_force(noisy_run, PipelineConfig(estimators=("kalman", "quasistatic")))
+    kalman, wls = estimates["kalman"], estimates["quasistatic"]
+    assert kalman.n_samples == wls.n_samples == len(time_s)
+    loaded = time_s > noisy_run.force_start_s + 0.2
+    assert np.sqrt(np.mean((kalman.tip_force_N[loaded, 0] - wls.tip_force_N[loaded, 0]) ** 2)) < 0.01
+    deflection, force = _errors(noisy_run, time_s, kalman)
+    assert deflection <= 0.5 and force <= 0.5
+
+
+def test_tare_measures_the_noise_and_the_weights_follow():
+    """Readings with 4x the configured noise: the tare measures it per axis, the predicted force noise
+    follows, and the health says so; a constant (frozen) window keeps the configured noise with a note."""
+    rng = np.random.default_rng(2)
+    n = 4000
+    wrench = rng.standard_normal((n, 6)) * np.array([0.08] * 3 + [0.002] * 3)
+    pipeline = EstimationPipeline(PipelineConfig())
+    before = pipeline.predicted_force_noise_N()
+    pipeline.tare(*_noisy_blocks(wrench))
+    health = pipeline.health()
+    np.testing.assert_allclose(health.measured_noise_std, [0.08] * 3 + [0.002] * 3, rtol=0.05)
+    assert health.weights_noise.force_std_N == pytest.approx(0.08, rel=0.05)
+    assert pipeline.predicted_force_noise_N() == pytest.approx(4 * before, rel=0.1)
+    assert health.note == ""
+    frozen = EstimationPipeline(PipelineConfig())
+    frozen.tare(*_static_blocks(160, np.ones(6)))
+    assert "did not vary" in frozen.health().note and frozen.noise == PipelineConfig().noise
+
+
+def _noisy_blocks(wrench):
+    n = len(wrench)
+    sensor = SensorBlock(np.arange(n) / 7812.0, wrench, np.zeros(n, np.uint32), np.zeros(n, bool))
+    return sensor, RobotBlock.from_pose(np.tile([0.4, 0.0, 0.2, np.pi, 0, 0], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
+
+
+@pytest.mark.parametrize("plant_length_m, mismatch", [(0.015, False), (0.030, True)])
+def test_a_tool_that_does_not_match_its_configuration_is_reported(plant_length_m, mismatch):
+    """The plant's nozzle twice as long as configured: the root moment per newton gives it away."""
+    from flexserve.model import BeamParameters
+
+    run = run_tip_force_test(TipForceTest(noise=SensorNoise(seed=5), duration_s=2.0,
+                                          plant_params=BeamParameters(n_elements=10, length_m=plant_length_m)))
+    n = run.time_s.shape[0]
+    pipeline = EstimationPipeline(PipelineConfig())
+    pose = np.tile([0.4, 0.1, 0.3, np.pi, 0.0, 0.0], (n, 1))
+    sensor = SensorBlock(run.time_s, run.wrench_sensor, np.zeros(n, np.uint32), np.zeros(n, bool))
+    robot = RobotBlock.from_pose(pose, np.zeros((n, 6)), np.zeros(n, bool))
+    rest = run.rest
+    pipeline.tare(SensorBlock(*(a[rest] for a in vars(sensor).values())), RobotBlock(*(a[rest] for a in vars(robot).values())))
+    for start in range(0, n, 64):
+        index = slice(start, start + 64)
+        pipeline.process(SensorBlock(*(a[index] for a in vars(sensor).values())), RobotBlock(*(a[index] for a in vars(robot).values())))
+    health = pipeline.health()
+    assert health.measured_lever_arm_m == pytest.approx(plant_length_m, rel=0.05)
+    assert health.configured_lever_arm_m == pytest.approx(0.015, rel=0.01)
+    assert bool(health.note) == mismatch and (health.tool_residual_ratio > 10) == mismatch
+    if mismatch:
+        assert "30.0 mm" in health.note and "length_m = 15.0 mm" in health.note

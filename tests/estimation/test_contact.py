@@ -19,6 +19,8 @@ from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.surfaces import PlaneSurface, angle_between_deg
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
+pytestmark = pytest.mark.unit
+
 # Tip of a deflected nozzle in its own frame: (L - u, w_y, w_z) with L = 15 mm, u = 20 um.
 TIP_NOZZLE = np.array([[0.01498, 1e-3, -5e-4]])
 

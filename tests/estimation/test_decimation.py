@@ -7,6 +7,8 @@ import pytest
 
 from flexserve.estimation.decimation import Decimator
 
+pytestmark = pytest.mark.unit
+
 
 def reference_windows(n_samples: int, input_rate: int, output_rate: int) -> list[tuple[int, int]]:
     """Window k = [floor(k r), floor((k+1) r)) with r an exact fraction, by plain integer loop."""

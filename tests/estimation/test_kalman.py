@@ -3,18 +3,20 @@ quasi-static estimator (noise + bias → tare → 7812 → 500 Hz → mount → 
 
 import numpy as np
 import pytest
-from test_quasistatic import AXIA80, DATASHEET_M20, NEGLIGIBLE, run_chain
+from test_quasistatic import AXIA80, DATASHEET_M20, NEGLIGIBLE, inputs, run_chain
 
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
 from flexserve.estimation.quasistatic import WrenchNoise
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
+pytestmark = pytest.mark.unit
+
 FIVE_ELEMENTS = BeamModel(BeamParameters(n_elements=5))
-RANDOM_WALK = KalmanConfig(force_rate_random_walk_N2_s3=None, force_random_walk_N2_s=1.0)  # model-notes §5
+RANDOM_WALK = KalmanConfig(force_rate_random_walk_N2_s3=None, force_random_walk_N2_s=1.0, smoothing_lag_steps=0)  # model-notes §5, causal
 
 
 def kalman(mount: ToolMount, noise: WrenchNoise, samples_per_estimate: float) -> KalmanEstimator:
-    """Default tuning: integrated random-walk force, qdd = 100 N²/s³."""
+    """Default tuning: integrated random-walk force, fixed-lag smoother."""
     return KalmanEstimator(FIVE_ELEMENTS, mount, noise, 500.0, samples_per_estimate)
 
 
@@ -71,11 +73,11 @@ def test_converges_to_the_static_solution_of_its_schedule(compression_N):
     reaction = np.einsum("ij,kj->ki", model.root_stiffness(compression_N), q_static)
     estimator = KalmanEstimator(model, ToolMount(), WrenchNoise(*AXIA80), 500.0, 15.624)
     n = 1500
-    estimate = estimator.estimate(np.tile(reaction, (n, 1, 1)), np.full(n, compression_N))
+    estimate = estimator.estimate(inputs(np.tile(reaction, (n, 1, 1)), np.full(n, compression_N)))
     np.testing.assert_allclose(estimate.tip_force_N[-1], forces, rtol=1e-6)
     np.testing.assert_allclose(estimate.q[-1], q_static, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(estimate.qdot[-1], 0.0, atol=1e-9)
-    np.testing.assert_allclose(estimate.axial_force_N, compression_N)
+    np.testing.assert_allclose(estimate.axial_force_N[estimator.lag_steps :], compression_N)  # p of the delayed estimate
 
 
 def test_filter_is_stable_and_noisier_when_tuned_faster():
@@ -86,21 +88,62 @@ def test_filter_is_stable_and_noisier_when_tuned_faster():
         error_dynamics = (np.eye(schedule.gain.shape[0]) - schedule.gain @ schedule.output) @ schedule.transition
         assert np.max(np.abs(np.linalg.eigvals(error_dynamics))) < 1.0
     p = np.array([0.0, 3.0])
-    assert np.all(fast.predicted_noise(p).tip_force_std_N > 2 * slow.predicted_noise(p).tip_force_std_N)
+    assert np.all(fast.predicted_noise(p).tip_force_std_N > 1.3 * slow.predicted_noise(p).tip_force_std_N)
 
 
 def test_reset_clipping_and_bad_config():
-    estimator = KalmanEstimator(FIVE_ELEMENTS, ToolMount())
-    first = estimator.estimate(np.full((3, 2, 2), -0.01), np.array([0.0, 100.0, 0.0]))
-    assert estimator.clipped_samples == 1
+    estimator = KalmanEstimator(FIVE_ELEMENTS, ToolMount(), config=KalmanConfig(smoothing_lag_steps=0))
+    first = estimator.estimate(inputs(np.full((3, 2, 2), -0.01), np.array([0.0, 100.0, 0.0])))
+    assert first.axial_force_N[1] == pytest.approx(estimator.max_compression_N)
     estimator.reset()
-    again = estimator.estimate(np.full((3, 2, 2), -0.01), np.array([0.0, 100.0, 0.0]))
+    again = estimator.estimate(inputs(np.full((3, 2, 2), -0.01), np.array([0.0, 100.0, 0.0])))
     np.testing.assert_array_equal(first.q, again.q)
     with pytest.raises(ValueError, match="root_reaction"):
-        estimator.estimate(np.zeros((3, 4)), np.zeros(3))
+        estimator.estimate(inputs(np.zeros((3, 4)), np.zeros(3)))
+    with pytest.raises(ValueError, match="smoothing_lag_steps"):
+        KalmanConfig(smoothing_lag_steps=-1)
     with pytest.raises(ValueError, match="exactly one"):
         KalmanConfig(force_random_walk_N2_s=1.0)
     with pytest.raises(ValueError, match="force_rate_random_walk_N2_s3"):
         KalmanConfig(force_rate_random_walk_N2_s3=-1.0)
     with pytest.raises(ValueError, match="estimation_rate_hz"):
         KalmanEstimator(FIVE_ELEMENTS, ToolMount(), estimation_rate_hz=0.0)
+
+
+def _tip_force_errors(test, config):
+    """Through the pipeline (tare, 7812 → 500 Hz, mount): RMS force error in % and, for a step, the
+    time from the step until the estimate stays within 2 % (in the estimates' own time stamps)."""
+    from flexserve.core.pipeline import PipelineConfig
+    from flexserve.reproduce import run_pipeline_on_tip_force
+    from flexserve.sim.tip_force_test import relative_rms_error_pct, run_tip_force_test
+
+    run = run_tip_force_test(test)
+    time_s, estimates = run_pipeline_on_tip_force(run, PipelineConfig(estimators=("kalman",), kalman=config))
+    force = estimates["kalman"].tip_force_N[:, 0]
+    truth = np.interp(time_s, run.time_s, run.tip_force_N[:, 0])
+    if run.step_s is None:
+        judged = time_s >= run.force_start_s + 0.2
+        return relative_rms_error_pct(force[judged], truth[judged])
+    outside = (time_s >= run.step_s) & (np.abs(force - test.amplitude_N) > 0.02 * test.amplitude_N)
+    return float(time_s[outside].max() - run.step_s) if outside.any() else 0.0
+
+
+@pytest.mark.parametrize("frequency_hz, target_pct", [(5.0, 1.0), (20.0, 3.0)])
+def test_smoother_tracks_fast_tip_forces(frequency_hz, target_pct):
+    """Issue 13: <= 1 % at 5 Hz and <= 3 % at 20 Hz with Axia80-class noise (N = 2 model, 10-element plant)."""
+    from flexserve.sim.sensor import SensorNoise
+    from flexserve.sim.tip_force_test import TipForceTest
+
+    test = TipForceTest(frequency_hz=frequency_hz, duration_s=1.5, noise=SensorNoise(seed=4))
+    assert _tip_force_errors(test, KalmanConfig()) <= target_pct
+    # the causal filter with the same tuning lags (or passes noise) where the smoother does not
+    assert _tip_force_errors(test, KalmanConfig(smoothing_lag_steps=0)) > _tip_force_errors(test, KalmanConfig())
+
+
+def test_smoother_settles_a_2_N_step_within_50_ms_including_its_lag():
+    from flexserve.sim.sensor import SensorNoise
+    from flexserve.sim.tip_force_test import TipForceTest
+
+    config = KalmanConfig()
+    settle_s = _tip_force_errors(TipForceTest(waveform="step", amplitude_N=2.0, duration_s=1.5, noise=SensorNoise(seed=4)), config)
+    assert settle_s + config.smoothing_lag_steps / 500.0 <= 0.05

@@ -9,6 +9,8 @@ import pytest
 from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
 from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface, angle_between_deg
 
+pytestmark = pytest.mark.unit
+
 RATE_HZ = 500.0
 DT = 1.0 / RATE_HZ
 MU = 0.3  # Coulomb friction coefficient
@@ -55,17 +57,17 @@ def test_norm_is_invariant_over_1e5_steps() -> None:
 
 
 @pytest.mark.parametrize("direction_deg", [0.0, 45.0])
-def test_converges_on_tilted_plane_within_one_second(direction_deg: float) -> None:
+def test_converges_on_tilted_plane_within_a_third_of_a_second(direction_deg: float) -> None:
     velocity, force = straight_slide(direction_deg, 3.0)
     errors = angle_between_deg(run(NormalEstimatorConfig(), velocity, force), PLANE.unit_normal)
-    assert errors[0] == pytest.approx(20.0, abs=0.1)
-    assert time_to_within(errors, 2.0) < 1.0  # model-notes §7: 0.66 s
+    assert errors[0] > 15.0  # starts 20 deg off (one adapted step already taken)
+    assert time_to_within(errors, 2.0) < 0.3  # issue 13's target on tilted planes
     assert errors[-1] < 1e-3  # exact convergence, no bias
 
 
 @pytest.mark.parametrize("direction_deg", [0.0, 45.0])
 def test_paper_weighting_converges_with_large_gains(direction_deg: float) -> None:
-    config = NormalEstimatorConfig(gamma1=1e5, gamma2=1e5, beta_per_s=5.0, weighting="paper")
+    config = NormalEstimatorConfig(gamma1=1e5, gamma2=1e5, beta_per_s=5.0, max_beta_per_s=5.0, weighting="paper")
     velocity, force = straight_slide(direction_deg, 2.0)
     errors = angle_between_deg(run(config, velocity, force), PLANE.unit_normal)
     assert time_to_within(errors, 2.0) < 0.6  # model-notes §7: 0.20 s level, 0.42 s diagonal
@@ -86,13 +88,16 @@ def test_without_force_term_only_the_velocity_component_is_corrected(direction_d
 
 
 def test_noisy_sliding_still_converges() -> None:
-    """2 mm/s velocity noise and 0.05 N force noise per axis (model-notes §7)."""
+    """2 mm/s velocity noise and 0.05 N force noise per axis (model-notes §7), 10 % of the regressors:
+    the default gains track 10 1/s; the error stays below 2 deg, as with the slower law of model-notes §8."""
     rng = np.random.default_rng(11)
     velocity, force = straight_slide(45.0, 2.0)
     velocity = velocity + rng.normal(0.0, 0.002, velocity.shape)
     force = force + rng.normal(0.0, 0.05, force.shape)
     errors = angle_between_deg(run(NormalEstimatorConfig(), velocity, force), PLANE.unit_normal)
     assert np.max(errors[int(RATE_HZ) :]) < 2.0
+    slow = NormalEstimatorConfig(gamma1=25.0, gamma2=25.0, beta_per_s=5.0, max_beta_per_s=5.0)
+    assert np.max(angle_between_deg(run(slow, velocity, force), PLANE.unit_normal)[int(RATE_HZ) :]) < 2.0
 
 
 def test_fixed_point_is_eigenvector_of_the_smallest_eigenvalue() -> None:
@@ -100,7 +105,7 @@ def test_fixed_point_is_eigenvector_of_the_smallest_eigenvalue() -> None:
     velocities = np.array([[0.02, 0.0, 0.004], [0.0, 0.015, 0.0], [0.01, 0.01, -0.003]])
     forces = np.array([[0.0, 1.0, 2.0], [1.5, 0.0, 2.0], [-0.5, 0.5, 1.0]])
     cycles = 1500  # 9 s
-    config = NormalEstimatorConfig(gamma1=25.0, gamma2=10.0, beta_per_s=2.0)
+    config = NormalEstimatorConfig(gamma1=25.0, gamma2=10.0, beta_per_s=2.0, max_beta_per_s=2.0)
     estimator = NormalEstimator(config, initial_normal=VERTICAL)
     estimator.update(np.tile(velocities, (cycles, 1)), np.tile(forces, (cycles, 1)), np.ones(3 * cycles, bool), DT)
     state = estimator.state
@@ -175,7 +180,7 @@ def test_tracks_the_membrane_path() -> None:
     force = coulomb_contact_force(true_normal, velocity)
     settled = t >= 0.5
     errors = angle_between_deg(run(NormalEstimatorConfig(), velocity, force), true_normal)[settled]
-    assert errors.mean() < 4.5 and errors.max() < 9.0  # measured 3.8 / 7.9 deg
+    assert errors.mean() < 2.5 and errors.max() < 6.0  # the paper's law at model-notes §8's gains: 3.8 / 7.9 deg
     errors_no_force = angle_between_deg(run(NormalEstimatorConfig(gamma2=0.0), velocity, force), true_normal)[settled]
     assert errors_no_force.mean() > 2.0 * errors.mean()
 
@@ -191,6 +196,8 @@ def test_tracks_the_membrane_path() -> None:
         ({"eps_eta_Nmps": -1.0}, "eps_eta_Nmps"),
         ({"min_sliding_speed_mps": float("nan")}, "min_sliding_speed_mps"),
         ({"weighting": "unit"}, "weighting"),
+        ({"max_beta_per_s": -1.0}, "max_beta_per_s"),
+        ({"prediction_error_ref": 0.0}, "prediction_error_ref"),
     ],
 )
 def test_config_errors_name_the_field(kwargs: dict, field: str) -> None:
@@ -211,3 +218,22 @@ def test_bad_arguments_are_rejected() -> None:
         estimator.update(ok, ok, np.ones(4, bool), 0.0)
     with pytest.raises(ValueError, match="initial_normal"):
         estimator.reset(np.zeros(3))
+
+
+def test_adaptive_forgetting_re_converges_faster_after_a_crease() -> None:
+    """The normal jumps by 30 deg (a crease between two planes): the shortened memory lets go of the old
+    tangent plane; with constant forgetting the old regressors hold the estimate back."""
+    second = PlaneSurface.tilted(30.0, level_direction=(0.0, 1.0, 0.0))
+    first_v, first_f = straight_slide(0.0, 1.0)
+    level = np.array([0.0, 1.0, 0.0])
+    velocity = np.tile(0.02 * level, (500, 1))
+    force = coulomb_contact_force(second.unit_normal, velocity)
+    velocity, force = np.vstack([first_v, velocity]), np.vstack([first_f, force])
+    truth = np.vstack([np.tile(PLANE.unit_normal, (500, 1)), np.tile(second.unit_normal, (500, 1))])
+
+    def settle(config: NormalEstimatorConfig) -> float:
+        errors = angle_between_deg(run(config, velocity, force), truth)[500:]
+        return time_to_within(errors, 5.0)
+
+    adaptive, constant = NormalEstimatorConfig(), NormalEstimatorConfig(max_beta_per_s=NormalEstimatorConfig().beta_per_s)
+    assert settle(adaptive) < 0.8 * settle(constant)

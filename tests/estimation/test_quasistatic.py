@@ -4,6 +4,8 @@ N = 10 plant (sensor noise + bias → tare → 7812 → 500 Hz decimation → mo
 from functools import cache
 
 import numpy as np
+
+from flexserve.estimation.estimator import RootReactionBlock
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -14,6 +16,8 @@ from flexserve.estimation.tare import tare
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 from flexserve.sim.beam_plant import BeamPlant
 from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
+
+pytestmark = pytest.mark.unit
 
 SENSOR_RATE_HZ = 7812.0
 ESTIMATION_RATE_HZ = 500.0
@@ -28,6 +32,12 @@ TILTED_MOUNT = ToolMount(
     sensor_to_nozzle_offset_m=(0.01, -0.02, 0.06),
 )
 
+
+
+def inputs(root_reaction, axial_force_N) -> RootReactionBlock:
+    """Every sample usable."""
+    p = np.asarray(axial_force_N)
+    return RootReactionBlock(np.asarray(root_reaction), p, np.ones(p.shape[:1], bool))
 
 def rms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(x), axis=0))
@@ -92,12 +102,14 @@ def run_chain(
             times=t[start:stop],
         )
         q_m, p = mount.wrench_to_root(block.values[:, :3], block.values[:, 3:6])
-        blocks.append((block, estimator.estimate(q_m, np.zeros_like(p) if ignore_axial_force else p), p))
+        blocks.append((block, estimator.estimate(inputs(q_m, np.zeros_like(p) if ignore_axial_force else p)), p))
         start = stop
+    lag = estimator.lag_steps  # a smoother's estimate i describes window i - lag
     estimate = DeflectionEstimate.concatenate([e for _, e, _ in blocks])
-    windows = np.concatenate([b.values for b, _, _ in blocks])
-    times = np.concatenate([b.times for b, _, _ in blocks])
-    p_measured = np.concatenate([p for _, _, p in blocks])
+    estimate = estimate.rows(slice(lag, None))
+    windows = np.concatenate([b.values for b, _, _ in blocks])[: estimate.n_samples]
+    times = np.concatenate([b.times for b, _, _ in blocks])[: estimate.n_samples]
+    p_measured = np.concatenate([p for _, _, p in blocks])[: estimate.n_samples]
     scored = times >= FORCE_START_S + SETTLE_S
     true_w, true_f, true_rate = windows[scored, 6:8], windows[scored, 8:10], windows[scored, 10:12]
     predicted = estimator.predicted_noise(p_measured[scored])
@@ -143,7 +155,7 @@ def test_noise_free_static_loads_are_recovered_by_a_coarser_model():
     q_m = np.einsum("nij,nkj->nki", np.array([fine.root_stiffness(pi) for pi in p]), q)
     force_s, torque_s = TILTED_MOUNT.root_to_wrench(q_m, p)
     q_m_read, p_read = TILTED_MOUNT.wrench_to_root(force_s, torque_s)
-    estimate = QuasiStaticEstimator(BeamModel(BeamParameters()), TILTED_MOUNT).estimate(q_m_read, p_read)
+    estimate = QuasiStaticEstimator(BeamModel(BeamParameters()), TILTED_MOUNT).estimate(inputs(q_m_read, p_read))
     np.testing.assert_allclose(estimate.axial_force_N, p, rtol=1e-12, atol=1e-12)
     # Force and deflection are exact up to the N = 1 beam-column error (< 2e-3 at p = 0.35 P_cr).
     np.testing.assert_allclose(estimate.tip_force_N, forces, rtol=2e-3, atol=1e-12)
@@ -162,7 +174,7 @@ def test_predicted_noise_matches_monte_carlo_and_beats_the_force_channel_alone()
     q_m, _ = TILTED_MOUNT.wrench_to_root(force_s, torque_s)
     estimator = QuasiStaticEstimator(BeamModel(BeamParameters()), TILTED_MOUNT, noise)
     p = np.full(n, 5.0)
-    estimate = estimator.estimate(q_m, p)
+    estimate = estimator.estimate(inputs(q_m, p))
     predicted = estimator.predicted_noise(p)
     np.testing.assert_allclose(estimate.tip_force_N.std(axis=0), predicted.tip_force_std_N[0], rtol=0.03)
     np.testing.assert_allclose(estimate.tip_deflection_m.std(axis=0), predicted.tip_deflection_std_m[0], rtol=0.03)
@@ -176,12 +188,11 @@ def test_predicted_noise_matches_monte_carlo_and_beats_the_force_channel_alone()
     )
 
 
-def test_compression_beyond_the_limit_is_clipped_and_counted():
+def test_compression_beyond_the_limit_is_clipped():
     model = BeamModel(BeamParameters())
     estimator = QuasiStaticEstimator(model, ToolMount(), max_compression_fraction=0.8)
     p = np.array([0.0, 0.79, 0.81, 2.0]) * model.buckling_load_N()
-    estimate = estimator.estimate(np.tile([[-1.0, -0.02]], (4, 2, 1)), p)
-    assert estimator.clipped_samples == 2
+    estimate = estimator.estimate(inputs(np.tile([[-1.0, -0.02]], (4, 2, 1)), p))
     assert np.all(np.isfinite(estimate.q))
     np.testing.assert_allclose(estimate.axial_force_N[2:], 0.8 * model.buckling_load_N())
 
@@ -189,9 +200,9 @@ def test_compression_beyond_the_limit_is_clipped_and_counted():
 def test_bad_shapes_and_config_raise_with_the_name():
     estimator = QuasiStaticEstimator(BeamModel(BeamParameters()), ToolMount())
     with pytest.raises(ValueError, match="root_reaction"):
-        estimator.estimate(np.zeros((3, 2)), np.zeros(3))
+        estimator.estimate(inputs(np.zeros((3, 2)), np.zeros(3)))
     with pytest.raises(ValueError, match="axial_force_N"):
-        estimator.estimate(np.zeros((3, 2, 2)), np.zeros((3, 1)))
+        estimator.estimate(inputs(np.zeros((3, 2, 2)), np.zeros((3, 1))))
     with pytest.raises(ValueError, match="max_compression_fraction"):
         QuasiStaticEstimator(BeamModel(BeamParameters()), ToolMount(), max_compression_fraction=1.0)
     with pytest.raises(ValueError, match="force_std_N"):

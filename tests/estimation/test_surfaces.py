@@ -15,6 +15,8 @@ from flexserve.estimation.surfaces import (
     angular_error_stats,
 )
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module")
 def unit_membrane() -> MembraneSurface:

@@ -23,6 +23,8 @@ from flexserve.model import BeamModel, BeamParameters, ToolMount
 from flexserve.sim.beam_plant import BeamPlant
 from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
 
+pytestmark = pytest.mark.unit
+
 RATE_HZ = 7000.0  # the paper's Fig. 6 rate
 DURATION_S = 3.0
 JUDGED_FROM_S = 0.2

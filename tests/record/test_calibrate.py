@@ -19,6 +19,8 @@ from flexserve.sim.contact import ContactParameters
 from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.scenarios import TOOL_DOWN_ROTVEC
 
+pytestmark = pytest.mark.unit
+
 PAPER_NOZZLE = BeamParameters(n_elements=10)  # L 15 mm, EI 0.0021, rhoA 2.45 kg/m, zeta 0.05: f1 73 Hz
 LIGHT_NOZZLE = BeamParameters(length_m=0.02, bending_stiffness_Nm2=0.003, density_kg_m3=1200.0, area_m2=0.3 / 1200.0,
                               damping_zeta1=0.03, n_elements=10)  # f1 140 Hz
@@ -67,7 +69,13 @@ def test_identifies_ei_frequency_mass_and_damping_within_3_percent(tmp_path: Pat
     table = capsys.readouterr().out
     written = tmp_path / "calibrated.toml"
     written.write_text(table)
-    identified = load_config(written).beam
+    (tmp_path / "zenoh-peer.json5").write_text("{}")  # the loader checks the [zenoh] file exists beside it
+    loaded = load_config(written)
+    identified = loaded.beam
+    # the [estimation] noise lines: the simulated Axia80's white noise, 0.02 N and 0.0005 N m
+    assert loaded.estimation.force_noise_std_N == pytest.approx(0.02, rel=0.15)
+    assert loaded.estimation.torque_noise_std_Nm == pytest.approx(0.0005, rel=0.15)
+    assert "root moment per newton says" in table
     assert identified.length_m == beam.length_m
     assert identified.bending_stiffness_Nm2 == pytest.approx(beam.bending_stiffness_Nm2, rel=0.03)
     assert identified.mass_per_length_kg_m == pytest.approx(beam.mass_per_length_kg_m, rel=0.03)
