@@ -9,3 +9,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from flexserve.cli import GIL_SWITCH_INTERVAL_S  # noqa: E402 - after the BLAS setting
 
 sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+
+KINDS = ("unit", "live", "browser", "fuzz")  # declared in pyproject.toml; `pytest -m unit` is the fast core
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test says what kind it is, so that the fast core can run alone."""
+    import pytest
+
+    unmarked = [item.nodeid for item in items if not any(item.get_closest_marker(kind) for kind in KINDS)]
+    if unmarked:
+        raise pytest.UsageError(f"mark every test with one of {', '.join(KINDS)} (pyproject.toml); unmarked: "
+                                + ", ".join(unmarked[:10]) + (f" and {len(unmarked) - 10} more" if len(unmarked) > 10 else ""))

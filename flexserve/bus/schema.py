@@ -447,6 +447,10 @@ class Status(Message):
     the next record), ``rdt_implausible`` (readings beyond the plausible range), ``rdt_ft_stalls``
     (ft_sequence not advancing), ``rtde_rejected`` (packages with non-finite or absurd values).
 
+    Estimator health: ``tare_force_noise_std_N`` / ``tare_torque_noise_std_Nm``, the largest per-axis
+    1-sigma noise the last tare measured (it weights the estimators); ``tool_residual_ratio``, the
+    WLS residual over the sensor noise (~1 when the tool matches its configuration).
+
     ``flags``: short machine names of what is wrong now (see :data:`STATUS_FLAGS`); ``health``
     "ok" | "degraded" | "fault" and ``health_reason``, one sentence on the worst flag.
     ``control_state``: "off" (control disabled) | "armed" | "pressing" | "following" | "stopped",
@@ -488,6 +492,9 @@ class Status(Message):
     rdt_implausible: int = 0
     rdt_ft_stalls: int = 0
     rtde_rejected: int = 0
+    tare_force_noise_std_N: float = math.nan
+    tare_torque_noise_std_Nm: float = math.nan
+    tool_residual_ratio: float = math.nan
     flags: tuple[str, ...] = ()
     health: str = ""
     health_reason: str = ""

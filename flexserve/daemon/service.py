@@ -406,10 +406,13 @@ class Daemon:
         if self.clock_corrections:
             notes.append(f"{self.clock_corrections} F/T sample times were moved forward to keep them in order "
                          "after the sensor clock was re-fitted.")
+        estimator = self.pipeline.health()
+        if estimator.note:
+            notes.append(estimator.note)
         control_state, stop_reason = ("off", "") if self.control is None else self.control.state()
         if self.control is not None:
             notes.append(self.control.note())
-        flags = self._flags(ft_health, rtde, p, control_state)
+        flags = self._flags(ft_health, rtde, p, control_state, tool_mismatch="does not match" in estimator.note)
         level = "fault" if any(STATUS_FLAGS[f][0] == "fault" for f in flags) else "degraded" if flags else "ok"
         worst = next((f for f in flags if STATUS_FLAGS[f][0] == level), "")
         status = Status(
@@ -431,6 +434,9 @@ class Daemon:
             estimator_name=e.estimators[0], estimator_force_noise_std_N=self.pipeline.predicted_force_noise_N(),
             estimator_valid_fraction=p.valid_estimates / p.estimates if p.estimates else float("nan"),
             control_active=self.control is not None and self.control.active, notes=tuple(notes),
+            tare_force_noise_std_N=_nanmax(estimator.measured_noise_std[:3]),
+            tare_torque_noise_std_Nm=_nanmax(estimator.measured_noise_std[3:]),
+            tool_residual_ratio=estimator.tool_residual_ratio,
             flags=flags, health=level, health_reason=STATUS_FLAGS[worst][1] if worst else "All good.",
             control_state=control_state, control_stop_reason=stop_reason,
         )
@@ -441,7 +447,7 @@ class Daemon:
         self.period = PeriodStats()
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
 
-    def _flags(self, ft_health, rtde, p: PeriodStats, control_state: str) -> tuple[str, ...]:
+    def _flags(self, ft_health, rtde, p: PeriodStats, control_state: str, tool_mismatch: bool) -> tuple[str, ...]:
         """What is wrong now, as STATUS_FLAGS names (most severe kinds first)."""
         before_ft, before_rtde = self._previous_health
         flags = []
@@ -472,6 +478,8 @@ class Daemon:
             flags.append("rate_mismatch")
         if control_state == "stopped":
             flags.append("control_stopped")
+        if tool_mismatch:
+            flags.append("tool_mismatch")
         order = list(STATUS_FLAGS)
         return tuple(sorted(flags, key=order.index))
 
@@ -499,6 +507,11 @@ def sensor_rate_note(reported_hz: float | None, configured_hz: float) -> str:
         return ""
     return (f"the F/T sensor reports an RDT output rate of {reported_hz:g} Hz but [estimation] sensor_rate_hz = "
             f"{configured_hz:g}: estimates are mistimed; set sensor_rate_hz (or `flexserve run --ft-rate`)")
+
+
+def _nanmax(values: tuple[float, ...]) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return max(finite) if finite else float("nan")
 
 
 def _seconds(ns: int | None) -> float:

@@ -29,6 +29,8 @@ from flexserve.bus import keys
 from flexserve.bus.router import DEFAULT_LISTEN, RouterSettings, describe, router_config
 from flexserve.testing import free_port
 
+pytestmark = pytest.mark.live
+
 KEY = keys.RobotKeys("router-test").key(keys.STATUS)
 TIMEOUT_S = 10.0
 

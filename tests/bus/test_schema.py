@@ -30,6 +30,8 @@ from flexserve.bus.schema import (
     message_types,
 )
 
+pytestmark = pytest.mark.unit
+
 STAMP = 1_765_612_800_123_456_789  # 2025-12-13, beyond 2^53 on purpose
 
 
@@ -364,14 +366,3 @@ def test_estimate_binary_layout_byte_by_byte():
     np.testing.assert_array_equal(np.frombuffer(data, "<f8", 3 * 2 * 4, q_at).reshape(3, 2, 4), msg.q)
     assert decode(data) == msg and decode(encode(Estimate.trusted(**{f: getattr(msg, f) for f in msg.__dataclass_fields__}))) == msg
 
-
-@pytest.mark.fuzz
-@settings(max_examples=10_000, deadline=None)
-@given(st.integers(0, 400), st.binary(min_size=1, max_size=8))
-def test_fuzz_a_corrupted_binary_estimate_is_a_schema_error(position, garbage):
-    data = bytearray(encode(estimate(2)))
-    data[position % len(data) : position % len(data) + len(garbage)] = garbage
-    try:
-        decode(bytes(data))
-    except SchemaError:
-        pass

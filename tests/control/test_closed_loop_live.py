@@ -28,6 +28,8 @@ from flexserve.sim.plant import PlantBlock
 from flexserve.sim.rig import RigConfig, SimulatedRig
 from flexserve.testing import wait_for, write_loopback_daemon_config
 
+pytestmark = pytest.mark.live
+
 ROBOT = "ur5e"
 FORCE_SETPOINT_N = 2.0
 JUDGED_FROM_M = 0.012  # past the crease 5 mm from the start

@@ -22,6 +22,8 @@ from flexserve.control.registers import (
 from flexserve.devices.rtde_protocol import INPUT_VARIABLES, Recipe
 from flexserve.sim.register_executor import ExecutorConfig, RegisterExecutor
 
+pytestmark = pytest.mark.unit
+
 SCRIPT = Path(__file__).resolve().parents[2] / "deploy" / "urscript" / "flexserve_speedl.script"
 TWIST = np.array([0.01, -0.02, 0.005, 0.1, 0.0, -0.05])
 

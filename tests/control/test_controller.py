@@ -22,6 +22,8 @@ from flexserve.control.controller import (
 from flexserve.control.reference import PathReference
 from flexserve.model import BeamModel, BeamParameters
 
+pytestmark = pytest.mark.unit
+
 BUCKLING_N = BeamModel(BeamParameters()).buckling_load_N()
 DOWN = (np.pi, 0.0, 0.0)  # tool pointing down
 DT = 0.002

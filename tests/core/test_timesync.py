@@ -15,6 +15,8 @@ from flexserve.core.timesync import (
     hold_increasing,
 )
 
+pytestmark = pytest.mark.unit
+
 T0_NS = 1_765_612_800_000_000_000  # host epoch time of the first sample
 
 

@@ -8,6 +8,8 @@ from flexserve.config_loader import ConfigError
 from flexserve.daemon.cli import add_arguments, overrides_from
 from flexserve.daemon.config import load_config
 
+pytestmark = pytest.mark.unit
+
 
 def write(tmp_path, text):
     path = tmp_path / "flexserve.toml"

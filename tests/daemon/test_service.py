@@ -36,6 +36,8 @@ from flexserve.sim.rtde_server import RTDEFaults
 from flexserve.sim.scenarios import make_scenario
 from flexserve.testing import wait_for, write_loopback_daemon_config
 
+pytestmark = pytest.mark.live
+
 ROBOT = "ur5e"
 APPROACH_S = 3.0  # the daemon boots and tares while the tip is still in the air
 PLANE_NORMAL = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])

@@ -35,6 +35,7 @@ def get(config: zenoh.Config, key: str) -> object:
 # ------------------------------------------------------------------------------------- zenoh files
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("path", sorted(DEPLOY.glob("*.json5")), ids=lambda p: p.name)
 def test_json5_files_load_in_zenoh(path: Path) -> None:
     assert isinstance(zenoh.Config.from_file(str(path)), zenoh.Config)
@@ -130,6 +131,7 @@ def unit_sections(path: Path) -> dict[str, dict[str, list[str]]]:
     return sections
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("unit", UNITS)
 def test_units_run_existing_commands_as_the_service_user_hardened(unit: str) -> None:
     service = unit_sections(DEPLOY / unit)["Service"]
@@ -148,6 +150,7 @@ def test_units_run_existing_commands_as_the_service_user_hardened(unit: str) -> 
     assert unit_sections(DEPLOY / unit)["Install"]["WantedBy"] == ["multi-user.target"]
 
 
+@pytest.mark.live
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
 @pytest.mark.parametrize("unit", UNITS)
 def test_units_pass_systemd_analyze_verify(unit: str) -> None:
@@ -171,6 +174,7 @@ def dirs(tmp_path: Path) -> tuple[Path, Path, Path, list[str]]:
     return prefix, confdir, unitdir, ["--prefix", str(prefix), "--confdir", str(confdir), "--unitdir", str(unitdir)]
 
 
+@pytest.mark.live
 def test_dry_run_prints_every_step_and_changes_nothing(tmp_path: Path) -> None:
     prefix, confdir, unitdir, flags = dirs(tmp_path)
     result = install("--dry-run", *flags, "--user", "flexserve-nosuchuser", "--lan-address", "192.168.10.5")
@@ -194,6 +198,7 @@ def test_dry_run_prints_every_step_and_changes_nothing(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []  # nothing was created
 
 
+@pytest.mark.live
 def test_rerun_keeps_edited_config_and_existing_venv(tmp_path: Path) -> None:
     prefix, confdir, _, flags = dirs(tmp_path)
     (prefix / "venv" / "bin").mkdir(parents=True)
@@ -242,6 +247,7 @@ def test_install_renders_the_daemon_onto_mtls_and_the_files_onto_this_install(tm
     assert render("zenoh-peer.json5", WEB_CONFIG, confdir, "192.168.10.5") == (WEB_CONFIG / "zenoh-peer.json5").read_text()
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(
     ("argv", "message"),
     [(("--lan-address", "robot-pc"), "expected an IPv4 address"), (("--bogus",), "unknown option"),
@@ -252,6 +258,7 @@ def test_bad_options_are_refused(argv: tuple[str, ...], message: str) -> None:
     assert result.returncode == 2 and message in result.stderr
 
 
+@pytest.mark.live
 @pytest.mark.skipif(shutil.which("shellcheck") is None, reason="shellcheck not installed (apt install shellcheck)")
 def test_install_script_is_shellcheck_clean() -> None:
     result = subprocess.run(["shellcheck", str(DEPLOY / "install.sh")], capture_output=True, text=True, timeout=60,
@@ -259,6 +266,7 @@ def test_install_script_is_shellcheck_clean() -> None:
     assert result.returncode == 0, result.stdout
 
 
+@pytest.mark.unit
 def test_install_script_is_executable_and_strict() -> None:
     script = DEPLOY / "install.sh"
     assert os.access(script, os.X_OK)

@@ -25,6 +25,8 @@ from flexserve.sim.netft_server import (
     SinusoidWrenchSource,
 )
 
+pytestmark = pytest.mark.live
+
 WRENCH = (1.5, -2.5, 3.25, 0.125, -0.0625, 0.001)
 RECORD = struct.Struct(">IIIiiiiii")
 

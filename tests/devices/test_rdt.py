@@ -24,6 +24,8 @@ from flexserve.devices.rdt import (
     status_names,
 )
 
+pytestmark = pytest.mark.unit
+
 # ------------------------------------------------------------------------------------- requests
 
 # protocols.md §1.2 (taken with strace from the netft client and ATI's demo)

@@ -20,6 +20,8 @@ from flexserve.devices.rtde_protocol import (
 )
 from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController, StaticRobotSource
 
+pytestmark = pytest.mark.live
+
 # Catch up on every late cycle (never skip) so timestamp steps stay exact on a loaded machine.
 CATCH_UP = 10_000
 POSE = (0.52, 0.11, 0.27, 2.9, -0.3, 0.05)

@@ -46,6 +46,8 @@ from flexserve.devices.rtde_protocol import (
     lookup_types,
 )
 
+pytestmark = pytest.mark.unit
+
 h = bytes.fromhex
 
 # --- golden vectors (protocols.md §2.2, the ur-rtde capture; sizes counted by hand) -------------

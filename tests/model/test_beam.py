@@ -9,6 +9,8 @@ from scipy.integrate import quad
 from flexserve.model import BeamModel, BeamParameters, hermite_shape
 from flexserve.model.beam import element_bending_basis, element_geometric_basis, element_mass_basis
 
+pytestmark = pytest.mark.unit
+
 PARAMS = BeamParameters()
 L, EI = PARAMS.length_m, PARAMS.bending_stiffness_Nm2
 ELEMENT_COUNTS = [1, 2, 5, 10]

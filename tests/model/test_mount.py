@@ -6,6 +6,8 @@ from scipy.spatial.transform import Rotation
 
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
+pytestmark = pytest.mark.unit
+
 L = BeamParameters().length_m
 
 

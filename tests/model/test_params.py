@@ -2,6 +2,8 @@ import pytest
 
 from flexserve.model import BeamParameters
 
+pytestmark = pytest.mark.unit
+
 
 def test_paper_defaults():
     p = BeamParameters()

@@ -14,6 +14,8 @@ import pytest
 
 from flexserve.sim.netft_server import ConstantWrenchSource, SimulatedAxia80, SimulatedAxia80Config
 
+pytestmark = pytest.mark.live
+
 pytest.importorskip("NetFT")
 
 WRENCH = (1.5, -2.5, 3.25, 0.125, -0.0625, 0.001)

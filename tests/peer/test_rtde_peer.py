@@ -23,9 +23,9 @@ import pytest
 from flexserve.devices.rtde_protocol import FLEXSERVE_OUTPUTS, UR_RTDE_DEFAULT_OUTPUTS_5_23
 from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController, StaticRobotSource
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.live, pytest.mark.skipif(
     importlib.util.find_spec("rtde_receive") is None, reason="ur-rtde (test extra) is not installed"
-)
+)]
 
 POSE = (0.45, -0.13, 0.29, 2.8, 0.4, -0.1)
 VALUES = {

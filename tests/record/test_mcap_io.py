@@ -41,6 +41,8 @@ from flexserve.record.mcap_io import (
 from flexserve.record.schemas import json_schema, sample_json_schema
 from flexserve.record.truth import PlantTruth
 
+pytestmark = pytest.mark.live
+
 
 def test_messages_metadata_and_sample_view_round_trip(tmp_path: Path) -> None:
     path = tmp_path / "all.mcap"

@@ -7,12 +7,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from factories import robot_state, wrench_batch
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import ConfigSnapshot, RobotState, WrenchBatch, encode
 from flexserve.record.mcap_io import Recording, RecordingWriter
 from flexserve.record.record import Recorder, RecorderCounts
+
+pytestmark = pytest.mark.live
 
 
 def test_drops_are_the_missing_rdt_sequence_numbers_and_a_restart_is_none() -> None:

@@ -30,6 +30,8 @@ from flexserve.sim.scenarios import make_scenario
 from flexserve.sim.sensor import SensorNoise
 from flexserve.testing import free_port
 
+pytestmark = pytest.mark.live
+
 DURATION_S = 1.2
 
 

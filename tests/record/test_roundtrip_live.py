@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import Estimate, WrenchBatch
@@ -29,6 +30,8 @@ from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.rig import RigConfig, SimulatedRig
 from flexserve.sim.scenarios import make_scenario
 from flexserve.testing import wait_for, write_loopback_daemon_config
+
+pytestmark = pytest.mark.live
 
 ROBOT = "ur5e"
 STREAM_S = 2.5
