@@ -19,6 +19,7 @@ from flexserve.devices.rtde_protocol import (
     RTDEVariableNotFound,
 )
 from flexserve.sim.rtde_server import RTDEFaults, SimulatedURConfig, SimulatedURController, StaticRobotSource
+from tests.fakes import ScriptedController, h, u_package as _u
 
 pytestmark = pytest.mark.live
 
@@ -213,82 +214,6 @@ def test_buffer_overflow_is_counted_and_drain_keeps_the_newest(server):
 
 
 # --- a hand-scripted controller that misbehaves ---------------------------------------------------
-
-h = bytes.fromhex
-
-
-def _u(recipe_id: int, timestamp: float, pose=POSE) -> bytes:
-    """A ``U`` for the recipe (timestamp, actual_TCP_pose), built by hand: 3 + 1 + 56 bytes."""
-    return struct.pack(">HBB7d", 60, ord("U"), recipe_id, timestamp, *pose)
-
-
-class ScriptedController:
-    """Answers the handshake with fixed bytes, then sends `script` on the first connection and a
-    clean 500 Hz stream on later ones."""
-
-    REPLIES = {
-        ord("V"): h("0004 56 01"),
-        ord("v"): h("0013 76 00000005 00000017 00000000 00000000"),
-        ord("O"): h("0013 4f 01") + b"DOUBLE,VECTOR6D",
-        ord("S"): h("0004 53 01"),
-        ord("P"): h("0004 50 01"),
-    }
-
-    def __init__(self, script: list[bytes]) -> None:
-        self.script = script
-        self.listener = socket.create_server(("127.0.0.1", 0))
-        self.listener.settimeout(0.05)
-        self.stop = threading.Event()
-        self.connections = 0
-        self.thread = threading.Thread(target=self._serve, daemon=True)
-        self.thread.start()
-
-    @property
-    def address(self) -> tuple[str, int]:
-        return self.listener.getsockname()[:2]
-
-    def _serve(self) -> None:
-        while not self.stop.is_set():
-            try:
-                sock, _ = self.listener.accept()
-            except TimeoutError:
-                continue
-            with sock:
-                self.connections += 1
-                self._talk(sock, first=self.connections == 1)
-
-    def _talk(self, sock: socket.socket, first: bool) -> None:
-        framer, timestamp = PackageFramer(), 5.0
-        sock.settimeout(0.002)
-        streaming = False
-        while not self.stop.is_set():
-            try:
-                data = sock.recv(4096)
-                if not data:
-                    return
-                for package in framer.feed(data):
-                    sock.sendall(self.REPLIES[package.type])
-                    if package.type == ord("S"):
-                        streaming = True
-                        if first:
-                            sock.sendall(b"".join(self.script))
-                            sock.settimeout(1.0)  # the script ends in garbage: wait for the client to go
-            except TimeoutError:
-                pass
-            except OSError:
-                return
-            if streaming and not first:
-                timestamp += 0.002
-                try:
-                    sock.sendall(_u(1, timestamp))
-                except OSError:
-                    return
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(2.0)
-        self.listener.close()
-
 
 def test_bad_packages_are_counted_never_raised_and_garbage_forces_a_reconnect():
     script = [

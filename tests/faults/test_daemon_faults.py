@@ -23,7 +23,7 @@ from flexserve.daemon.config import load_config
 from flexserve.daemon.service import Daemon
 from flexserve.devices.rdt import Calibration
 from flexserve.testing import wait_for, write_loopback_daemon_config
-from tests.faults.fakes import record
+from tests.fakes import record
 
 pytestmark = pytest.mark.live
 ROBOT = "ur5e"

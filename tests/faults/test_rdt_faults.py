@@ -19,7 +19,8 @@ from flexserve.devices.rdt import (
     RdtSequenceTracker,
     parse_netftapi2,
 )
-from tests.faults.fakes import FakeSensor, record, wait_for
+from flexserve.testing import wait_for
+from tests.fakes import FakeSensor, record
 
 GOOD = 10_000
 
@@ -153,7 +154,7 @@ def test_over_the_socket_one_bogus_record_does_not_stop_the_stream():
             for seq in range(51, 551):
                 fake.send(record(seq, ft=seq))
             got = []
-            assert wait_for(lambda: got.append(len(ft.read_block(0.01))) or sum(got) >= 550, 3.0)
+            wait_for(lambda: got.append(len(ft.read_block(0.01))) or sum(got) >= 550, 3.0, "550 records")
             health = ft.health()
             assert ft._thread.is_alive()
     finally:

@@ -3,10 +3,8 @@ refuses it. ``flexserve recover`` writes an indexed copy that every MCAP reader 
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -14,41 +12,9 @@ from mcap.reader import make_reader
 
 from flexserve.record.mcap_io import Recording
 from flexserve.record.recover import recover
+from tests.record.factories import killed_recording
 
 pytestmark = pytest.mark.live
-TESTS = Path(__file__).resolve().parents[1] / "record"
-
-KILLED_WRITER = """
-import sys, time
-sys.path.insert(0, {tests!r})
-from factories import wrench_batch, ROBOT, EPOCH
-from flexserve.record.mcap_io import RecordingWriter
-writer = RecordingWriter({path!r}, robot_id=ROBOT, source="test", flush_interval_s=0.05)
-k = 0
-while True:
-    writer.write(wrench_batch(k), EPOCH + k)
-    k += 1
-    if k % 50 == 0:
-        print(k, flush=True)
-    time.sleep(0.001)
-"""
-
-
-def _killed_recording(path: Path) -> None:
-    process = subprocess.Popen([sys.executable, "-c", KILLED_WRITER.format(tests=str(TESTS), path=str(path))],
-                               stdout=subprocess.PIPE, text=True)
-    try:
-        deadline, written = time.monotonic() + 20.0, 0
-        while written < 300 and time.monotonic() < deadline:
-            line = process.stdout.readline()
-            written = int(line) if line.strip() else written
-        assert written >= 300, "the writer did not get going"
-    finally:
-        process.send_signal(signal.SIGKILL)
-        process.wait(timeout=10)
-        process.stdout.close()
-
-
 def _indexed_messages(path: Path) -> int:
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -58,7 +24,7 @@ def _indexed_messages(path: Path) -> int:
 
 def test_recover_makes_a_killed_recording_indexed(tmp_path):
     cut = tmp_path / "killed.mcap"
-    _killed_recording(cut)
+    killed_recording(cut)
     ours = [m.decode() for m in Recording(cut).messages()]
     with pytest.raises(Exception):
         _indexed_messages(cut)  # no summary: the seeking reader refuses the file as it is
@@ -72,7 +38,7 @@ def test_recover_makes_a_killed_recording_indexed(tmp_path):
 
 def test_the_command_says_what_it_did(tmp_path):
     cut = tmp_path / "killed.mcap"
-    _killed_recording(cut)
+    killed_recording(cut)
     out = subprocess.run([sys.executable, "-m", "flexserve", "recover", str(cut), str(tmp_path / "ok.mcap")],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "messages on" in out.stdout and "cut off" in out.stdout, out.stderr

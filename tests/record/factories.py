@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 
 from flexserve.bus.schema import (
@@ -64,3 +70,35 @@ def every_message() -> list:
     messages.append(ReferenceNormal(robot_id=ROBOT, stamp_ns=EPOCH + 6, surface="plane", contact_point_world=np.array([0.45, 0.0, 0.0]),
                                     normal_world=np.array([0.0, 0.0, 1.0])))
     return messages
+
+
+KILLED_WRITER = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from factories import wrench_batch, ROBOT, EPOCH
+from flexserve.record.mcap_io import RecordingWriter
+writer = RecordingWriter({path!r}, robot_id=ROBOT, source="test", flush_interval_s=0.05)
+k = 0
+while True:
+    writer.write(wrench_batch(k), EPOCH + k)
+    k += 1
+    if k % 50 == 0:
+        print(k, flush=True)
+    time.sleep(0.001)
+"""
+
+
+def killed_recording(path: Path, batches: int = 300) -> None:
+    """A recording whose writer was killed with SIGKILL after at least ``batches`` WrenchBatch messages."""
+    code = KILLED_WRITER.format(tests=str(Path(__file__).parent), path=str(path))
+    process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        deadline, written = time.monotonic() + 20.0, 0
+        while written < batches and time.monotonic() < deadline:
+            line = process.stdout.readline()
+            written = int(line) if line.strip() else written
+        assert written >= batches, "the writer did not get going"
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=10)
+        process.stdout.close()

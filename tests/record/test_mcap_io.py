@@ -14,6 +14,7 @@ import jsonschema
 import numpy as np
 import pytest
 from factories import (
+    killed_recording,
     EPOCH,
     ROBOT,
     every_message,
@@ -127,37 +128,9 @@ def test_cut_off_file_reads_up_to_its_last_complete_chunk(tmp_path: Path) -> Non
         Recording(tmp_path / "empty.mcap")
 
 
-KILLED_WRITER = """
-import sys, time, numpy as np
-sys.path.insert(0, {tests!r})
-from factories import wrench_batch, ROBOT, EPOCH
-from flexserve.record.mcap_io import RecordingWriter
-writer = RecordingWriter({path!r}, robot_id=ROBOT, source="test", flush_interval_s=0.05)
-k = 0
-while True:
-    writer.write(wrench_batch(k), EPOCH + k)
-    k += 1
-    if k % 50 == 0:
-        print(k, flush=True)
-    time.sleep(0.001)
-"""
-
-
 def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
     path = tmp_path / "killed.mcap"
-    code = KILLED_WRITER.format(tests=str(Path(__file__).parent), path=str(path))
-    process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 20.0
-        written = 0
-        while written < 300 and time.monotonic() < deadline:
-            line = process.stdout.readline()
-            written = int(line) if line.strip() else written
-        assert written >= 300, "the writer did not get going"
-    finally:
-        process.send_signal(signal.SIGKILL)
-        process.wait(timeout=10)
-        process.stdout.close()
+    killed_recording(path)
     recording = Recording(path)
     got = [m.decode() for m in recording.messages()]
     assert recording.truncated

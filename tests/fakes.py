@@ -1,4 +1,4 @@
-"""Fake devices for the fault tests: a raw UDP "sensor" and a scripted RTDE "controller" on 127.0.0.1.
+"""Fake devices for the tests: a raw UDP "sensor" and a scripted RTDE "controller" on 127.0.0.1.
 
 They send whatever bytes a test gives them, so a test can reproduce exactly what a broken or hostile
 device puts on the wire.
@@ -9,7 +9,6 @@ from __future__ import annotations
 import socket
 import struct
 import threading
-import time
 
 from flexserve.devices.netft import NetFTClient, NetFTClientConfig
 from flexserve.devices.rdt import Calibration
@@ -21,15 +20,6 @@ RECORD = struct.Struct(">IIIiiiiii")
 def record(rdt: int, ft: int = 0, status: int = 0, counts=(0,) * 6) -> bytes:
     """One 36-byte RDT record."""
     return RECORD.pack(rdt % 2**32, ft % 2**32, status, *counts)
-
-
-def wait_for(predicate, timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
 
 
 class FakeSensor:
@@ -57,27 +47,28 @@ class FakeSensor:
         self.sock.close()
 
 
-def u_package(recipe_id: int, timestamp: float, pose=(0.5, 0.1, 0.3, 3.0, 0.0, 0.0)) -> bytes:
-    """A ``U`` for the recipe (timestamp, actual_TCP_pose): 3 + 1 + 56 bytes."""
+POSE = (0.52, 0.11, 0.27, 2.9, -0.3, 0.05)  # the TCP pose the scripted controller reports
+h = bytes.fromhex
+
+
+def u_package(recipe_id: int, timestamp: float, pose=POSE) -> bytes:
+    """A ``U`` for the recipe (timestamp, actual_TCP_pose), built by hand: 3 + 1 + 56 bytes."""
     return struct.pack(">HBB7d", 60, ord("U"), recipe_id, timestamp, *pose)
 
 
-def package(kind: str, payload: bytes) -> bytes:
-    return struct.pack(">HB", 3 + len(payload), ord(kind)) + payload
-
-
 class ScriptedController:
-    """Answers the RTDE handshake (output types ``types``), then streams ``stream(i)`` packages at ~500 Hz."""
+    """Answers the RTDE handshake with fixed bytes (output types ``types``), then sends ``script`` on
+    the first connection and a clean 500 Hz stream on later ones."""
 
-    def __init__(self, stream, types: bytes = b"DOUBLE,VECTOR6D") -> None:
+    def __init__(self, script: list[bytes], types: bytes = b"DOUBLE,VECTOR6D") -> None:
         self.replies = {
-            ord("V"): package("V", b"\x01"),
-            ord("v"): package("v", struct.pack(">IIII", 5, 23, 0, 0)),
-            ord("O"): package("O", b"\x01" + types),
-            ord("S"): package("S", b"\x01"),
-            ord("P"): package("P", b"\x01"),
+            ord("V"): h("0004 56 01"),
+            ord("v"): h("0013 76 00000005 00000017 00000000 00000000"),
+            ord("O"): struct.pack(">HB", 4 + len(types), ord("O")) + b"\x01" + types,
+            ord("S"): h("0004 53 01"),
+            ord("P"): h("0004 50 01"),
         }
-        self.stream = stream
+        self.script = script
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.listener.settimeout(0.05)
         self.stop = threading.Event()
@@ -97,29 +88,34 @@ class ScriptedController:
                 continue
             with sock:
                 self.connections += 1
-                self._talk(sock)
+                self._talk(sock, first=self.connections == 1)
 
-    def _talk(self, sock: socket.socket) -> None:
-        framer, streaming, i = PackageFramer(), False, 0
+    def _talk(self, sock: socket.socket, first: bool) -> None:
+        framer, timestamp = PackageFramer(), 5.0
         sock.settimeout(0.002)
+        streaming = False
         while not self.stop.is_set():
             try:
                 data = sock.recv(4096)
                 if not data:
                     return
-                for p in framer.feed(data):
-                    sock.sendall(self.replies[p.type])
-                    streaming = streaming or p.type == ord("S")
+                for package in framer.feed(data):
+                    sock.sendall(self.replies[package.type])
+                    if package.type == ord("S"):
+                        streaming = True
+                        if first:
+                            sock.sendall(b"".join(self.script))
+                            sock.settimeout(1.0)  # the script may end in garbage: wait for the client to go
             except TimeoutError:
                 pass
             except OSError:
                 return
-            if streaming:
+            if streaming and not first:
+                timestamp += 0.002
                 try:
-                    sock.sendall(self.stream(i))
+                    sock.sendall(u_package(1, timestamp))
                 except OSError:
                     return
-                i += 1
 
     def close(self) -> None:
         self.stop.set()
