@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "reproduce": ("flexserve.reproduce", "run the paper's simulated experiments and print the figures"),
     "sim": ("flexserve.sim.cli", "start the simulated Axia80 (RDT/UDP) and UR controller (RTDE/TCP)"),
     "run": ("flexserve.daemon.cli", "run the estimator daemon: devices -> estimators -> Zenoh"),
-    "probe": ("flexserve.devices.probe", "check the F/T sensor and the robot controller before the first run"),
+    "probe": ("flexserve.daemon.probe", "check the F/T sensor and the robot controller before the first run"),
     "echo": ("flexserve.echo", "print any flexserve key's messages as JSON lines (flexserve echo status)"),
     "router": ("flexserve.bus.router", "run a Zenoh router (for subscribers on other hosts)"),
     "view": ("flexserve.viewer.cli", "serve the live 3D viewer in the browser"),

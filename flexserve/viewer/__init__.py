@@ -2,6 +2,7 @@
 
 ``config`` (viewer.toml -> frozen dataclasses), ``scene`` (what is drawn: frames, the deflected
 nozzle from the beam's shape functions, contact trail, normal and force arrows, surface mesh),
-``panels`` (GUI readouts, live plots, daemon controls), ``app`` (the Viser server, the Zenoh
-subscriptions and the paced update loop), ``cli`` (``flexserve view``).
+``panels`` (GUI readouts, health banner, display list, live plots, daemon controls), ``health``
+(the daemon's Status in plain words), ``access`` (Origin check and operator token), ``app`` (the
+Viser server, the Zenoh subscriptions and the paced update loop), ``cli`` (``flexserve view``).
 """

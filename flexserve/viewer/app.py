@@ -4,13 +4,17 @@ Data flow per tick (``update_rate_hz``, 30 Hz by default): drain the subscriptio
 blocks or backs up zenoh: the scene streams are newest-wins, the plot streams small rings that drop
 their oldest), append every sample to the plot histories, then draw the scene and the readouts from
 the NEWEST sample only, all in one ``server.atomic()`` so a tick reaches the browser as one batch
-(users.md pain points 1-3), flushed at once instead of waiting for Viser's next 1/60 s window. The loop sleeps to its next tick and never catches up on missed ticks
-(a tight loop starves Viser's event loop, stack.md §1.10). Plots refresh at ``PLOT_RATE_HZ``.
+(no half-updated frame, no backlog of stale ones), flushed at once instead of waiting for Viser's
+next 1/60 s window. The loop sleeps to its next tick and never catches up on missed ticks (a tight
+loop starves Viser's event loop). Plots refresh at ``PLOT_RATE_HZ``.
+
+Commands (tare, reset, gains, re-arm) run only for a page opened with :attr:`ViewerApp.operator_url`
+and of the page's own origin (:mod:`flexserve.viewer.access`); every other page is read-only.
 
 A second thread looks for live daemons (liveliness) every ``DISCOVERY_PERIOD_S`` for the robot picker.
 
     config = load_viewer_config()
-    with ViewerApp(config) as viewer:        # serves at viewer.url until stop() / the with-block ends
+    with ViewerApp(config) as viewer:        # serves viewer.operator_url / viewer.url until stop()
         viewer.wait()                        # until Ctrl-C (KeyboardInterrupt) or stop()
 """
 
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,10 +38,11 @@ from flexserve.bus.client import STREAM_KEYS, Bus, Subscription
 from flexserve.bus.schema import Estimate, Gains, Message, ReferenceNormal, RobotState, SchemaError, Status, WrenchBatch
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.model import ToolMount
+from flexserve.viewer.access import AccessGuard
 from flexserve.viewer.buffers import History
 from flexserve.viewer.config import ViewerConfig
 from flexserve.viewer.daemon_config import find_gains, find_mount, find_surface
-from flexserve.viewer.panels import ESTIMATE_COLUMNS, WRENCH_COLUMNS, PanelActions, Panels, Readouts
+from flexserve.viewer.panels import ESTIMATE_COLUMNS, WRENCH_COLUMNS, PanelActions, Panels, Readouts, viewer_health
 from flexserve.viewer.scene import SceneFrame, ToolScene, surface_mesh
 
 PLOT_RATE_HZ = 10.0
@@ -47,6 +53,8 @@ STALE_AFTER_S = 1.0
 REFERENCE_MAX_AGE_S = 0.5
 #: ring depths of the plot streams, in messages: several ticks' worth, so a slow tick loses nothing
 PLOT_RING_MESSAGES = {Estimate: 256, WrenchBatch: 512}
+#: robot states kept to find the pose at an estimate's sample time (500 Hz: 0.25 s, several latencies)
+POSE_RING_MESSAGES = 128
 #: rows kept per second of plot history (wrench: one mean row per WrenchBatch; estimates: per sample)
 HISTORY_ROWS_PER_S = 1000
 
@@ -89,7 +97,9 @@ class _RobotFeed:
         self.robot_id = robot_id
         self.estimate = _ring_subscription(bus, robot_id, Estimate, PLOT_RING_MESSAGES[Estimate])
         self.wrench = _ring_subscription(bus, robot_id, WrenchBatch, PLOT_RING_MESSAGES[WrenchBatch])
-        self.robot_state = bus.subscribe(robot_id, RobotState, newest_only=True)
+        # a ring of recent poses: the tool is drawn at the pose of the estimate's own sample time
+        self.robot_state = bus.subscribe(robot_id, RobotState, newest_only=True, capacity=POSE_RING_MESSAGES)
+        self._recent_states: deque[RobotState] = deque(maxlen=POSE_RING_MESSAGES)
         self.reference = bus.subscribe(robot_id, ReferenceNormal, newest_only=True)
         self.status = bus.subscribe(robot_id, Status, newest_only=True)
         rows = int(history_s * HISTORY_ROWS_PER_S)
@@ -100,6 +110,7 @@ class _RobotFeed:
         self.latest_state: RobotState | None = None
         self.latest_reference: tuple[ReferenceNormal, float] | None = None  # with arrival [s]
         self.latest_status: Status | None = None
+        self.new_statuses: list[Status] = []
         self._last_rdt: int | None = None
 
     @property
@@ -110,10 +121,12 @@ class _RobotFeed:
         """Take everything queued; returns the wrench samples found missing (RDT sequence gaps)."""
         for state in self.robot_state.drain():
             self.latest_state = state
+            self._recent_states.append(state)
         for reference in self.reference.drain():
             self.latest_reference = (reference, now_s)
-        for status in self.status.drain():
-            self.latest_status = status
+        self.new_statuses = self.status.drain()
+        if self.new_statuses:
+            self.latest_status = self.new_statuses[-1]
         lost = 0
         for batch in self.wrench.drain():
             if batch.n_samples == 0:
@@ -131,11 +144,20 @@ class _RobotFeed:
             time_s = estimate.sample_stamp_ns / 1e9
             tip, force = estimate.tip_position_nozzle, estimate.tip_force_nozzle
             self.estimate_history.extend(
-                time_s, np.column_stack([tip[:, 1], tip[:, 2], force[:, 1], force[:, 2], estimate.axial_force_N]))
+                time_s, np.column_stack([tip[:, 1], tip[:, 2], force[:, 1], force[:, 2], estimate.axial_force_N,
+                                         np.linalg.norm(force, axis=1)]))
             if reference is not None:
                 error = np.where(estimate.in_contact, angle_between_deg(estimate.normal_world, reference), np.nan)
                 self.error_history.extend(time_s, error[:, None])
         return lost
+
+    def state_at(self, stamp_ns: int | None) -> RobotState | None:
+        """The robot state nearest in time to ``stamp_ns`` (the newest if None): the pose the
+        estimate's contact point belongs to, so that the drawn tip and the contact marker agree
+        even while the robot moves (the newest pose is one estimate latency ahead)."""
+        if stamp_ns is None or not self._recent_states:
+            return self.latest_state
+        return min(self._recent_states, key=lambda state: abs(state.sample_stamp_ns - stamp_ns))
 
     def _is_primary(self, estimate: Estimate) -> bool:
         """The daemon publishes one Estimate per estimator; the scene shows the primary one (it alone
@@ -193,8 +215,10 @@ class ViewerApp:
     closes it); None opens one from the config, closed by :meth:`stop`.
     """
 
-    def __init__(self, config: ViewerConfig, bus: Bus | None = None, zenoh_config_file: str | Path | None = None):
+    def __init__(self, config: ViewerConfig, bus: Bus | None = None, zenoh_config_file: str | Path | None = None,
+                 access: AccessGuard | None = None):
         self.config = config
+        self.access = AccessGuard() if access is None else access
         self._owns_bus = bus is None
         self._bus = Bus(bus_config(config, zenoh_config_file)) if bus is None else bus
         self.stats = ViewerStats()
@@ -205,6 +229,7 @@ class ViewerApp:
         # (mount, surface mesh) from the daemon's config reply, for the loop thread to apply
         self._pending_daemon_config: tuple[ToolMount, tuple[np.ndarray, np.ndarray] | None] | None = None
         self._robots: tuple[str, ...] = ()
+        self._pending_display: dict[str, bool] = {}
         self._trail_clear = threading.Event()
         self.server: viser.ViserServer | None = None
         self._feed: _RobotFeed | None = None
@@ -214,9 +239,11 @@ class ViewerApp:
         config = self.config
         try:
             self.server = viser.ViserServer(host=config.host, port=config.port, verbose=False)
+            self.access.install(self.server, config.host)
             self.scene = ToolScene(self.server, config.scene, config.mount, config.surface)
             self.panels = Panels(self.server, config, PanelActions(
-                command=self._command, select_robot=self._select_robot, clear_trail=self._trail_clear.set))
+                command=self._command, select_robot=self._select_robot, clear_trail=self._trail_clear.set,
+                show=self._show))
             self._feed = _RobotFeed(self._bus, config.robot_id, config.plot_history_s)
         except BaseException:
             self.stop()
@@ -261,7 +288,13 @@ class ViewerApp:
 
     @property
     def url(self) -> str:
+        """The read-only URL (anyone who can reach the port may watch)."""
         return f"http://{self.config.host}:{self.port}"
+
+    @property
+    def operator_url(self) -> str:
+        """The URL with the access token: its page may tare, reset, set gains and re-arm."""
+        return self.access.url(self.url)
 
     @property
     def robot_id(self) -> str:
@@ -272,7 +305,14 @@ class ViewerApp:
         with self._lock:
             self._pending_robot = robot_id
 
-    def _command(self, name: str, payload: dict[str, float] | None) -> tuple[bool, str]:
+    def _show(self, item: str, shown: bool) -> None:
+        with self._lock:
+            self._pending_display[item] = shown
+
+    def _command(self, name: str, payload: dict[str, float] | None, client_id: int | None) -> tuple[bool, str]:
+        """Send a command for an operator client; PermissionError for a read-only one."""
+        if not self.access.is_operator(client_id):
+            raise PermissionError("this page is read-only: open the URL with ?token=… that the viewer printed at start")
         robot_id = self.robot_id
         try:
             message = None if payload is None else Gains(robot_id=robot_id, stamp_ns=time.time_ns(), **payload)
@@ -335,6 +375,9 @@ class ViewerApp:
         with self._lock:
             robot_id, self._pending_robot = self._pending_robot, None
             daemon_config, self._pending_daemon_config = self._pending_daemon_config, None
+            display, self._pending_display = self._pending_display, {}
+        for item, shown in display.items():
+            self.scene.set_shown(item, shown)
         if daemon_config is not None:
             mount, mesh = daemon_config
             self.scene.set_mount(mount)
@@ -375,11 +418,15 @@ class ViewerApp:
             None if estimate is None else int(estimate.sample_stamp_ns[-1]),
             age_s,
         )
-        panels.show_status(feed.latest_status)
+        for status in feed.new_statuses:
+            panels.add_status(status)
+        panels.show_status()
+        panels.show_health(*viewer_health(feed.latest_status, age_s, STALE_AFTER_S))
         if panels.pause.value:
             return
         reference = feed.reference_normal(now_s)
-        frame = scene_frame(estimate, feed.latest_state, reference)
+        state = feed.state_at(None if estimate is None else int(estimate.sample_stamp_ns[-1]))
+        frame = scene_frame(estimate, state, reference)
         self.scene.draw(frame, float(panels.exaggeration.value))
         if panels.follow.value:
             self.scene.follow(server.get_clients(), frame)
@@ -394,6 +441,9 @@ class ViewerApp:
         extra = f"; {malformed} malformed" if malformed else ""
         extra += f"; {self.stats.wrench_samples_lost} wrench samples lost" if self.stats.wrench_samples_lost else ""
         extra += f"; {self.stats.tick_errors} errors, last: {self.stats.last_error}" if self.stats.tick_errors else ""
+        refused = self.access.counters
+        extra += f"; {refused.foreign_origins} foreign-origin connections refused" if refused.foreign_origins else ""
+        extra += "; controls read-only (access hook unavailable)" if not self.access.hooked else ""
         if age_s is None:
             return f"waiting for data ({alive}{extra})"
         if age_s > STALE_AFTER_S:
@@ -402,9 +452,9 @@ class ViewerApp:
 
 
 def run_viewer(config: ViewerConfig, zenoh_config_file: str | Path | None = None,
-               on_started: Callable[[ViewerApp], None] | None = None) -> int:
+               on_started: Callable[[ViewerApp], None] | None = None, access: AccessGuard | None = None) -> int:
     """Serve until Ctrl-C; ``on_started`` gets the running app (e.g. to print its URL)."""
-    with ViewerApp(config, zenoh_config_file=zenoh_config_file) as app:
+    with ViewerApp(config, zenoh_config_file=zenoh_config_file, access=access) as app:
         if on_started is not None:
             on_started(app)
         try:

@@ -43,15 +43,16 @@ class History:
             self._values[index] = values
             self._count += skipped + len(time_s)
 
-    def since(self, start_s: float, max_rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Copies of the rows with time >= ``start_s``, oldest first; at most ``max_rows`` of them,
-        evenly strided and always ending at the newest row (a plot of the whole window)."""
+    def between(self, start_s: float, end_s: float = np.inf, max_rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the rows with ``start_s <= time <= end_s``, oldest first; at most ``max_rows`` of
+        them, evenly strided and always ending at the newest row picked (a plot of the whole window)."""
         with self._lock:
             kept = min(self._count, self.capacity)
             order = (self._count - kept + np.arange(kept)) % self.capacity
             time_s, values = self._time_s[order], self._values[order]
         first = int(np.searchsorted(time_s, start_s, side="left"))
-        time_s, values = time_s[first:], values[first:]
+        last = int(np.searchsorted(time_s, end_s, side="right"))
+        time_s, values = time_s[first:last], values[first:last]
         if max_rows is not None and len(time_s) > max_rows:
             stride = -(-len(time_s) // max_rows)
             pick = np.arange(len(time_s) - 1, -1, -stride)[::-1]

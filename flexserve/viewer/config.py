@@ -13,12 +13,12 @@ from pathlib import Path
 from typing import Literal
 
 from flexserve.bus.keys import validate_robot_id
-from flexserve.config_loader import ConfigError, from_mapping
+from flexserve.config_loader import ConfigError, from_mapping, shipped_file
 from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface, Surface
 from flexserve.model import ToolMount
 
 #: The shipped defaults, next to the package in the source tree.
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[2] / "web_config" / "viewer.toml"
+DEFAULT_CONFIG_PATH = shipped_file("viewer.toml")
 
 
 def _positive(owner: str, name: str, value: float) -> None:
@@ -37,8 +37,9 @@ class SceneConfig:
     trail_length: contact points kept in the fading trail.
     normal_arrow_m: drawn length of the unit normals; force_arrow_m_per_N: force-arrow scale.
     follow_camera: start in the follow-the-tool camera mode; camera_distance_m: its distance.
-    environment_map: image-based lighting; false renders about twice as fast where the browser
-        has no GPU (software WebGL), with plainer shading.
+    environment_map: image-based lighting; off by default: the page's first frame then needs no
+        environment image, and a browser without a GPU (software WebGL) renders about twice as fast,
+        with plainer shading.
     """
 
     exaggeration: float = 1.0
@@ -51,7 +52,7 @@ class SceneConfig:
     force_arrow_m_per_N: float = 0.005
     follow_camera: bool = True
     camera_distance_m: float = 0.06
-    environment_map: bool = True
+    environment_map: bool = False
 
     def __post_init__(self) -> None:
         for name in ("max_exaggeration", "nozzle_length_m", "nozzle_radius_m", "normal_arrow_m",

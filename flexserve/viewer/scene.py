@@ -3,7 +3,7 @@
 The pure functions (:func:`nozzle_centerline`, :func:`tube_vertices`, :func:`height_field_mesh`,
 :func:`trail_segments`, ...) turn beam coordinates and poses into points; :class:`ToolScene` owns the
 Viser scene nodes, creates them once and then only assigns their properties in place (20-170 us per
-assignment against ~0.6 ms to re-add a node, stack.md §1.10), one :meth:`ToolScene.draw` per tick.
+assignment against ~0.6 ms to re-add a node), one :meth:`ToolScene.draw` per tick.
 
 Scene tree: ``/world`` (axes) -> ``/world/tcp`` (the TCP/flange frame, moved live) ->
 ``/world/tcp/nozzle`` (the nozzle frame, fixed by the tool mount: x along the undeformed tool axis)
@@ -34,6 +34,25 @@ TRAIL_RGB = (200, 30, 160)
 BACKGROUND_RGB = (255, 255, 255)
 SURFACE_RGB = (170, 200, 225)
 TUBE_SIDES = 12
+#: the display list: (name, label in the legend and its toggle, colour), one entry per drawn item
+DISPLAY_ITEMS = (
+    ("nozzle", "Nozzle, deflected (orange)", NOZZLE_RGB),
+    ("ghost", "Nozzle, undeformed (grey, faint)", GHOST_RGB),
+    ("holder", "Holder TCP → nozzle root (dark grey)", HOLDER_RGB),
+    ("contact", "Contact point and trail (magenta)", TRAIL_RGB),
+    ("estimated_normal", "Estimated normal (red)", ESTIMATED_NORMAL_RGB),
+    ("reference_normal", "Reference normal (blue)", REFERENCE_NORMAL_RGB),
+    ("contact_force", "Contact force on the tool (green)", FORCE_RGB),
+    ("surface", "Reference surface (light blue)", SURFACE_RGB),
+    ("frames", "Frames: world, TCP (x red, y green, z blue)", (200, 60, 60)),
+)
+#: length of the drawn reference normal relative to the estimated one (see ToolScene)
+REFERENCE_ARROW_SCALE = 1.3
+#: ambient light intensity when the environment map is off (three.js units)
+AMBIENT_INTENSITY = 1.2
+#: the follow camera keeps at least this angle between its line of sight and the nozzle axis, so the
+#: tool never stands between the camera and the normals drawn at its tip [rad]
+FOLLOW_MIN_ANGLE_TO_TOOL_RAD = np.deg2rad(50.0)
 #: the surface mesh is drawn this much below its true height, so that the contact trail and frames
 #: lying on it stay visible instead of fighting it in the depth buffer (far below what the eye resolves
 #: next to the 0.8 mm nozzle)
@@ -166,6 +185,22 @@ def wxyz_from_matrix(rotation: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(rotation).as_quat(scalar_first=True)
 
 
+def away_from_axis(direction: np.ndarray, axis: np.ndarray, min_angle_rad: float) -> np.ndarray:
+    """``direction`` (unit) turned in the plane it spans with ``axis`` until the angle between them
+    is at least ``min_angle_rad`` (unchanged if it already is; a direction along the axis is turned
+    towards world x). Keeps the follow camera from looking down the tool onto the normals."""
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    direction = np.asarray(direction, dtype=float)
+    along = float(direction @ axis)
+    if along <= np.cos(min_angle_rad):
+        return direction
+    across = direction - along * axis
+    if np.linalg.norm(across) < 1e-9:
+        across = np.array([1.0, 0.0, 0.0]) - axis[0] * axis
+    across /= np.linalg.norm(across)
+    return np.cos(min_angle_rad) * axis + np.sin(min_angle_rad) * across
+
+
 @dataclass(frozen=True)
 class SceneFrame:
     """Everything one tick draws, in SI units (world frame unless the name says otherwise).
@@ -194,11 +229,16 @@ class ToolScene:
         self._scene = server.scene
         self._trail = np.zeros((0, 3))
         self._models: dict[int, BeamModel] = {}
+        self._shown = {name: True for name, _label, _rgb in DISPLAY_ITEMS}
+        self._R_tcp_nozzle = np.eye(3)
         scene = server.scene
         scene.set_up_direction("+z")
         scene.configure_default_lights(cast_shadow=False)  # nothing here needs shadows; they cost a pass per frame
         if not config.environment_map:
             scene.configure_environment_map(None)
+            # without image-based lighting the default lights alone leave the colours dark: an
+            # ambient light keeps every item's colour recognisable against the legend (no extra pass)
+            scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_INTENSITY)
         length = config.nozzle_length_m
         self.world = scene.add_frame("/world", axes_length=3 * length, axes_radius=length / 120)
         self.tcp = scene.add_frame("/world/tcp", axes_length=2 * length, axes_radius=length / 60)
@@ -216,6 +256,9 @@ class ToolScene:
         self.deflected = scene.add_mesh_simple(
             "/world/tcp/nozzle/deflected", ghost_vertices.copy(), self._faces, color=NOZZLE_RGB, cast_shadow=False
         )
+        # with exaggeration != 1 the drawn tip is not where the tool is: it is labelled as drawn
+        self.exaggerated_tip = scene.add_label("/world/tcp/nozzle/exaggerated_tip", "", visible=False,
+                                               font_screen_scale=0.8, anchor="center-left")
         self.contact = scene.add_icosphere("/world/contact", radius=config.nozzle_radius_m * 1.5, color=TRAIL_RGB, visible=False)
         self.trail = scene.add_line_segments(
             "/world/trail", np.zeros((1, 2, 3)), np.zeros((1, 2, 3), np.uint8), thickness=length / 60, visible=False
@@ -223,11 +266,17 @@ class ToolScene:
         # Arrows are unit arrows along their node's z, aimed by the node pose and sized by its scale, so
         # that each tick changes poses only (geometry updates reach the browser later than poses).
         unit = arrow(np.zeros(3), np.array([0.0, 0.0, 1.0]))
-        arrow_size = {"shaft_radius": length / 50, "head_radius": length / 20, "head_length": length / 6}
+        # heads wider than the nozzle and the holder: a normal along the tool (pressing straight down)
+        # still shows its head beside the tool from any follow-camera direction
+        arrow_size = {"shaft_radius": length / 50, "head_radius": length / 12, "head_length": length / 6}
         self.estimated_normal = scene.add_arrows(
             "/world/estimated_normal", config.normal_arrow_m * unit, ESTIMATED_NORMAL_RGB, **arrow_size, visible=False)
+        # the reference normal is drawn longer and thinner: where the estimate agrees with it (the usual
+        # case), its head still stands out above the estimated one instead of vanishing inside it
         self.reference_normal = scene.add_arrows(
-            "/world/reference_normal", config.normal_arrow_m * unit, REFERENCE_NORMAL_RGB, **arrow_size, visible=False)
+            "/world/reference_normal", REFERENCE_ARROW_SCALE * config.normal_arrow_m * unit, REFERENCE_NORMAL_RGB,
+            shaft_radius=0.6 * arrow_size["shaft_radius"], head_radius=0.8 * arrow_size["head_radius"],
+            head_length=arrow_size["head_length"], visible=False)
         self.contact_force = scene.add_arrows("/world/contact_force", unit, FORCE_RGB, **arrow_size, visible=False)
         self.surface: viser.MeshHandle | None = None
         self.show_surface(surface_mesh(surface))
@@ -239,6 +288,7 @@ class ToolScene:
         """Hang the nozzle on the TCP where ``mount`` puts it (the daemon's mount, once it is known)."""
         self.nozzle.position = mount.r_tcp_nozzle_m
         self.nozzle.wxyz = wxyz_from_matrix(mount.R_tcp_nozzle)
+        self._R_tcp_nozzle = np.asarray(mount.R_tcp_nozzle, dtype=float)
         self.holder.points = np.stack([np.zeros(3), mount.r_tcp_nozzle_m])[None].astype(np.float32)
 
     def show_surface(self, mesh: tuple[np.ndarray, np.ndarray] | None) -> None:
@@ -254,8 +304,27 @@ class ToolScene:
         if mesh is not None:
             self.surface = self._scene.add_mesh_simple(
                 "/world/surface", *mesh, color=SURFACE_RGB, side="double", cast_shadow=False, material="toon3",
-                position=(0.0, 0.0, -SURFACE_DRAW_OFFSET_M),
+                position=(0.0, 0.0, -SURFACE_DRAW_OFFSET_M), visible=self._shown["surface"],
             )
+
+    def set_shown(self, name: str, shown: bool) -> None:
+        """Show or hide one item of :data:`DISPLAY_ITEMS` (the per-tick draw respects it)."""
+        if name not in self._shown:
+            raise ValueError(f"display item {name!r}: must be one of {', '.join(self._shown)}")
+        self._shown[name] = shown
+        static = {"nozzle": (self.deflected,), "ghost": (self.ghost,), "holder": (self.holder,),
+                  "surface": (self.surface,) if self.surface is not None else (),
+                  "frames": (self.world, self.tcp)}
+        for handle in static.get(name, ()):
+            if name == "frames":
+                handle.show_axes = shown
+            else:
+                handle.visible = shown
+        if not shown:
+            for handle in {"contact": (self.contact, self.trail), "estimated_normal": (self.estimated_normal,),
+                           "reference_normal": (self.reference_normal,),
+                           "contact_force": (self.contact_force,)}.get(name, ()):
+                handle.visible = False
 
     def model(self, n_dof: int) -> BeamModel:
         """The beam for the estimate's 2N DOFs (cached: built once per discretisation)."""
@@ -280,8 +349,9 @@ class ToolScene:
             q = np.asarray(frame.q, dtype=float)
             centerline = nozzle_centerline(self.model(q.shape[-1]), q[0], q[1], config.n_stations, exaggeration)
             self.deflected.vertices = tube_vertices(centerline, config.nozzle_radius_m).astype(np.float32)
+            self._label_tip(centerline[-1], exaggeration)
         point = frame.contact_point_m
-        self.contact.visible = point is not None
+        self.contact.visible = point is not None and self._shown["contact"]
         if point is None:
             for handle in (self.estimated_normal, self.reference_normal, self.contact_force):
                 handle.visible = False
@@ -289,15 +359,26 @@ class ToolScene:
         self.contact.position = point
         if frame.in_contact:
             self._trail = np.concatenate([self._trail, np.asarray(point, float)[None]])[-config.trail_length:]
-        if len(self._trail) >= 2:
+        if len(self._trail) >= 2 and self._shown["contact"]:
             self.trail.points, self.trail.colors = trail_segments(self._trail)
             self.trail.visible = True
-        self._aim(self.estimated_normal, point, frame.estimated_normal)
-        self._aim(self.reference_normal, point, frame.reference_normal)
-        force = frame.contact_force_N
+        self._aim(self.estimated_normal, point, frame.estimated_normal if self._shown["estimated_normal"] else None)
+        self._aim(self.reference_normal, point, frame.reference_normal if self._shown["reference_normal"] else None)
+        force = frame.contact_force_N if self._shown["contact_force"] else None
         if self._aim(self.contact_force, point, force):
             length = config.force_arrow_m_per_N * float(np.linalg.norm(force))
             self.contact_force.scale = (1.0, 1.0, length)  # along the arrow only: the shaft keeps its radius
+
+    def _label_tip(self, tip_nozzle_m: np.ndarray, exaggeration: float) -> None:
+        """Mark the drawn tip as exaggerated (the contact marker stays at the estimated point)."""
+        exaggerated = exaggeration != 1.0 and self._shown["nozzle"]
+        if exaggerated:
+            self.exaggerated_tip.position = tip_nozzle_m
+            text = f"drawn tip, deflection ×{exaggeration:g}"
+            if self.exaggerated_tip.text != text:
+                self.exaggerated_tip.text = text
+        if self.exaggerated_tip.visible != exaggerated:
+            self.exaggerated_tip.visible = exaggerated
 
     @staticmethod
     def _aim(handle: viser.ArrowsHandle, origin: np.ndarray, direction: np.ndarray | None) -> bool:
@@ -321,11 +402,13 @@ class ToolScene:
         target = np.asarray(target, dtype=float)
         if not np.all(np.isfinite(target)):
             return
+        tool_axis = frame.R_world_tcp @ self._R_tcp_nozzle @ np.array([-1.0, 0.0, 0.0])  # tip -> root, world
         for client in clients.values():
             camera = client.camera
             offset = np.asarray(camera.position) - np.asarray(camera.look_at)
             norm = np.linalg.norm(offset)
             direction = offset / norm if norm > 0 else np.array([0.6, -0.6, 0.5]) / np.linalg.norm([0.6, -0.6, 0.5])
+            direction = away_from_axis(direction, tool_axis, FOLLOW_MIN_ANGLE_TO_TOOL_RAD)
             with client.atomic():  # position first: setting it shifts look_at along (viser CameraHandle)
                 camera.position = target + self._config.camera_distance_m * direction
                 camera.look_at = target

@@ -7,7 +7,7 @@ from pathlib import Path
 from flexserve.testing import free_port  # noqa: F401 - re-exported for the viewer tests
 
 CHROMIUM = Path("/usr/bin/chromium")
-#: flags for a headless Chromium that contacts nothing but the page (stack.md §5.6)
+#: flags for a headless Chromium that contacts nothing but the page (no updates, sync or other phoning home)
 CHROMIUM_FLAGS = (
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",

@@ -25,6 +25,7 @@ def _write(tmp_path: Path, text: str) -> Path:
     return path
 
 
+@pytest.mark.unit
 def test_shipped_config_is_the_documented_default() -> None:
     config = load_viewer_config(DEFAULT_CONFIG_PATH)
     assert config == ViewerConfig()
@@ -33,6 +34,7 @@ def test_shipped_config_is_the_documented_default() -> None:
     assert config.mount == ToolMount()  # the viewer draws the nozzle where the daemon's default mount puts it
 
 
+@pytest.mark.unit
 def test_surface_and_overrides_are_read(tmp_path: Path) -> None:
     config = load_viewer_config(_write(tmp_path, """
         [viewer]
@@ -67,16 +69,19 @@ def test_surface_and_overrides_are_read(tmp_path: Path) -> None:
         ("[viewer\nport = 1", r"viewer config .*viewer\.toml"),
     ],
 )
+@pytest.mark.unit
 def test_config_errors_name_the_key(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_viewer_config(_write(tmp_path, text))
 
 
+@pytest.mark.unit
 def test_surface_config_validates_on_construction() -> None:
     with pytest.raises(ConfigError, match="surface.half_size_m"):
         SurfaceConfig(half_size_m=-1.0)
 
 
+@pytest.mark.live
 def test_flexserve_view_serves_the_page_offline_and_stops_on_sigterm(tmp_path: Path) -> None:
     config = _write(tmp_path, f"""
         [viewer]
@@ -93,9 +98,11 @@ def test_flexserve_view_serves_the_page_offline_and_stops_on_sigterm(tmp_path: P
         while url is None and time.monotonic() < deadline and process.poll() is None:
             line = process.stdout.readline()
             lines.append(line)
-            found = re.search(r"watching robot 'cell-2'; open (http://127\.0\.0\.1:\d+)", line)
+            found = re.search(r"read-only: +(http://127\.0\.0\.1:\d+)$", line.rstrip())
             url = found.group(1) if found else None
         assert url is not None, "".join(lines)
+        text = "".join(lines)
+        assert "watching robot 'cell-2'" in text and re.search(rf"operator .*: {url}/\?token=[\w-]{{20,}}", text)
         with urllib.request.urlopen(url, timeout=10.0) as response:
             page = response.read().decode()
         assert "<html" in page.lower()

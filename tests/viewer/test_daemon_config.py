@@ -5,10 +5,14 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import pytest
+
 from flexserve.daemon.config import DaemonConfig, ReferenceSection
 from flexserve.model import ToolMount
 from flexserve.viewer.config import SurfaceConfig
 from flexserve.viewer.daemon_config import FALLBACK_GAINS, find_gains, find_mount, find_surface
+
+pytestmark = pytest.mark.unit
 
 
 def _snapshot(config: DaemonConfig) -> dict:

@@ -13,6 +13,8 @@ from flexserve.viewer.scene import (
     BACKGROUND_RGB,
     SURFACE_DRAW_OFFSET_M,
     TRAIL_RGB,
+    DISPLAY_ITEMS,
+    away_from_axis,
     axial_shortening,
     beam_model_for,
     height_field_mesh,
@@ -23,6 +25,8 @@ from flexserve.viewer.scene import (
     wxyz_from_matrix,
     wxyz_z_to,
 )
+
+pytestmark = pytest.mark.unit
 
 LENGTH_M = 0.015
 
@@ -174,8 +178,41 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         # the trail keeps the newest trail_length contact points, oldest first
         np.testing.assert_allclose(scene.trail.points[:, 0], np.stack(points[-3:-1]), atol=1e-7)
         np.testing.assert_allclose(scene.trail.points[-1, 1], points[-1], atol=1e-7)
+        # exaggeration 2: the drawn tip is labelled where it is drawn, in nozzle coordinates
+        assert scene.exaggerated_tip.visible and "×2" in scene.exaggerated_tip.text
+        np.testing.assert_allclose(scene.exaggerated_tip.position, line[-1])
+        # the display list: a hidden item stays hidden through the next draws, and comes back
+        scene.set_shown("estimated_normal", False)
+        scene.set_shown("surface", False)
+        scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q, contact_point_m=points[0],
+                              in_contact=True, estimated_normal=normal, contact_force_N=force), exaggeration=1.0)
+        assert not scene.estimated_normal.visible and not scene.surface.visible and scene.contact_force.visible
+        assert not scene.exaggerated_tip.visible  # true scale: nothing to mark
+        scene.set_shown("estimated_normal", True)
+        scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q, contact_point_m=points[0],
+                              in_contact=True, estimated_normal=normal, contact_force_N=force), exaggeration=1.0)
+        assert scene.estimated_normal.visible
+        with pytest.raises(ValueError, match="display item 'spline'"):
+            scene.set_shown("spline", True)
     finally:
         server.stop()
+
+
+def test_the_display_list_names_each_item_once_with_its_colour() -> None:
+    names = [name for name, _label, _rgb in DISPLAY_ITEMS]
+    assert len(set(names)) == len(names) and {"nozzle", "estimated_normal", "reference_normal", "contact"} <= set(names)
+    assert all("(" in label for _name, label, _rgb in DISPLAY_ITEMS)  # the colour is named in words
+
+
+@pytest.mark.parametrize("view", [(0.0, 0.0, 1.0), (0.1, 0.0, 1.0), (0.7, 0.0, 0.7), (1.0, 0.0, 0.0)])
+def test_the_follow_camera_never_looks_down_the_tool(view: tuple[float, float, float]) -> None:
+    axis = np.array([0.0, 0.0, 1.0])  # tip -> root: the tool stands above the contact point
+    direction = np.asarray(view) / np.linalg.norm(view)
+    turned = away_from_axis(direction, axis, np.deg2rad(50.0))
+    assert np.linalg.norm(turned) == pytest.approx(1.0)
+    assert np.degrees(np.arccos(turned @ axis)) >= 50.0 - 1e-9
+    if np.degrees(np.arccos(direction @ axis)) >= 50.0:
+        np.testing.assert_allclose(turned, direction)  # already clear of the tool: unchanged
 
 
 def test_non_finite_input_keeps_the_previous_geometry() -> None:

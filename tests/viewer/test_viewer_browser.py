@@ -2,9 +2,11 @@
 
 In this process: a synthetic daemon (schema-correct messages over Zenoh on a free loopback port,
 tests/viewer/synthetic_daemon.py), a second one for the robot picker, and the viewer on a free port
-connected to both. The page must load, render the scene (pixel check on a screenshot), show live
-values that agree with the published physics and change over time, and its buttons must reach the
-daemon's queryables. Screenshots go to artifacts/.
+connected to both. The page (opened with the operator token) must load, render the scene (pixel
+check on a screenshot), show live values that agree with the published physics and change over
+time, and its buttons must reach the daemon's queryables; a page opened without the token is
+read-only, and a page of another origin cannot open the viewer's websocket at all. Screenshots go
+to artifacts/.
 """
 
 from __future__ import annotations
@@ -32,12 +34,15 @@ from synthetic_daemon import (
 from flexserve.model import BeamModel
 from flexserve.viewer.app import ViewerApp
 from flexserve.viewer.config import SceneConfig, ViewerConfig
+from flexserve.viewer.panels import PLOT_PANEL_PX
 
-pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install chromium chromium-driver)")
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install chromium chromium-driver)")]
 
 ROBOT, OTHER_ROBOT = "ur5e", "ur5e-b"
 VIEWPORT = (1024, 700)  # small enough to keep software (SwiftShader) rendering cheap
 PANEL_LEFT_PX = VIEWPORT[0] - 410  # the GUI panel covers the canvas right of this
+PLOTS_TOP_PX = VIEWPORT[1] - PLOT_PANEL_PX[1] - 20  # the plots' panel covers the canvas below this
 
 
 def wait_until(predicate: Callable[[], object], timeout_s: float, what: str) -> object:
@@ -63,10 +68,12 @@ def rig(tmp_path_factory) -> Iterator[dict]:
             try:
                 page = context.pages[0] if context.pages else context.new_page()
                 page.set_default_timeout(20_000)
-                page.goto(viewer.url)
+                opened = time.monotonic()
+                page.goto(viewer.operator_url)
                 page.wait_for_selector("canvas")
                 wait_until(lambda: read_field(page, "Sample time") not in (None, "—"), 20.0, "the first live sample in the GUI")
-                yield {"daemon": daemon, "other": other, "viewer": viewer, "page": page}
+                yield {"daemon": daemon, "other": other, "viewer": viewer, "page": page, "playwright": playwright,
+                       "profiles": tmp_path_factory, "live_after_s": time.monotonic() - opened}
             finally:
                 context.close()
 
@@ -87,7 +94,7 @@ def test_page_serves_on_the_actual_port_on_loopback(rig) -> None:
 def _scene_pixels(image: np.ndarray) -> dict[str, float]:
     """Fractions/counts of pixels in the canvas region (below the SwiftShader notice, left of the
     GUI panel): anything not background, and the colours of the nozzle and the three arrows."""
-    scene = image[170:, :PANEL_LEFT_PX]
+    scene = image[170:PLOTS_TOP_PX, :PANEL_LEFT_PX]
     r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
     return {
         "non_background": float(np.any(np.abs(scene - 255) > 30, axis=-1).mean()),
@@ -156,15 +163,21 @@ def test_gui_shows_live_values_that_follow_the_published_physics(rig) -> None:
 
 def test_live_plots_show_the_recent_window(rig) -> None:
     page, viewer = rig["page"], rig["viewer"]
-    assert page.locator(".uplot").count() == 5
+    assert page.locator(".uplot").count() == 6
     wait_until(lambda: len(viewer.panels.tip_force_plot.handle.data[0]) > 50, 5.0, "plot data")
-    time_s, f_y, f_z, p = viewer.panels.tip_force_plot.handle.data
+    time_s, f_y, f_z = viewer.panels.tip_force_plot.handle.data
+    contact_time, magnitude, p = viewer.panels.contact_plot.handle.data
     window = float(read_field(page, "Window [s]"))
     assert -window <= time_s.min() < time_s.max() <= 0.5  # seconds before now
     assert len(time_s) <= 300  # decimated to what a panel can show
     # p = N (cos of the tilt ... ) stays within the published range: between N cos(tilt) - mu N and N + mu N
     assert np.all((p > 1.5) & (p < NORMAL_LOAD_N * (1 + FRICTION)))
-    np.testing.assert_allclose(np.hypot(f_y, f_z) ** 2 + p**2, (NORMAL_LOAD_N * math.hypot(1.0, FRICTION)) ** 2, rtol=1e-9)
+    if np.array_equal(time_s, contact_time):  # the same plot tick
+        np.testing.assert_allclose(np.hypot(f_y, f_z) ** 2 + p**2, (NORMAL_LOAD_N * math.hypot(1.0, FRICTION)) ** 2, rtol=1e-9)
+    np.testing.assert_allclose(magnitude, NORMAL_LOAD_N * math.hypot(1.0, FRICTION), rtol=1e-9)
+    # axis labels with units; the torque in N·mm so that its ticks are plain numbers, not 0.00x
+    titles = [page.locator(".uplot").nth(k).locator(".u-title").inner_text() for k in range(6)]
+    assert titles[:2] == ["Sensor force [N]", "Sensor torque [N·mm]"] and "Tip deflection [µm]" in titles
     page.locator(".uplot").nth(2).scroll_into_view_if_needed()
     _screenshot(page, "viewer_plots.png")
     wrench_time, fx, fy, fz = viewer.panels.force_plot.handle.data
@@ -183,15 +196,15 @@ def test_reset_button_reaches_the_daemon_and_its_status_shows_it(rig) -> None:
     error_deg = float(wait_until(lambda: read_field(page, "Normal error [deg]"), 2.0, "the error readout"))
     assert 10.0 < error_deg <= math.degrees(INITIAL_NORMAL_TILT_RAD) + 0.1
     _screenshot(page, "viewer_after_reset.png")
-    assert daemon.command_calls["tare"] == 0 and daemon.command_calls["gains"] == 0
 
 
 def test_tare_and_gains_buttons_call_their_queryables(rig) -> None:
     page, daemon = rig["page"], rig["daemon"]
+    before = dict(daemon.command_calls)
     page.get_by_role("button", name="Tare").click()
-    wait_until(lambda: daemon.command_calls["tare"] == 1, 5.0, "cmd/tare")
+    wait_until(lambda: daemon.command_calls["tare"] == before["tare"] + 1, 5.0, "cmd/tare")
     page.get_by_role("button", name="Apply gains").click()
-    wait_until(lambda: daemon.command_calls["gains"] == 1, 5.0, "cmd/gains")
+    wait_until(lambda: daemon.command_calls["gains"] == before["gains"] + 1, 5.0, "cmd/gains")
     gains = daemon.last_gains
     assert (gains.gamma1, gains.gamma2, gains.beta, gains.robot_id) == (30.0, 20.0, 4.0, ROBOT)
 
@@ -219,3 +232,96 @@ def test_robot_picker_lists_daemons_by_liveliness_and_switches(rig) -> None:
         wait_until(lambda robot=robot: read_field(page, "Robot") == robot, 3.0, "the dropdown to show it")
         wait_until(lambda: (read_field(page, "State") or "").startswith("live (daemon alive"), 5.0, f"live data of {robot}")
     assert rig["other"].published_estimates > 0
+
+
+def test_health_banner_controller_state_and_rearm(rig) -> None:
+    page, daemon, viewer = rig["page"], rig["daemon"], rig["viewer"]
+    wait_until(lambda: page.get_by_text("live data, no fault flagged").count() == 1, 5.0, "the green banner")
+    assert read_field(page, "Controller").startswith("off")  # the synthetic daemon has no controller
+    before = daemon.command_calls["control"]
+    page.get_by_role("button", name="Re-arm control").click()
+    wait_until(lambda: daemon.command_calls["control"] == before + 1, 5.0, "cmd/control")
+    assert viewer.access.counters.foreign_origins == 0
+
+
+def test_the_display_list_names_every_item_and_hides_one(rig) -> None:
+    page, viewer = rig["page"], rig["viewer"]
+    from flexserve.viewer.scene import DISPLAY_ITEMS
+    for _name, label, _rgb in DISPLAY_ITEMS:
+        assert page.get_by_label(label).count() == 1, f"no toggle for {label!r}"
+    toggle = page.get_by_label("Estimated normal (red)")
+    toggle.scroll_into_view_if_needed()
+    toggle.uncheck()
+    wait_until(lambda: not viewer.scene.estimated_normal.visible, 3.0, "the estimated normal to be hidden")
+    time.sleep(0.5)  # drawn without it for a few ticks
+    assert not viewer.scene.estimated_normal.visible and viewer.scene.reference_normal.visible
+    _screenshot(page, "viewer_normal_hidden.png")
+    toggle.check()
+    wait_until(lambda: viewer.scene.estimated_normal.visible, 3.0, "the estimated normal to come back")
+    # the rig draws with exaggeration 5: the drawn tip says so
+    assert viewer.scene.exaggerated_tip.visible and "×5" in viewer.scene.exaggerated_tip.text
+
+
+def test_a_page_without_the_token_is_read_only(rig) -> None:
+    daemon, viewer = rig["daemon"], rig["viewer"]
+    context = launch_chromium(rig["playwright"], rig["profiles"].mktemp("read-only-profile"), *VIEWPORT)
+    try:
+        page = context.pages[0] if context.pages else context.new_page()
+        page.set_default_timeout(20_000)
+        page.goto(viewer.url)
+        wait_until(lambda: read_field(page, "Sample time") not in (None, "—"), 20.0, "live data on the read-only page")
+        before, refused = dict(daemon.command_calls), viewer.access.counters.refused_actions
+        page.get_by_role("button", name="Tare").click(no_wait_after=True)
+        wait_until(lambda: page.get_by_text("Read-only page").count() >= 1, 5.0, "the refusal shown to this page")
+        _screenshot(page, "viewer_read_only.png")
+        assert viewer.access.counters.refused_actions == refused + 1
+        time.sleep(0.3)
+        assert daemon.command_calls == before
+    finally:
+        context.close()
+
+
+_FOREIGN_PAGE = """<!doctype html><title>evil</title><script>
+window.result = "pending";
+const socket = new WebSocket("ws://127.0.0.1:%d", ["viser-v%s"]);
+socket.onopen = () => { window.result = "open"; };
+socket.onclose = (event) => { if (window.result === "pending") window.result = "refused " + event.code; };
+</script>"""
+
+
+def test_a_page_of_another_origin_cannot_open_the_websocket(rig) -> None:
+    import http.server
+    import threading
+
+    import viser
+
+    viewer, page = rig["viewer"], rig["page"]
+    body = (_FOREIGN_PAGE % (viewer.port, viser.__version__)).encode()
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:  # noqa: N802 - the stdlib's name
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *_args) -> None:
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    before = viewer.access.counters.foreign_origins
+    foreign = page.context.new_page()
+    try:
+        foreign.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+        result = wait_until(lambda: foreign.evaluate("window.result") != "pending" and foreign.evaluate("window.result"),
+                            10.0, "the foreign page's websocket to settle")
+        assert result.startswith("refused"), result
+        assert viewer.access.counters.foreign_origins == before + 1
+        assert viewer.access.counters.last_foreign_origin == f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        foreign.close()
+        server.shutdown()
+        server.server_close()

@@ -9,10 +9,13 @@ and measures the real rate (distinct ``timestamp`` values per second) and the ro
 
 Two halves: ``measure_sensor`` / ``measure_robot`` do the I/O and return plain measurements;
 ``judge_sensor`` / ``judge_robot`` are pure functions turning a measurement into findings (severity,
-what is wrong, what to fix) for each failure mode seen in the field (users.md 11-17): wrong address or
+what is wrong, what to fix) for each failure mode seen in the field: wrong address or
 nothing answering, firewall (HTTP answers but no UDP arrives), another RDT client owning the stream
-(data stops), an RDT rate setting that differs from what the daemon expects, saturation and error
-status bits, ``NOT_FOUND`` (controller too old), protective and other safety stops.
+(data stops), an RDT rate setting that differs from what the daemon expects (a rate it suggests is
+always one the Axia80 offers, :data:`AXIA80_RATES_HZ`), a frozen signal (every record the same
+wrench), saturation and error status bits, ``NOT_FOUND`` (controller too old), protective and other
+safety stops. Addresses, ports and rates come from the daemon's configuration (the shipped one
+unless ``--config`` names another), then the flags.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ _NS_PER_S = 1_000_000_000
 
 
 class RobotMode(enum.IntEnum):
-    """``robot_mode`` values (protocols.md §2.4)."""
+    """``robot_mode`` values of UR's RTDE interface."""
 
     NO_CONTROLLER = -1
     DISCONNECTED = 0
@@ -74,7 +77,7 @@ class RobotMode(enum.IntEnum):
 
 
 class SafetyMode(enum.IntEnum):
-    """``safety_mode`` values (protocols.md §2.4)."""
+    """``safety_mode`` values of UR's RTDE interface."""
 
     NORMAL = 1
     REDUCED = 2
@@ -207,6 +210,43 @@ class SensorMeasurement:
     sensor_rate_hz: float | None = None  # records the sensor sent per second (by rdt_sequence, losses included)
     wrench_mean: tuple[float, ...] | None = None  # Fx Fy Fz [N], Tx Ty Tz [N m] over the probe: the load at rest
     wrench_std: tuple[float, ...] | None = None  # sample standard deviation per axis: the sensor noise at rest
+
+
+#: the RDT output rates an Axia80 offers [Hz] (its ADC rates; 7812 Hz is the ceiling)
+AXIA80_RATES_HZ = (488.0, 976.0, 1953.0, 3906.0, 7812.0)
+
+
+def offered_rate(rate_hz: float, tolerance: float) -> float | None:
+    """The Axia80 rate within ``tolerance`` (relative) of ``rate_hz``, or None if there is none."""
+    nearest = min(AXIA80_RATES_HZ, key=lambda offered: abs(offered - rate_hz))
+    return nearest if abs(nearest - rate_hz) <= tolerance * nearest else None
+
+
+def _rate_fix(rate_hz: float, setting_hz: float | None, tolerance: float) -> str:
+    """What to write into the daemon's config for a measured rate: the sensor's own setting when it
+    streams at it, else only a rate the Axia80 offers (never a measured figure such as 2966 Hz)."""
+    if setting_hz and abs(rate_hz - setting_hz) <= tolerance * setting_hz:
+        return f"set [estimation] sensor_rate_hz = {setting_hz:g}"
+    offered = offered_rate(rate_hz, tolerance)
+    if offered is not None:
+        return f"set [estimation] sensor_rate_hz = {offered:g}"
+    rates = ", ".join(f"{r:g}" for r in AXIA80_RATES_HZ)
+    return (f"{rate_hz:.0f} Hz is not an Axia80 rate ({rates} Hz): the stream does not follow the setting (slower: "
+            "records are lost on the way; faster: a source catching up, e.g. a simulator behind real time); fix "
+            "that first, then set [estimation] sensor_rate_hz to the rate the sensor is set to")
+
+
+#: a standard deviation below this fraction of the axis' mean magnitude (or of 1 N / 1 N m) is float
+#: rounding of identical records, far below one count of any calibration (1e-6 N for an Axia80)
+FROZEN_RELATIVE_STD = 1e-9
+
+
+def is_frozen(m: SensorMeasurement) -> bool:
+    """Every record carried the very same wrench: a live sensor's noise never gives 0 on all six axes."""
+    if m.records < 2 or m.wrench_std is None:
+        return False
+    means = m.wrench_mean if m.wrench_mean is not None else (0.0,) * len(m.wrench_std)
+    return all(std <= FROZEN_RELATIVE_STD * max(1.0, abs(mean)) for std, mean in zip(m.wrench_std, means))
 
 
 _SATURATION = RdtStatus.FT_OUT_OF_RANGE | RdtStatus.GAGE_OUT_OF_RANGE
@@ -343,16 +383,23 @@ def judge_sensor(m: SensorMeasurement, expect: SensorExpectation = SensorExpecta
                 Severity.PROBLEM, "rate_not_setting",
                 f"the sensor streams {rate:.0f} records/s although its RDT output rate setting says {setting:g} Hz",
                 "re-apply the RDT output rate on the sensor's Communication web page and power-cycle it; until "
-                f"then set [estimation] sensor_rate_hz = {rate:.0f}",
+                f"then {_rate_fix(rate, None, expect.rate_tolerance)}",
             ))
         elif abs(rate - expect.rate_hz) > expect.rate_tolerance * expect.rate_hz:
             findings.append(Finding(
                 Severity.PROBLEM, "rate_setting",
                 f"RDT rate {rate:.0f} Hz, the daemon expects {expect.rate_hz:g} Hz",
                 f"set the RDT output rate to {expect.rate_hz:g} Hz on the sensor's Communication web page "
-                f"(comm.cgi?commrdtrate&{expect.rate_hz:g}), or set [estimation] sensor_rate_hz = {rate:.0f}",
+                f"(comm.cgi?commrdtrate&{expect.rate_hz:g}), or {_rate_fix(rate, setting, expect.rate_tolerance)}",
             ))
     findings.extend(_status_findings(m))
+    if is_frozen(m):
+        findings.append(Finding(
+            Severity.PROBLEM, "ft_frozen",
+            f"all {m.records} records carry the same wrench (noise 0 on every axis): the signal is frozen",
+            "a live sensor always shows some noise: the sensor (or a simulator behind real time) repeats its last "
+            "reading; power-cycle the sensor, check its status on its web page, and probe again",
+        ))
     if m.ft_stalls:
         findings.append(Finding(
             Severity.WARNING, "ft_stall", f"ft_sequence did not advance in {m.ft_stalls} records",
@@ -758,9 +805,10 @@ def sensor_lines(m: SensorMeasurement) -> list[str]:
         lines.append("  at rest      F = (" + ", ".join(f"{v:+.3f}" for v in m.wrench_mean[:3]) + ") N, T = ("
                      + ", ".join(f"{v:+.4f}" for v in m.wrench_mean[3:]) + f") N m{assumed}")
     if m.wrench_std is not None:
+        use = ("FROZEN: identical records, see the verdict" if is_frozen(m)
+               else "for [estimation] force_noise_std_N / torque_noise_std_Nm")
         lines.append("  noise (1 sd) F " + "/".join(f"{v:.4f}" for v in m.wrench_std[:3]) + " N, T "
-                     + "/".join(f"{v:.5f}" for v in m.wrench_std[3:])
-                     + " N m  (for [estimation] force_noise_std_N / torque_noise_std_Nm)")
+                     + "/".join(f"{v:.5f}" for v in m.wrench_std[3:]) + f" N m  ({use})")
     if m.records:
         names = ", ".join(status_names(m.status_or)) or "healthy"
         lines.append(f"  status       0x{m.status_or:08x} ({names})")
@@ -801,7 +849,9 @@ def verdict_lines(verdict: DeviceVerdict) -> list[str]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, help="daemon config (flexserve.toml): addresses, ports and rates from it")
+    parser.add_argument("--config", type=Path,
+                        help="daemon config (flexserve.toml) whose addresses, ports and rates are checked "
+                             "(default: the shipped one, as `flexserve run` reads it)")
     parser.add_argument("--ft-host", help="sensor address (default: config, else 127.0.0.1)")
     parser.add_argument("--ft-port", type=int, help="sensor RDT port (default 49152)")
     parser.add_argument("--http-port", type=int, help="sensor web port (default 80)")
@@ -815,25 +865,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _targets(args: argparse.Namespace) -> tuple[SensorTarget, SensorExpectation, RobotTarget]:
-    """Defaults from the daemon's config (if given) or its built-in defaults, then the flags.
+    """Defaults from the daemon's config (``--config``, else the shipped one), then the flags.
 
     The flags go through the clients' own config classes, so a bad port or frequency is refused
     (ValueError naming it) exactly as the daemon would refuse it.
     """
-    ft, robot, ft_rate = NetFTClientConfig(), RTDEClientConfig(), SensorExpectation().rate_hz
-    if args.config is not None:
-        from flexserve.daemon.config import (
-            load_config,  # only when asked: the daemon pulls in the estimators
-        )
+    from flexserve.daemon.config import (  # here, not at the top: the daemon pulls in the estimators
+        DEFAULT_CONFIG,
+        load_config,
+    )
 
-        daemon = load_config(args.config)
-        ft, robot, ft_rate = daemon.ft_sensor, daemon.robot_controller, daemon.estimation.sensor_rate_hz
+    daemon = load_config(DEFAULT_CONFIG if args.config is None else args.config)
+    ft, robot, ft_rate = daemon.ft_sensor, daemon.robot_controller, daemon.estimation.sensor_rate_hz
     flags = {"host": args.ft_host, "port": args.ft_port, "http_port": args.http_port}
     ft = replace(ft, **{k: v for k, v in flags.items() if v is not None})
     flags = {"host": args.robot_host, "port": args.rtde_port, "frequency_hz": args.rtde_frequency}
     robot = replace(robot, **{k: v for k, v in flags.items() if v is not None})
     return (
-        SensorTarget(ft.host, ft.port, ft.http_port, args.timeout, ft.bind_host if args.config else None),
+        # the config's bind address goes with the config's sensor address; --ft-host picks its own
+        SensorTarget(ft.host, ft.port, ft.http_port, args.timeout, ft.bind_host if args.ft_host is None else None),
         SensorExpectation(rate_hz=ft_rate if args.ft_rate is None else args.ft_rate),
         RobotTarget(robot.host, robot.port, robot.frequency_hz, robot.recipe_variables, args.timeout),
     )
