@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import collections
 import math
-import select
 import socket
 import threading
 import time
@@ -49,7 +48,6 @@ from flexserve.devices.rdt import (
 
 _NS_PER_S = 1_000_000_000
 _MAX_DATAGRAM = 65536  # larger than any UDP payload: a datagram is never truncated by the read
-_DRAIN_LIMIT = 512  # datagrams per wake-up before the silence / backoff bookkeeping runs again
 
 
 class NetFTCalibrationError(RuntimeError):
@@ -397,6 +395,7 @@ class NetFTClient:
         self._settings: NetFTSettings | None = None
         self._link = _LinkCounters()
         self._started_ns = 0
+        self._wanted = math.inf  # records a waiting read_block needs before the reader wakes it
 
     # ------------------------------------------------------------------------------- lifecycle
     def start(self) -> "NetFTClient":
@@ -416,7 +415,6 @@ class NetFTClient:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.receive_buffer_bytes)
             sock.bind((cfg.bind_host, cfg.bind_port))
             sock.connect((cfg.host, cfg.port))
-            sock.setblocking(False)
         except OSError as exc:
             sock.close()
             raise OSError(
@@ -469,7 +467,11 @@ class NetFTClient:
         intake = self._require_intake()
         with self._cond:
             if intake.pending < min_records and timeout_s != 0.0:
-                self._cond.wait_for(lambda: intake.pending >= min_records or self._stop.is_set(), timeout=timeout_s)
+                self._wanted = min_records  # the reader wakes us when this many records are staged
+                try:
+                    self._cond.wait_for(lambda: intake.pending >= min_records or self._stop.is_set(), timeout=timeout_s)
+                finally:
+                    self._wanted = math.inf
             staged = intake.swap()
         return intake.account(staged)  # outside the lock: the reader keeps reading meanwhile
 
@@ -557,19 +559,35 @@ class NetFTClient:
                 self._stop.wait(0.01)
 
     def _read_until_stopped(self) -> None:
+        """Blocking reads (the GIL is released while waiting), one datagram each: per datagram only the
+        read, its arrival time and a copy into the stage under the lock; a waiting consumer is woken
+        once enough records are staged. Silence / restart bookkeeping runs every millisecond or so."""
         sock, intake, cfg = self._sock, self._intake, self.config
         assert sock is not None and intake is not None
-        poller = select.poll()
-        poller.register(sock.fileno(), select.POLLIN)
+        sock.settimeout(max(0.001, min(0.05, cfg.silence_timeout_s / 2)))
+        scratch = bytearray(_MAX_DATAGRAM)
+        view = memoryview(scratch)
+        cond = self._cond
         silence_ns = int(cfg.silence_timeout_s * _NS_PER_S)
-        poll_ms = max(1, min(50, cfg.silence_timeout_s * 500))
         backoff_ns = silence_ns
         next_start_ns = self._started_ns + silence_ns
-        next_mark_ns = 0
+        next_mark_ns = next_housekeeping_ns = 0
         while not self._stop.is_set():
-            if poller.poll(poll_ms):
-                self._drain(sock, intake)
-            now = time.monotonic_ns()
+            try:
+                n = sock.recv_into(scratch)
+                now = time.monotonic_ns()
+                with cond:
+                    if intake.accept(view[:n], now) and intake.pending >= self._wanted:
+                        cond.notify()
+            except TimeoutError:
+                now = time.monotonic_ns()
+            except OSError:  # ICMP port unreachable while the sensor is down, etc.
+                self._link.receive_errors += 1
+                self._stop.wait(0.001)
+                now = time.monotonic_ns()
+            if now < next_housekeeping_ns:
+                continue
+            next_housekeeping_ns = now + _NS_PER_S // 1000
             last = intake.last_record_ns
             if last is not None and now - last < silence_ns:
                 backoff_ns = silence_ns
@@ -579,23 +597,6 @@ class NetFTClient:
                 next_start_ns = now + backoff_ns
                 backoff_ns = min(2 * backoff_ns, int(cfg.max_backoff_s * _NS_PER_S))
             if now >= next_mark_ns:
-                with self._cond:
+                with cond:
                     self._link.rate_marks.append((now, intake.records))
                 next_mark_ns = now + _NS_PER_S // 10
-
-    def _drain(self, sock: socket.socket, intake: RecordIntake) -> None:
-        """Read every datagram waiting (non-blocking) straight into the stage, under the lock."""
-        staged = 0
-        cond = self._cond
-        with cond:
-            for _ in range(_DRAIN_LIMIT):
-                try:
-                    n = sock.recv_into(intake.free_view())
-                except BlockingIOError:
-                    break
-                except OSError:  # ICMP port unreachable while the sensor is down, etc.
-                    self._link.receive_errors += 1
-                    break
-                staged += intake.commit(n, time.monotonic_ns())
-            if staged:
-                cond.notify_all()

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from flexserve import testing
-from flexserve.devices import probe
-from flexserve.devices.probe import (
+from flexserve.daemon import probe
+from flexserve.daemon.probe import (
     Reachability,
     RobotMeasurement,
     RobotTarget,
@@ -56,6 +56,8 @@ from flexserve.sim.rtde_server import (
     SimulatedURController,
     StaticRobotSource,
 )
+
+pytestmark = pytest.mark.live
 
 LISTEN_S = 0.4
 #: amplitude of the simulated sensor's sinusoidal "noise" per axis [N, N m]: a live signal, not a frozen one
