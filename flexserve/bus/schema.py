@@ -340,7 +340,7 @@ class WrenchBatch(Message):
     wrench_sensor   (n, 6)  (Fx, Fy, Fz [N], Tx, Ty, Tz [N m]) in the sensor frame
     rdt_sequence    (n,)    RDT record counter (restarts with each stream request)
     ft_sequence     (n,)    sensor's internal sample counter (u32, wraps)
-    status          (n,)    sensor status word (bit 30 = F/T out of range, protocols.md §1.6)
+    status          (n,)    sensor status word (bit 30 = F/T out of range, docs/protocols.md §1.6)
     """
 
     host_receive_ns: Annotated[np.ndarray, Array(I64, ("n",))]
@@ -360,7 +360,7 @@ class RobotState(Message):
     sample_stamp_ns         controller time mapped to host time (ControllerClock) [ns]
     tcp_pose_base   (6,)    (x, y, z) [m] and rotation vector (rx, ry, rz) [rad], base frame
     tcp_speed_base  (6,)    (vx, vy, vz) [m/s] and angular velocity (wx, wy, wz) [rad/s], base frame
-    robot_mode, safety_mode, runtime_state   as in protocols.md §2.4 (7 RUNNING, 1 NORMAL, 2 PLAYING)
+    robot_mode, safety_mode, runtime_state   as in docs/protocols.md §2.4 (7 RUNNING, 1 NORMAL, 2 PLAYING)
     """
 
     controller_timestamp_s: float

@@ -8,7 +8,7 @@ bounded buffer. The daemon takes everything staged as one :class:`WrenchBlock` w
 lost / late / duplicate records and records that did not fit the buffer are counted in
 :class:`NetFTHealth`. A bad datagram never raises out of the reader.
 
-Protocol details (``protocols.md`` §1): cpf/cpt come from ``GET /netftapi2.xml`` (fallback
+Protocol details (docs/protocols.md §1): cpf/cpt come from ``GET /netftapi2.xml`` (fallback
 ``/netftcalapi.xml``); the stream is started with 0x0002 count 0, re-started after silence with
 exponential backoff (the sensor may have rebooted or another client took the stream), and stopped
 with 0x0000 on close. The UDP socket is ``connect()``-ed to the sensor, so the kernel discards

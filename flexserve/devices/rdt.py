@@ -57,7 +57,7 @@ START_COMMANDS = frozenset({RdtCommand.START_SINGLE_BLOCK, RdtCommand.START_REAL
 
 
 class RdtStatus(enum.IntFlag):
-    """Bits of the 32-bit status word of an Ethernet Axia record (protocols.md §1.6)."""
+    """Bits of the 32-bit status word of an Ethernet Axia record (docs/protocols.md §1.6)."""
 
     GAGE_TEMPERATURE = 1 << 0
     SUPPLY_VOLTAGE = 1 << 1

@@ -120,7 +120,7 @@ class RTDEBlock:
 
     `host_monotonic_ns`: `time.monotonic_ns()` when the read that delivered the package returned
     (packages arriving in one read share it). `values`: by RTDE output name, (n,) or (n, k)
-    arrays in SI units (protocols.md §2.4).
+    arrays in SI units (docs/protocols.md §2.4).
     """
 
     host_monotonic_ns: np.ndarray

@@ -2,7 +2,7 @@
 
 Pure byte handling for both ends of the link (our client `devices/rtde.py` and the simulated
 controller `sim/rtde_server.py`); no sockets, no clocks. Everything is big-endian. Layouts are
-those of ``shared/reference/protocols.md`` §2:
+those of docs/protocols.md §2:
 
 * every package is ``uint16 size`` (including the 3-byte header) + ``uint8 type`` + payload;
 * ``U`` data packages carry ``uint8 recipe_id`` and then the recipe's fields in recipe order;
@@ -109,7 +109,7 @@ class RTDERecipeRefused(RTDEError):
 
 
 # ---------------------------------------------------------------------------------------------
-# data types (protocols.md §2.3)
+# data types (docs/protocols.md §2.3)
 
 
 @dataclass(frozen=True)
@@ -436,7 +436,7 @@ def _split_names(raw: bytes, what: str) -> tuple[str, ...]:
 
 
 def check_frequency(frequency_hz: float) -> float:
-    """Refuse an output frequency outside [1, 500] Hz (protocols.md §2.5) before anything is sent."""
+    """Refuse an output frequency outside [1, 500] Hz (docs/protocols.md §2.5) before anything is sent."""
     if not MIN_FREQUENCY_HZ <= frequency_hz <= MAX_FREQUENCY_HZ:
         raise RTDEFrequencyError(
             f"output frequency_hz={frequency_hz!r} outside [{MIN_FREQUENCY_HZ:g}, {MAX_FREQUENCY_HZ:g}] Hz"

@@ -1,6 +1,6 @@
 """A simulated ATI Axia80 on the real wire protocol: NetFT RDT over UDP plus the calibration web page.
 
-Behaviour follows ``shared/reference/protocols.md`` §1.9 (and what the ``netft`` peer client needs):
+Behaviour follows docs/protocols.md §1.9 (and what the ``netft`` peer client needs):
 
 * UDP on ``host:port`` (default 127.0.0.1:49152). Requests are 8 bytes ``>HHI`` with header 0x1234;
   anything else, unknown commands included, is ignored and counted. Records go out **from the bound
@@ -221,7 +221,7 @@ class _Counters:
 
 
 def netftapi2_xml(config: SimulatedAxia80Config) -> str:
-    """The device's configuration page: the tags real clients read (protocols.md §1.5)."""
+    """The device's configuration page: the tags real clients read (docs/protocols.md §1.5)."""
     cal = config.calibration
     fields = {
         "prodname": config.product_name,

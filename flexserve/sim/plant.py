@@ -43,7 +43,7 @@ from flexserve.sim.contact import (
 from flexserve.sim.scenarios import Scenario, TcpMotion, make_scenario
 from flexserve.sim.sensor import ForceTorqueSensor, SensorNoise
 
-#: Axia80-M20 calibration SI-500-20 (protocols.md §1.5): Fx, Fy, Fz [N], Tx, Ty, Tz [N m].
+#: Axia80-M20 calibration SI-500-20 (docs/protocols.md §1.5): Fx, Fy, Fz [N], Tx, Ty, Tz [N m].
 AXIA80_M20_RANGE = (500.0, 500.0, 900.0, 20.0, 20.0, 20.0)
 
 FT_OUT_OF_RANGE_STATUS = int(RdtStatus.FT_OUT_OF_RANGE | RdtStatus.ANY_ERROR)  # 0xC0000000
@@ -157,7 +157,7 @@ def status_bits(wrench_sensor: np.ndarray, config: PlantConfig) -> np.ndarray:
     """Axia80 status words (n,) for physical loads (n, 6).
 
     F/T out of range (bits 30 | 31) when the combined use of the calibrated range by (Fxy, Tz) or by
-    (Fz, Txy) exceeds ``out_of_range_fraction`` (105 %, protocols.md §1.6); gage out of range
+    (Fz, Txy) exceeds ``out_of_range_fraction`` (105 %, docs/protocols.md §1.6); gage out of range
     (bits 27 | 31) when any single axis exceeds ``gage_limit_fraction`` of its range.
     """
     w = np.atleast_2d(wrench_sensor)

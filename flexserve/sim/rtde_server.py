@@ -1,6 +1,6 @@
 """Simulated UR e-Series controller speaking RTDE v2 on TCP (default 127.0.0.1:30004).
 
-Faithful enough for ur-rtde's `RTDEReceiveInterface` (tests/peer) per protocols.md §2.8:
+Faithful enough for ur-rtde's `RTDEReceiveInterface` (tests/peer) per docs/protocols.md §2.8:
 ``V``/``v``/``O``/``I``/``S``/``P``/``U``/``M``, every output ur-rtde requests by default with its
 exact type, ``NOT_FOUND`` for unknown names, output recipes above 500 Hz refused with a text
 message, ``timestamp`` in 0.002 s steps from a 500 Hz cycle paced on the monotonic clock without
@@ -58,7 +58,7 @@ from flexserve.devices.rtde_protocol import (
 
 log = logging.getLogger(__name__)
 
-PROTECTIVE_STOP = 3  # safety_mode value (protocols.md §2.4)
+PROTECTIVE_STOP = 3  # safety_mode value (docs/protocols.md §2.4)
 _SELECT_RESOLUTION_S = 0.001  # epoll timeouts are whole milliseconds
 
 
@@ -149,7 +149,7 @@ class SimulatedURConfig:
     port: int = RTDE_PORT
     controller_version: ControllerVersion = ControllerVersion(5, 23, 0, 0)
     max_frequency_hz: float = MAX_FREQUENCY_HZ
-    refuse_above_max_frequency: bool = True  # real behaviour unverified (protocols.md §2.5)
+    refuse_above_max_frequency: bool = True  # real behaviour unverified (docs/protocols.md §2.5)
     slow_reader_timeout_s: float = 10.0  # drop a client whose queue stayed non-empty this long
     send_buffer_bytes: int | None = 65536  # SO_SNDBUF of accepted sockets (None: kernel default)
     max_queued_bytes: int = 65536  # per-client queue; beyond it new `U` packages are skipped

@@ -1,4 +1,4 @@
-"""NetFT RDT codec against byte vectors written out from the spec (protocols.md §1.2-1.6), not from our encoder."""
+"""NetFT RDT codec against byte vectors written out from the spec (docs/protocols.md §1.2-1.6), not from our encoder."""
 
 import numpy as np
 import pytest
@@ -28,7 +28,7 @@ pytestmark = pytest.mark.unit
 
 # ------------------------------------------------------------------------------------- requests
 
-# protocols.md §1.2 (taken with strace from the netft client and ATI's demo)
+# docs/protocols.md §1.2 (taken with strace from the netft client and ATI's demo)
 GOLDEN_REQUESTS = [
     ("12 34 00 02 00 00 00 00", RdtCommand.START_REALTIME, 0),
     ("12 34 00 02 00 00 00 01", RdtCommand.START_REALTIME, 1),
@@ -146,7 +146,7 @@ def test_record_count_rejects_lengths(length):
 
 # --------------------------------------------------------------------------------------- status
 
-# protocols.md §1.6 "Bit Pattern Examples"
+# docs/protocols.md §1.6 "Bit Pattern Examples"
 STATUS_TABLE = [
     (0x00000000, ()),
     (0x80000001, ("GAGE_TEMPERATURE", "ANY_ERROR")),

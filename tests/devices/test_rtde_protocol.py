@@ -1,4 +1,4 @@
-"""RTDE v2 codec: golden bytes written by hand from protocols.md §2, and framing fuzz."""
+"""RTDE v2 codec: golden bytes written by hand from docs/protocols.md §2, and framing fuzz."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ pytestmark = pytest.mark.unit
 
 h = bytes.fromhex
 
-# --- golden vectors (protocols.md §2.2, the ur-rtde capture; sizes counted by hand) -------------
+# --- golden vectors (docs/protocols.md §2.2, the ur-rtde capture; sizes counted by hand) -------------
 
 V_REQUEST = h("0005 56 0002")
 V_REPLY_OK = h("0004 56 01")
@@ -177,7 +177,7 @@ def test_golden_data_package_every_type():
 
 
 def test_variable_table_types_that_shift_everything_when_wrong():
-    """The types ur-rtde decodes with (protocols.md §2.4, §2.9, §5)."""
+    """The types ur-rtde decodes with (docs/protocols.md §2.4, §2.9, §5)."""
     expected = {
         "timestamp": "DOUBLE",
         "actual_TCP_pose": "VECTOR6D",

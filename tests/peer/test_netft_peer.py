@@ -1,7 +1,7 @@
 """The simulated Axia80 read by the third-party ``netft`` client (PyPI ``netft`` 2.0.1, import ``NetFT``).
 
 ``netft`` hard-codes port 49152 and has no timeouts, so every scenario gets its own 127.0.0.x address
-and the peer runs in a child process with a hard time limit (protocols.md §4.3, scenarios A1-A6).
+and the peer runs in a child process with a hard time limit (docs/protocols.md §4.3).
 """
 
 import json

@@ -3,7 +3,7 @@
 ur-rtde hard-codes port 30004, so every test serves on its own loopback address (127.0.0.31..).
 The simulated controller runs in this process; ur-rtde runs in a child process (its C++ threads
 stay out of pytest) with a hard timeout, killed in `finally`. Acceptance criteria R1, R2, R4, R6 of
-protocols.md §4.2.
+docs/protocols.md §4.2.
 """
 
 from __future__ import annotations

@@ -126,7 +126,7 @@ def test_protocol_version_other_than_2_rejected(server):
 
 
 def test_every_ur_rtde_default_variable_has_its_exact_type(server):
-    # Independent list from protocols.md §2.9 / the UR type table, in ur-rtde's request order.
+    # Independent list from docs/protocols.md §2.9 / the UR type table, in ur-rtde's request order.
     v6, d = "VECTOR6D", "DOUBLE"
     expected = (
         [d] + [v6] * 14 + ["UINT64", v6, d, "INT32", "VECTOR6INT32", "INT32", "VECTOR3D"] + [d] * 6
