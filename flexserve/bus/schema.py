@@ -11,7 +11,7 @@ Common header (every message)
 -----------------------------
 ``schema_version`` "MAJOR.MINOR" (this module: :data:`SCHEMA_VERSION`), ``robot_id`` (a safe key
 chunk, :func:`flexserve.bus.keys.validate_robot_id`), ``stamp_ns`` = host wall-clock time at which
-the message was produced, ns since the Unix epoch (never a monotonic clock: users.md pain point 18).
+the message was produced, ns since the Unix epoch (never a monotonic clock: users of other F/T drivers report unusable stamps from per-process monotonic clocks).
 Per-sample times are separate fields (``sample_stamp_ns``, ``host_receive_ns``), also epoch ns.
 ``stamp_ns`` minus ``host_receive_ns`` is the daemon's processing latency; a subscriber's own
 clock minus ``stamp_ns`` the transport latency (same host, or hosts in NTP/PTP sync).

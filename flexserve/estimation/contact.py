@@ -8,7 +8,7 @@ nozzle frame sits in the TCP frame at r_tcp_nozzle with axes R_tcp_nozzle (:clas
 
     p_c = p_e + R_e (r_tcp_nozzle + R_tcp_nozzle e_r)                                     (eq. 21)
     pdot_c = pdot_e + omega x (p_c - p_e) + R_e R_tcp_nozzle edot_r                        (eq. 23-25)
-    f_c,world = R_e R_tcp_nozzle (-p, f_y, f_z)                                      (model-notes E7)
+    f_c,world = R_e R_tcp_nozzle (-p, f_y, f_z)                                      (docs/model.md E7)
 
 with R_e = ^W R_TCP mapping TCP coordinates into world (erratum E6). Every function works on a block
 of n samples: arrays (n, 6) for poses and twists, (n, 3) for vectors.

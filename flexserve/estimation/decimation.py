@@ -2,7 +2,7 @@
 
 Why a mean: the tool is quasi-static far below its first mode (73 Hz for the paper's nozzle), so
 averaging the ~15.6 sensor samples of one 2 ms estimation period cuts white sensor noise by ~4 at no
-cost in bandwidth that matters (model-notes §5: 2.4 % → 0.9 % RMS tip-deflection error).
+cost in bandwidth that matters (docs/model.md §5: 2.4 % → 0.9 % RMS tip-deflection error).
 
 Non-integer ratios keep the long-run output rate exact with a fractional accumulator: output window k
 spans input samples [floor(k·r), floor((k+1)·r)) with r = f_in / f_out held as an exact fraction, so

@@ -1,13 +1,13 @@
 """Steady-state Kalman filter and fixed-lag smoother on the FE beam, the tip force an integrated random walk.
 
-The dynamic estimator (model-notes §8): per bending plane the state is x = (q, q̇, F[, Ḟ]) with the
+The dynamic estimator (docs/model.md §8): per bending plane the state is x = (q, q̇, F[, Ḟ]) with the
 beam of eq. (16) driven by F; the measurement is the clamp reaction of eq. (17), y = C (q, q̇) + D F.
 Both planes run as one filter so that the measurement covariance may couple them (a tilted mount
 does).
 
 Why a smoother: a change of F within one 2 ms estimation period reaches the root only through the
 beam's response (its first mode is 73 Hz for the paper's nozzle, and the force-to-root transfer has
-right-half-plane zeros, model-notes §5), so a causal filter must either lag or amplify noise. The
+right-half-plane zeros, docs/model.md §5), so a causal filter must either lag or amplify noise. The
 estimate of F at t_{k-d} from the measurements up to t_k (a fixed lag of d periods) sees that
 response and needs neither: the state is augmented with d delayed copies of x,
 
@@ -20,7 +20,7 @@ the truth at that time and published d periods later.
 
 Two force models (:class:`KalmanConfig`):
 * integrated random walk (the default), F̈ = white noise of intensity qdd [N²/s³] (a type-2 tracker);
-* random walk, Ḟ = white noise of intensity qd [N²/s] (model-notes §5); it lags, kept for comparison.
+* random walk, Ḟ = white noise of intensity qd [N²/s] (docs/model.md §5); it lags, kept for comparison.
 
 Discretised exactly at the estimation rate (Van Loan: Φ = e^{A Ts}, Qd = ∫ e^{A t} G q Gᵀ e^{Aᵀt} dt)
 for the decimated (window-mean) measurements, whose noise covariance is the sensor noise propagated
@@ -51,7 +51,7 @@ class KalmanConfig:
     """Tuning of :class:`KalmanEstimator`; give exactly one force model intensity.
 
     ``force_rate_random_walk_N2_s3``: qdd of the integrated random walk F̈ = w (the default).
-    ``force_random_walk_N2_s``: qd of the plain random walk Ḟ = w (model-notes: 1 N²/s); lags.
+    ``force_random_walk_N2_s``: qd of the plain random walk Ḟ = w (docs/model.md: 1 N²/s); lags.
     Larger intensities track faster and pass more noise.
     ``smoothing_lag_steps``: d, the fixed lag of the smoother in estimation periods (0 = the causal
     filter). Each period of lag delays the published estimate by one period (2 ms at 500 Hz).

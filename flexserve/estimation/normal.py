@@ -9,7 +9,7 @@ L2 are forgetting averages of the regressor outer products (eq. 31, 32). The gra
 is the normalised flow of the linear system xdot = -A x: for A held over a step, n(t) =
 e^{-A t} n(0) / |e^{-A t} n(0)| solves it exactly (differentiate x/|x|). Each sample is integrated
 that way (A is symmetric 3 x 3: e^{-A dt} from its eigen-decomposition), so |n| = 1 holds to
-round-off forever, unlike explicit Euler (model-notes E8).
+round-off forever, unlike explicit Euler (docs/model.md E8).
 
 Discretisation per sample (step dt, regressors held over the step):
     L <- exp(-beta dt) L + (1 - exp(-beta dt)) / beta0 * w(x) x x^T          (eq. 31/32, exact)
@@ -34,7 +34,7 @@ and the input is scaled by beta/beta0 with it, so that L stays a forgetting *ave
 gamma/beta0 does not drop while the memory is short. On a plane or a smooth patch e ~ 0 and the
 law is the paper's with beta0.
 
-Regressor weight w(x): ``"normalised"`` 1 / (eps^2 + |x|^2) (default, model-notes §8: the rate is
+Regressor weight w(x): ``"normalised"`` 1 / (eps^2 + |x|^2) (default, docs/model.md §8: the rate is
 then about gamma / beta whatever the speed) or the paper's ``"paper"`` 1 / (1 + |x|^2) in SI units
 (then gamma must be ~1e5 at 10-20 mm/s, E8). The law exactly as printed is ``weighting = "paper"``,
 ``max_beta_per_s = beta_per_s``.
@@ -71,10 +71,10 @@ class NormalEstimatorConfig:
     membrane's creases about twice as fast in open loop, but the force controller moves along the
     estimate, and with them its force error on the membrane grows tenfold
     (:mod:`flexserve.experiments.control_experiment`); these keep both. On a curved surface the error is mostly lag,
-    about (turn rate) x (1/beta + beta/gamma), so these are much faster than model-notes §8's
+    about (turn rate) x (1/beta + beta/gamma), so these are much faster than docs/model.md §8's
     25 / 5 1/s; the membrane's creases need the adaptive memory to re-converge within 0.1 s
     (``flexserve reproduce``, rows "normal ..."). The paper's law as printed: ``weighting =
-    "paper"``, ``max_beta_per_s = beta_per_s`` and gammas ~1e5 (model-notes E8).
+    "paper"``, ``max_beta_per_s = beta_per_s`` and gammas ~1e5 (docs/model.md E8).
 
     gamma1: gain on the contact-velocity regressor pdot_c (eq. 31) [1/s with "normalised"].
     gamma2: gain on the force regressor eta = f_c x pdot_c (eq. 32); 0 disables it (then n is
@@ -182,7 +182,7 @@ class NormalEstimator:
         """Advance over a block of n samples spaced ``dt_s``; returns the estimate after each (n, 3).
 
         contact_velocity_mps: pdot_c (n, 3), world frame (eq. 24).
-        contact_force_N: f_c (n, 3), the contact force on the tip in world (model-notes E7).
+        contact_force_N: f_c (n, 3), the contact force on the tip in world (docs/model.md E7).
         in_contact: (n,) bool; False freezes adaptation on that sample.
         """
         velocity = np.asarray(contact_velocity_mps, dtype=float)

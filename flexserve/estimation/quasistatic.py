@@ -51,7 +51,7 @@ if TYPE_CHECKING:
 class WrenchNoise:
     """White noise of one raw F/T sample, 1 sigma, sensor frame (before any averaging).
 
-    Defaults are the assumed Axia80 figures of model-notes §5; a third-party datasheet for the
+    Defaults are the assumed Axia80 figures of docs/model.md §5; a third-party datasheet for the
     Axia80-M20 gives a coarser resolution of 0.125 N and 0.0075 N·m. A tare window measures it per
     axis (:meth:`measured`, from :func:`flexserve.estimation.tare.tare`); ``axis_std`` then holds
     the six figures (Fx Fy Fz [N], Tx Ty Tz [N·m]) and the two scalars their RMS.

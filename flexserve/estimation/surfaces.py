@@ -43,7 +43,7 @@ __all__ = [
 ]
 
 #: Published first Dirichlet eigenvalue of the L-shaped membrane on [-1, 1]^2 minus a quadrant
-#: (membrane.md, MATLAB's table); the starting point of the numerical refinement.
+#: (MATLAB's membrane table); the starting point of the numerical refinement.
 MEMBRANE_EIGENVALUE_TABLE = 9.6397238445
 
 

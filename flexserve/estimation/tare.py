@@ -1,7 +1,7 @@
 """Sensor bias removal ("taring") from a window in which the tool touches nothing.
 
 The F/T sensor's offset (and the holder's static weight in the current pose) is the mean reading
-over a force-free window; it must be removed before the sensor-to-root mapping (model-notes §4).
+over a force-free window; it must be removed before the sensor-to-root mapping (docs/model.md §4).
 The spread over the same window is a free measurement of the sensor's white noise, which is what the
 estimators' weights should be (see :class:`flexserve.estimation.quasistatic.WrenchNoise`).
 """

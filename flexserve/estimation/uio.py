@@ -1,6 +1,6 @@
 """The paper's unknown input observer (Prop. 1, Thm. 1; Chen, Patton & Zhang 1996), one per bending plane.
 
-Observer model (Sec. IV-A, model-notes §5 "plant" variant): one bending plane of the FE beam with N
+Observer model (Sec. IV-A, docs/model.md §5 "plant" variant): one bending plane of the FE beam with N
 elements (N = 1 as in the paper), the state extended with the low-pass filtered tip force Q̃,
 
     ẋ = A x + E d,   x = (q, q̇, Q̃),   A = [[A_b, B_b], [0, -w_f]],   E = (0, …, 0, w_f),
@@ -17,18 +17,18 @@ the error e = x - x̂ obeys e⁺ = F e whatever d is.
 
 Existence (Thm. 1): rank(CE) = rank(E), and (C, A1) detectable. The unobservable modes of (C, A1) are
 the invariant zeros of (A, E, C); they are found by the PBH test on the eigenvalues of A1 (the
-observability matrix of this stiff model is numerically useless, stack.md pitfall 12). Root force only
+observability matrix of this stiff model is numerically useless). Root force only
 or root torque only: each channel's real non-minimum-phase zeros are unobservable modes of (C, A1),
-so no UIO exists; with both, none is exactly common and the UIO exists — barely (model-notes §5).
+so no UIO exists; with both, none is exactly common and the UIO exists — barely (docs/model.md §5).
 
 Discretisation (``UIOConfig.discretisation``):
 * ``"discrete"`` (default): the extended model is sampled with a zero-order hold of d and the
   Chen–Patton design is done on (A_d, E_d, C) at the sensor rate, with the discrete criteria
   (|z| < 1). The decoupling (I - HC)E_d = 0 is then exact for the sampled model, so the only errors
-  are model mismatch (N, hold, p) — stack.md §0 recommends this. Here w_f matters a little; 2π·100
+  are model mismatch (N, hold, p); this is the usual recommendation. Here w_f matters a little; 2π·100
   rad/s gave the lowest noise gain of 2π·(10 … 3000).
 * ``"continuous"``: the design on (A, E, C) with Re s < 0, then the exact ZOH of the observer ODE
-  with y held. w_f drops out exactly (model-notes §5); the sampled observer leaks d.
+  with y held. w_f drops out exactly (docs/model.md §5); the sampled observer leaks d.
 
 Measured (N = 1 observer, N = 10 plant with a first-order hold, 1 N 1 Hz from rest, t >= 0.2 s, RMS
 error in % of the truth's RMS, tip deflection / tip force):
@@ -52,7 +52,7 @@ Pole choice (``UIOConfig.poles``):
   This is the least effort that stabilises F, and with it the discrete design meets the noise-free
   targets with a 20–50× margin.
 * ``"uniform"``: all poles at -2π·pole_hz·(1 … 1.4) (mapped by z = e^{sT} in discrete time). Kept for
-  comparison: at 7 kHz the continuous design gives 0.04 % / 0.6 % (model-notes' Fig. 6 figure), the
+  comparison: at 7 kHz the continuous design gives 0.04 % / 0.6 % (the paper's Fig. 6 figure), the
   discrete one 1.0 % / 52 %; the multi-output placement is erratic under model mismatch.
 
 Scheduling on the axial force p: A and C depend on p through K(p) and K_m(p). Designs are made on a
@@ -448,7 +448,7 @@ class UnknownInputObserver:
     def update(self, root_reaction: np.ndarray, axial_force_N: np.ndarray) -> DeflectionEstimate | PlaneEstimate:
         """Run the observer over a block of samples.
 
-        ``root_reaction``: Q_m = (R_w [N], R_theta [N m]) per sample, clamp on beam (model-notes §4),
+        ``root_reaction``: Q_m = (R_w [N], R_theta [N m]) per sample, clamp on beam (docs/model.md §4),
         shape (n, 2) for one plane or (n, 2, 2) for planes [y, z]. ``axial_force_N``: measured p (n,)
         [N, compression positive]. Returns a :class:`DeflectionEstimate` for two planes, a
         :class:`PlaneEstimate` for one.

@@ -2,9 +2,9 @@
 
 The matrices are constant for a given :class:`BeamParameters` (pinocchio's "model" side): build a
 :class:`BeamModel` once, then evaluate it for any generalized coordinates q or axial force p.
-Both bending planes of the nozzle share these matrices (model-notes E11).
+Both bending planes of the nozzle share these matrices (docs/model.md E11).
 
-Conventions (model-notes §1):
+Conventions (docs/model.md §1):
 * x runs along the undeformed tool from the root (x = 0, clamped at the holder) to the tip (x = L).
 * Nodal DOFs (w_i, theta_i = w'(x_i)) on N equal elements of length l = L/N with cubic Hermite shape
   functions. ``q`` holds the 2N free DOFs (the clamp w_0 = theta_0 = 0 removed); tip DOFs are q[-2:].
@@ -164,7 +164,7 @@ class BeamModel:
 
         Eq. (16): ẋ = A x + B F. Eq. (17): Q_m = (K_m - M_m M⁻¹K) q + (C_m - M_m M⁻¹C) q̇ + M_m M⁻¹ e F
         (C_m does not depend on p: erratum E3). D = M_m M⁻¹ e is a consistent-mass artefact that
-        vanishes as N grows (model-notes §4); the UIO's rank condition depends on it.
+        vanishes as N grows (docs/model.md §4); the UIO's rank condition depends on it.
         """
         n = self.n_dof
         minv = self._mass_inverse

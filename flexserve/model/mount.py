@@ -3,7 +3,7 @@
 The sensor reports the wrench the tool applies to it (ATI convention) at its own origin, in its own
 frame. The beam model wants, per bending plane, the reaction the clamp exerts on the beam,
 Q_m = (R_w, R_theta), and the axial force p (compression positive). With a = nozzle axis (root → tip),
-b = direction of positive w and k = a × b (theta = w' is a rotation about k), model-notes §4 gives
+b = direction of positive w and k = a × b (theta = w' is a rotation about k), docs/model.md §4 gives
 
     tau_root = tau_s - r × f_s,    Q_m = (-b·f_s, -k·tau_root),    p = -a·f_s
 

@@ -2,7 +2,7 @@
 
 Defaults are the paper's (Sec. III-C): L = 15 mm, E·I = 0.0021 N·m², A = 3.063e-4 m², rho = 8000 kg/m³.
 The printed area is not credible for a 1.2 mm plastic tube (it is a 19.7 mm solid rod, 36.8 g of
-steel; model-notes E10 — 3.063e-7 m² was probably meant), and E·I implies E ≈ 26 GPa for such a tube:
+steel; docs/model.md E10 — 3.063e-7 m² was probably meant), and E·I implies E ≈ 26 GPa for such a tube:
 both are *effective* values. Identify your own tool's E·I (static push) and first natural frequency
 (tap test) rather than trusting them. They are kept as defaults so that the paper's figures reproduce.
 """

@@ -139,7 +139,7 @@ def _load(recording: Recording, config: DaemonConfig) -> _Signals:
     sensor_noise = np.std(wrench[baseline], axis=0, ddof=1)
     wrench = wrench - wrench[baseline].mean(axis=0)
     q_m, p = config.mount.wrench_to_root(wrench[:, :3], wrench[:, 3:])
-    force = -q_m[:, :, 0]  # transverse tip force = minus the clamp's reaction (statics; model-notes §4)
+    force = -q_m[:, :, 0]  # transverse tip force = minus the clamp's reaction (statics; docs/model.md §4)
     R_world_tcp = Rotation.from_rotvec(pose[0, 3:]).as_matrix()
     return _Signals(t, rate, force, p, tcp, R_world_tcp @ config.mount.R_tcp_nozzle,
                     float(np.std(force[baseline], axis=0).max()), q_m, sensor_noise)

@@ -7,7 +7,7 @@ Tree (parent → child)::
 
 * ``base_frame`` → ``tcp``: the robot's TCP pose as RTDE reports it (position, rotation vector).
 * ``tcp`` → ``ft_sensor`` → ``nozzle_root``: :class:`flexserve.model.ToolMount`; the nozzle frame
-  has x along the undeflected tool axis and y, z the two bending planes (model-notes §4).
+  has x along the undeflected tool axis and y, z the two bending planes (docs/model.md §4).
 * ``nozzle_root`` → ``nozzle_tip``: the estimated deflected tip e_r (eq. 22/25), axes kept
   parallel to the nozzle frame, so a force "in the nozzle frame" (the Estimate's ``tip_force_nozzle``
   = (-p, f_y, f_z)) has the same components in it and RViz draws it at the tip.

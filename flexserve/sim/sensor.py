@@ -11,7 +11,7 @@ import numpy as np
 class SensorNoise:
     """White noise per sample (1 sigma) plus a constant bias and a linear drift, sensor frame.
 
-    Two reference levels: the assumed Axia80 figures of model-notes §5 (0.02 N, 0.0005 N·m, the
+    Two reference levels: the assumed Axia80 figures of docs/model.md §5 (0.02 N, 0.0005 N·m, the
     default) and the coarser resolution a third-party datasheet gives for the Axia80-M20 (0.125 N,
     0.0075 N·m, :meth:`datasheet_m20`).
     """

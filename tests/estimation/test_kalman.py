@@ -12,7 +12,7 @@ from flexserve.model import BeamModel, BeamParameters, ToolMount
 pytestmark = pytest.mark.unit
 
 FIVE_ELEMENTS = BeamModel(BeamParameters(n_elements=5))
-RANDOM_WALK = KalmanConfig(force_rate_random_walk_N2_s3=None, force_random_walk_N2_s=1.0, smoothing_lag_steps=0)  # model-notes §5, causal
+RANDOM_WALK = KalmanConfig(force_rate_random_walk_N2_s3=None, force_random_walk_N2_s=1.0, smoothing_lag_steps=0)  # docs/model.md §5, causal
 
 
 def kalman(mount: ToolMount, noise: WrenchNoise, samples_per_estimate: float) -> KalmanEstimator:

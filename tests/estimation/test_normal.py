@@ -70,7 +70,7 @@ def test_paper_weighting_converges_with_large_gains(direction_deg: float) -> Non
     config = NormalEstimatorConfig(gamma1=1e5, gamma2=1e5, beta_per_s=5.0, max_beta_per_s=5.0, weighting="paper")
     velocity, force = straight_slide(direction_deg, 2.0)
     errors = angle_between_deg(run(config, velocity, force), PLANE.unit_normal)
-    assert time_to_within(errors, 2.0) < 0.6  # model-notes §7: 0.20 s level, 0.42 s diagonal
+    assert time_to_within(errors, 2.0) < 0.6  # docs/model.md §7: 0.20 s level, 0.42 s diagonal
     assert errors[-1] < 1e-3
 
 
@@ -88,8 +88,8 @@ def test_without_force_term_only_the_velocity_component_is_corrected(direction_d
 
 
 def test_noisy_sliding_still_converges() -> None:
-    """2 mm/s velocity noise and 0.05 N force noise per axis (model-notes §7), 10 % of the regressors:
-    the default gains track 10 1/s; the error stays below 2 deg, as with the slower law of model-notes §8."""
+    """2 mm/s velocity noise and 0.05 N force noise per axis (docs/model.md §7), 10 % of the regressors:
+    the default gains track 10 1/s; the error stays below 2 deg, as with the slower law of docs/model.md §8."""
     rng = np.random.default_rng(11)
     velocity, force = straight_slide(45.0, 2.0)
     velocity = velocity + rng.normal(0.0, 0.002, velocity.shape)
@@ -168,7 +168,7 @@ def test_blocks_and_reset_are_deterministic() -> None:
 
 
 def test_tracks_the_membrane_path() -> None:
-    """Straight path at y = 25 mm, 12 mm/s over the 100 x 100 mm, 20 mm membrane (model-notes §7)."""
+    """Straight path at y = 25 mm, 12 mm/s over the 100 x 100 mm, 20 mm membrane (docs/model.md §7)."""
     membrane = MembraneSurface(MembraneConfig(scale_xy_m=0.05, scale_z_m=0.02, origin_m=(0.05, 0.05, 0.0)))
     t = np.arange(int(8.0 * RATE_HZ)) * DT
     x, y = 0.002 + 0.012 * t, np.full_like(t, 0.025)
@@ -180,7 +180,7 @@ def test_tracks_the_membrane_path() -> None:
     force = coulomb_contact_force(true_normal, velocity)
     settled = t >= 0.5
     errors = angle_between_deg(run(NormalEstimatorConfig(), velocity, force), true_normal)[settled]
-    assert errors.mean() < 2.5 and errors.max() < 6.0  # the paper's law at model-notes §8's gains: 3.8 / 7.9 deg
+    assert errors.mean() < 2.5 and errors.max() < 6.0  # the paper's law at docs/model.md §8's gains: 3.8 / 7.9 deg
     errors_no_force = angle_between_deg(run(NormalEstimatorConfig(gamma2=0.0), velocity, force), true_normal)[settled]
     assert errors_no_force.mean() > 2.0 * errors.mean()
 

@@ -66,7 +66,7 @@ def test_root_reaction_of_tip_load(n):
 
 
 def test_compression_softens_like_the_exact_beam_column():
-    """Under compression P = 0.3 P_cr the tip compliance is (tan kL - kL)/(P k) (model-notes E1)."""
+    """Under compression P = 0.3 P_cr the tip compliance is (tan kL - kL)/(P k) (docs/model.md E1)."""
     p = 0.3 * PARAMS.euler_buckling_load_N
     k = math.sqrt(p / EI)
     exact = (math.tan(k * L) - k * L) / (p * k)
@@ -99,7 +99,7 @@ def test_eigenfrequencies_converge_to_cantilever_values():
 
 
 def test_axial_compression_lowers_first_frequency():
-    """At p = 0.3 P_cr the first frequency falls to about 0.846 f1(0) (model-notes §3)."""
+    """At p = 0.3 P_cr the first frequency falls to about 0.846 f1(0) (docs/model.md §3)."""
     m = model(10)
     ratio = m.eigenfrequencies_hz(0.3 * PARAMS.euler_buckling_load_N)[0] / m.eigenfrequencies_hz()[0]
     assert ratio == pytest.approx(0.846, abs=0.003)
@@ -149,7 +149,7 @@ def test_measurement_equation_matches_direct_clamp_rows(n):
 
 
 def test_feedthrough_is_a_consistent_mass_artefact_that_vanishes():
-    """D = M_m M⁻¹ e is (-0.5, -0.1 L) for N = 1 and decays with N (model-notes §4)."""
+    """D = M_m M⁻¹ e is (-0.5, -0.1 L) for N = 1 and decays with N (docs/model.md §4)."""
     np.testing.assert_allclose(model(1).state_space()[3][:, 0], [-0.5, -0.1 * L], rtol=1e-9)
     magnitudes = [abs(model(n).state_space()[3][0, 0]) for n in [1, 2, 5, 10]]
     assert all(a > b for a, b in zip(magnitudes, magnitudes[1:]))

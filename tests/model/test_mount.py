@@ -1,4 +1,4 @@
-"""Sensor wrench ↔ beam root quantities through the rigid holder (model-notes §4)."""
+"""Sensor wrench ↔ beam root quantities through the rigid holder (docs/model.md §4)."""
 
 import numpy as np
 import pytest

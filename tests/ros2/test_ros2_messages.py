@@ -117,7 +117,7 @@ def _block_in_contact(step: EstimationStep, t0_ns: int, n: int, force_N: float):
     step.add_robot_states(robot_ns, np.tile(pose, (len(robot_ns), 1)), np.zeros((len(robot_ns), 6)))
     length = step.pipeline.model.length_m
     mount = step.config.pipeline.mount
-    q_m = np.array([[-force_N, -length * force_N], [0.0, 0.0]])  # a +force push at the tip along y (model-notes §4)
+    q_m = np.array([[-force_N, -length * force_N], [0.0, 0.0]])  # a +force push at the tip along y (docs/model.md §4)
     f, tau = mount.root_to_wrench(q_m, np.array(0.5))
     wrench = np.tile(np.concatenate([f, tau]), (n, 1))
     return sample_ns, wrench

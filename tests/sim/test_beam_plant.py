@@ -21,7 +21,7 @@ def test_steady_state_is_the_cantilever_deflection_and_reaction() -> None:
     out = plant.step_block(np.tile([force, -0.3], (n, 1)), np.zeros(n))
     length, ei = params.length_m, params.bending_stiffness_Nm2
     np.testing.assert_allclose(out.tip_deflection_m[-1], np.array([force, -0.3]) * length**3 / (3 * ei), rtol=1e-6)
-    # clamp on beam at rest: R_w = -F, R_theta = -F L (model-notes §4 acceptance case)
+    # clamp on beam at rest: R_w = -F, R_theta = -F L (docs/model.md §4 acceptance case)
     np.testing.assert_allclose(out.root_reaction[-1, 0], [-force, -force * length], rtol=1e-6)
     np.testing.assert_allclose(out.qdot[-1], 0.0, atol=1e-7)  # vs ~0.2 m/s of the released ringing
 
