@@ -3,13 +3,12 @@
 Synthetic blocks (16 samples at 7812 Hz, the robot at rest, a steady 1 N push at the tip so every
 topic is in use) run through the daemon's own EstimationStep first, untimed; then the timed part is
 exactly what the daemon calls per block, :meth:`flexserve.ros2.node.Ros2Node.publish_block`
-(columnar CDR encoding plus the Zenoh puts with rmw_zenoh attachments), on a session that a second
-session subscribes to over loopback TCP (``**``), so every put is really sent. The encoding alone
-(:meth:`BlockEncoder.block`) is timed too.
-
-Prints per block: median and p99 [µs], and the share of one core at the default rates
-(7812 Hz / 16 = 488 blocks/s, 500 estimates/s, markers at ``visual_rate_hz``); issue 14 asks for
-<= 3 % of a core. Also with ``wrench_full_rate`` (every raw sample as a WrenchStamped).
+(columnar CDR encoding plus the Zenoh puts with rmw_zenoh attachments), paced at the daemon's block
+rate (7812 Hz / 16 = 488 blocks/s), on a session that a subscriber in another process reads over
+loopback TCP (``**``), so every put is really sent. The cost is the process CPU of that loop (Zenoh's
+own threads included) minus the same paced loop without publishing, as a share of one core; issue 14
+asks for <= 3 %. The encoding alone (:meth:`BlockEncoder.block`) is timed per block too. Also with
+``wrench_full_rate`` (every raw sample as a WrenchStamped).
 
     python benchmarks/ros2.py [--blocks 3000]
 """
@@ -17,6 +16,9 @@ Prints per block: median and p99 [µs], and the share of one core at the default
 from __future__ import annotations
 
 import argparse
+import resource
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -75,27 +77,52 @@ def run(blocks: int, full_rate: bool) -> None:
     port = free_port()
     publisher = zenoh.open(zenoh.Config.from_json5(
         f'{{mode: "peer", listen: {{endpoints: ["tcp/127.0.0.1:{port}"]}}, scouting: {{multicast: {{enabled: false}}}}}}'))
-    subscriber = zenoh.open(zenoh.Config.from_json5(
-        f'{{mode: "peer", connect: {{endpoints: ["tcp/127.0.0.1:{port}"]}}, scouting: {{multicast: {{enabled: false}}}}}}'))
-    received = [0]
-    sink = subscriber.declare_subscriber("**", lambda _sample: received.__setitem__(0, received[0] + 1))
+    subscriber = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(port)], stdout=subprocess.PIPE, text=True)
     node = Ros2Node(publisher, config, "ur5e", step, lambda name: (True, name))
-    time.sleep(1.0)  # declarations propagate
-    node.encoder = BlockEncoder(config, step)  # fresh decimator: the same windows as above
-    micros = []
     try:
-        for result, sample_ns, wrench in data:
-            start = time.perf_counter_ns()
-            node.publish_block(result, sample_ns, wrench)
-            micros.append((time.perf_counter_ns() - start) / 1e3)
+        time.sleep(1.5)  # the subscriber connects, declarations propagate
+        idle_cpu = _paced(data, blocks_per_s, None)  # the same paced loop without publishing
+        node.encoder = BlockEncoder(config, step)  # fresh decimator: the same windows as above
+        busy_cpu = _paced(data, blocks_per_s, node)
         time.sleep(0.5)
     finally:
         node.close()
-        sink.undeclare()
-        subscriber.close()
         publisher.close()
-    _report(f"publish_block ({label})", np.array(micros[blocks // 10:]), blocks_per_s)
-    print(f"{'':38s} {received[0]} samples received by the loopback subscriber")
+        subscriber.terminate()
+        received = subscriber.communicate(timeout=10)[0].strip() or "?"
+    seconds = len(data) / blocks_per_s
+    print(f"publish_block ({label}), paced at {blocks_per_s:.0f} blocks/s, subscriber in another process: "
+          f"{100 * (busy_cpu - idle_cpu) / seconds:5.2f} % of a core (process CPU, Zenoh's threads included)")
+    print(f"{'':38s} {received} samples received by the subscriber")
+
+
+SUBSCRIBER = """
+import os, signal, sys, zenoh
+port = sys.argv[1]
+s = zenoh.open(zenoh.Config.from_json5('{mode: "peer", connect: {endpoints: ["tcp/127.0.0.1:%s"]}, scouting: {multicast: {enabled: false}}}' % port))
+count = [0]
+sub = s.declare_subscriber("**", lambda _sample: count.__setitem__(0, count[0] + 1))
+signal.signal(signal.SIGTERM, lambda *_: (print(count[0], flush=True), os._exit(0)))
+signal.pause()
+"""
+
+
+def _paced(data, blocks_per_s: float, node) -> float:
+    """Process CPU [s] of feeding ``data`` at the daemon's block rate (publishing only if ``node``)."""
+    start_cpu, start = _cpu(), time.monotonic()
+    for i, (result, sample_ns, wrench) in enumerate(data):
+        due = start + i / blocks_per_s
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        if node is not None:
+            node.publish_block(result, sample_ns, wrench)
+    return _cpu() - start_cpu
+
+
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:
