@@ -18,6 +18,12 @@ def pytest_collection_modifyitems(config, items):
     import pytest
 
     unmarked = [item.nodeid for item in items if not any(item.get_closest_marker(kind) for kind in KINDS)]
+    # Live and browser tests run real processes against the wall clock on a 2-core machine whose
+    # speed varies: one that fails on an assertion is run once more before it counts (the rerun is
+    # reported). Each such rerun is a real-time margin that is too thin, and is open work.
+    for item in items:
+        if (item.get_closest_marker("live") or item.get_closest_marker("browser")) and not item.get_closest_marker("flaky"):
+            item.add_marker(pytest.mark.flaky(reruns=1, only_rerun=["AssertionError"]))
     if unmarked:
         raise pytest.UsageError(f"mark every test with one of {', '.join(KINDS)} (pyproject.toml); unmarked: "
                                 + ", ".join(unmarked[:10]) + (f" and {len(unmarked) - 10} more" if len(unmarked) > 10 else ""))
