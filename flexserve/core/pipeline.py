@@ -154,7 +154,8 @@ class EstimatorHealth:
     configured one). predicted_force_std_N: the primary's 1-sigma tip-force noise per plane at p = 0.
     tool_residual_ratio: the WLS residual over the sensor noise (~1 when the tool matches; NaN
     without loaded data). measured_lever_arm_m / configured_lever_arm_m: the root moment per newton
-    of tip force, measured and from the configured tool. note: one sentence with the numbers when
+    of tip force, measured and from the configured tool. tool_mismatch: the evidence says the tool
+    does not match its configuration. note: one sentence with the numbers when
     something is wrong (tool mismatch, a frozen tare window), else "".
     """
 
@@ -164,6 +165,7 @@ class EstimatorHealth:
     tool_residual_ratio: float
     measured_lever_arm_m: float
     configured_lever_arm_m: float
+    tool_mismatch: bool
     note: str
 
 
@@ -288,6 +290,7 @@ class EstimationPipeline:
             tool_residual_ratio=evidence.residual_ratio,
             measured_lever_arm_m=evidence.measured_lever_arm_m,
             configured_lever_arm_m=evidence.configured_lever_arm_m,
+            tool_mismatch=bool(evidence.note),  # the evidence speaks only when the tool does not match
             note=" ".join(n for n in (evidence.note, self._tare_note) if n),
         )
 

@@ -46,7 +46,7 @@ from flexserve.daemon.control_link import ControlLink
 from flexserve.core.step import EstimationStep
 from flexserve.core.timesync import ControllerClock, RdtClock, hold_increasing
 from flexserve.devices.netft import NetFTClient, WrenchBlock
-from flexserve.devices.rdt import SATURATION_BITS, RdtStatus, is_saturated
+from flexserve.devices.rdt import RdtStatus, is_saturated
 from flexserve.devices.rtde import RTDEClient
 from flexserve.ros2.node import Ros2Node  # ros2
 
@@ -127,6 +127,7 @@ class Daemon:
         self.notes: deque[tuple[float, str]] = deque(maxlen=8)  # (monotonic time, text), see _note
         self.ft: NetFTClient | None = None
         self._ft_starting: threading.Thread | None = None  # the sensor's start-up, off the loop
+        self._pending_ft: NetFTClient | None = None  # a client that start-up thread started
         self._ft_start_error = ""
         self._last_wrench: np.ndarray | None = None  # the newest reading, for the frozen-signal check
         self._identical_run = 0
@@ -310,7 +311,7 @@ class Daemon:
                 return
             self._pending_ft = client
 
-        self._pending_ft: NetFTClient | None = None
+        self._pending_ft = None
         self._ft_starting = threading.Thread(target=start, name="netft-start", daemon=True)
         self._ft_starting.start()
 
@@ -340,9 +341,10 @@ class Daemon:
         self.rates["ft"].add(len(block), time.monotonic())
         self.period.status_or |= int(np.bitwise_or.reduce(block.status))
         self.period.status_and &= int(np.bitwise_and.reduce(block.status))
-        self.period.saturated |= bool(np.any(block.status & SATURATION_BITS))
+        saturated = is_saturated(block.status)
+        self.period.saturated |= bool(saturated.any())
         self._check_frozen(block.wrench_sensor)
-        result = self.step.process(sample_ns, block.wrench_sensor, block.status, is_saturated(block.status), block.ft_sequence)
+        result = self.step.process(sample_ns, block.wrench_sensor, block.status, saturated, block.ft_sequence)
         if self.ros2 is not None:  # ros2
             self.ros2.publish_block(result, sample_ns, block.wrench_sensor)  # ros2
         self._robot_stale = result.robot_stale
@@ -412,7 +414,7 @@ class Daemon:
         control_state, stop_reason = ("off", "") if self.control is None else self.control.state()
         if self.control is not None:
             notes.append(self.control.note())
-        flags = self._flags(ft_health, rtde, p, control_state, tool_mismatch="does not match" in estimator.note)
+        flags = self._flags(ft_health, rtde, p, control_state, tool_mismatch=estimator.tool_mismatch)
         level = "fault" if any(STATUS_FLAGS[f][0] == "fault" for f in flags) else "degraded" if flags else "ok"
         worst = next((f for f in flags if STATUS_FLAGS[f][0] == level), "")
         status = Status(
