@@ -335,10 +335,12 @@ class RecordIntake:
             split = int(self._datagram_records[buffer][:at_datagram].sum())
             keep[:split] = tracker.observe_block(rdt_sequence[:split])
             first = split
-            self._new_stream_mark = None
             if split < rdt_sequence.shape[0]:
+                self._new_stream_mark = None
                 tracker.expect_new_stream()
                 self._new_stream_until_ns = int(receive_ns[split]) + grace_ns
+            else:  # nothing arrived after the command in this stage: it applies from the next one
+                self._new_stream_mark = (generation + 1, 0, grace_ns)
         if tracker.new_stream_expected and self._new_stream_until_ns is not None:
             close = first + int(np.searchsorted(receive_ns[first:], self._new_stream_until_ns, side="right"))
             keep[first:close] = tracker.observe_block(rdt_sequence[first:close])

@@ -353,6 +353,17 @@ def test_intake_new_stream_window_opens_at_the_first_record_after_a_start():
     assert (t.streams, t.duplicate, t.lost, intake.delivered) == (2, 1, 0, 103)
 
 
+
+def test_a_start_sent_after_the_last_staged_record_applies_to_the_next_block():
+    intake = RecordIntake(Calibration.axia80(), capacity=1000)
+    for seq in range(1, 101):
+        intake.accept(record(seq, ft=seq), receive_time_ns=seq)
+    intake.expect_new_stream(grace_ns=1_000)  # the restart goes out after the last staged record ...
+    intake.take()
+    intake.accept(record(1, ft=500), receive_time_ns=10_000_000)  # ... and the sensor answers later
+    intake.take()
+    assert intake.tracker.streams == 2 and intake.tracker.duplicate == 0 and intake.delivered == 101
+
 datagrams = st.lists(
     st.one_of(
         st.binary(max_size=80),
