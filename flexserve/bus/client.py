@@ -47,6 +47,7 @@ from flexserve.bus.schema import (
     ReferenceNormal,
     RobotState,
     SchemaError,
+    SimStatus,
     Status,
     WrenchBatch,
     decode,
@@ -60,6 +61,7 @@ STREAM_KEYS: dict[type[Message], str] = {
     Estimate: keys.ESTIMATE,
     ReferenceNormal: keys.REFERENCE_NORMAL,
     Status: keys.STATUS,
+    SimStatus: keys.SIM_STATUS,
 }
 
 _FIFO_CAPACITY = 256

@@ -6,10 +6,11 @@ All keys of one daemon live under ``flexserve/<robot_id>/``:
 key (after the prefix)      kind        payload (:mod:`flexserve.bus.schema`)
 ==========================  ==========  =====================================================
 ``wrench/raw``              put         :class:`WrenchBatch` (binary), one per F/T block
-``robot/state``             put         :class:`RobotState` (JSON), one per RTDE package
-``estimate``                put         :class:`Estimate` (JSON), one per estimation block
+``robot/state``             put         :class:`RobotState` (binary), the packages of one loop iteration
+``estimate``                put         :class:`Estimate` (binary), one per estimator and estimation block
 ``reference/normal``        put         :class:`ReferenceNormal` (JSON), if a surface is set
 ``status``                  put         :class:`Status` (JSON), 1-10 Hz
+``sim/status``              put         :class:`SimStatus` (JSON), ~1 Hz, from the simulator
 ``alive``                   liveliness  token held while the daemon runs (no payload)
 ``config``                  queryable   reply :class:`ConfigSnapshot`
 ``@cmd/tare``               queryable   reply :class:`CommandReply`
@@ -51,6 +52,7 @@ CMD_RESET = f"{COMMAND_CHUNK}/reset"
 CMD_GAINS = f"{COMMAND_CHUNK}/gains"
 CMD_CONTROL = f"{COMMAND_CHUNK}/control"
 SIM_TRUTH = "sim/truth"  # the simulator's plant truth (PlantTruth), for recordings and replay
+SIM_STATUS = "sim/status"  # the simulator's real-time health (SimStatus), when it is given a bus
 
 COMMANDS = ("tare", "reset", "gains", "control")
 

@@ -25,22 +25,22 @@ error naming the message and both versions.
 
 JSON encoding (every message; the bus form of all but the binary ones)
 ------------------------------------------------------------------------
-One UTF-8 JSON object: ``{"message_type": "<class name>", "schema_version": "1.0", "robot_id": ...,
+One UTF-8 JSON object: ``{"message_type": "<class name>", "schema_version": "2.0", "robot_id": ...,
 "stamp_ns": ..., <fields>}``. Arrays are nested lists in C (row-major) order with the documented
 shape; booleans are JSON booleans; NaN and ±inf (unknown / unavailable) are ``null`` (decoders read
 ``null`` in a float field as NaN). ns stamps exceed 2^53: JavaScript readers need a BigInt-aware
 parser or accept a rounding of about 256 ns. :func:`encode_json` gives this form of any message
 (``flexserve echo`` prints it; recordings store it for every message but the fixed-layout ones).
 
-Binary encoding (the streams: :class:`WrenchBatch` at 7.8 kHz, :class:`Estimate`, :class:`PlantTruth`)
--------------------------------------------------------------------------------------------------------
+Binary encoding (the streams: :class:`WrenchBatch` at 7.8 kHz, :class:`RobotState`, :class:`Estimate`, :class:`PlantTruth`)
+---------------------------------------------------------------------------------------------------------------------------
 Little-endian throughout::
 
     offset  type      field
     0       4 bytes   magic b"FXSB"
     4       u8        schema major
     5       u8        schema minor
-    6       u8        message type id (1 = WrenchBatch, 3 = Estimate, 64 = PlantTruth)
+    6       u8        message type id (1 = WrenchBatch, 2 = RobotState, 3 = Estimate, 64 = PlantTruth)
     7       u8        L = length of robot_id in bytes
     8       u32       n = number of samples
     12      u32       D = offset of the first array (a multiple of 8)
@@ -54,6 +54,9 @@ Little-endian throughout::
     D       the (n, row) number arrays, each C order, in declaration order:
             WrenchBatch: i64[n] host_receive_ns, i64[n] sample_stamp_ns, f64[n,6] wrench_sensor,
                          u32[n] rdt_sequence, u32[n] ft_sequence, u32[n] status
+            RobotState:  f64[n] controller_timestamp_s, i64[n] host_receive_ns, i64[n] sample_stamp_ns,
+                         f64[n,6] tcp_pose_base, f64[n,6] tcp_speed_base, i32[n] robot_mode,
+                         i32[n] safety_mode, u32[n] runtime_state
             Estimate:    i64[n] sample_stamp_ns, u32[n] ft_sequence, f64[n,2,n_dof] q,
                          f64[n,3] tip_position_nozzle, tip_position_world, tip_force_nozzle,
                          tip_force_world, f64[n] axial_force_N, f64[n,3] contact_point_world,
@@ -61,7 +64,7 @@ Little-endian throughout::
                          (bool = one byte, 0 or 1)
 
 WrenchBatch: size = D + 76 n bytes (1 248 B for n = 16 and robot id "ur5e"). The arrays are 8-byte
-aligned where their element size is 8, so C, Rust or numpy readers can view them in place
+aligned where their element size is 8 (RobotState: D + 132 n bytes), so C, Rust or numpy readers can view them in place
 (``np.frombuffer(buf, "<i8", n, D)`` ...). A newer minor version may append arrays after the last
 one and header fields before D: readers use D and ignore trailing bytes.
 
@@ -84,7 +87,7 @@ import numpy as np
 
 from flexserve.bus.keys import validate_robot_id
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "2.0"  # 2.0: RobotState became a columnar batch (binary); 1.x RobotState was one JSON package
 BINARY_MAGIC = b"FXSB"
 _BINARY_HEADER = struct.Struct("<4sBBBBIIq")  # magic, major, minor, type id, L, n, D, stamp_ns
 _SECTION_LENGTH = struct.Struct("<I")  # length of the JSON section of a binary message
@@ -187,6 +190,10 @@ def _coerce_array(spec: _FieldSpec, value: Any, where: str, dims: dict[str, int]
             array = np.asarray(value, dtype=str)
         else:
             array = np.asarray(value, dtype=np.dtype(declared.dtype))
+            if array.dtype.kind in "iu":  # integers must arrive as integers: no silent truncation or wrap-around
+                given = np.asarray(value)
+                if given.dtype != array.dtype and given.size and not np.array_equal(given, array):
+                    raise SchemaError(f"{where}: values must be integers in the range of {declared.dtype}")
     except (TypeError, ValueError, OverflowError) as error:
         raise SchemaError(f"{where}: cannot convert to {declared.dtype} ({error})") from None
     if array.size == 0 and array.ndim != len(declared.shape):  # JSON [] for an empty batch
@@ -321,6 +328,7 @@ _TYPE_KEY = "message_type"  # the JSON member naming the message class
 
 F64 = "<f8"
 I64 = "<i8"
+I32 = "<i4"
 U32 = "<u4"
 BOOL = "bool"
 STR = "<U"
@@ -351,26 +359,29 @@ class WrenchBatch(Message):
     status: Annotated[np.ndarray, Array(U32, ("n",))]
 
 
-@message(type_id=2)
+@message(type_id=2, binary=True)
 class RobotState(Message):
-    """One RTDE data package.
+    """The n RTDE data packages of one daemon loop iteration (500 Hz in all), oldest first.
 
-    controller_timestamp_s  controller time since its start [s] (RTDE ``timestamp``)
-    host_receive_ns         host wall-clock arrival of the package [ns]
-    sample_stamp_ns         controller time mapped to host time (ControllerClock) [ns]
-    tcp_pose_base   (6,)    (x, y, z) [m] and rotation vector (rx, ry, rz) [rad], base frame
-    tcp_speed_base  (6,)    (vx, vy, vz) [m/s] and angular velocity (wx, wy, wz) [rad/s], base frame
-    robot_mode, safety_mode, runtime_state   as in docs/protocols.md §2.4 (7 RUNNING, 1 NORMAL, 2 PLAYING)
+    controller_timestamp_s  (n,)    controller time since its start [s] (RTDE ``timestamp``)
+    host_receive_ns         (n,)    host wall-clock arrival of each package [ns]
+    sample_stamp_ns         (n,)    controller time mapped to host time (ControllerClock) [ns]
+    tcp_pose_base           (n, 6)  (x, y, z) [m] and rotation vector (rx, ry, rz) [rad], base frame
+    tcp_speed_base          (n, 6)  (vx, vy, vz) [m/s] and angular velocity (wx, wy, wz) [rad/s], base frame
+    robot_mode, safety_mode, runtime_state  (n,)  as in docs/protocols.md §2.4 (7 RUNNING, 1 NORMAL, 2 PLAYING)
+
+    One message per loop iteration rather than per package: the bus's cost is per put, and a
+    subscriber that wants single packages indexes the columns (the newest is row -1).
     """
 
-    controller_timestamp_s: float
-    host_receive_ns: int
-    sample_stamp_ns: int
-    tcp_pose_base: Annotated[np.ndarray, Array(F64, (6,))]
-    tcp_speed_base: Annotated[np.ndarray, Array(F64, (6,))]
-    robot_mode: int
-    safety_mode: int
-    runtime_state: int
+    controller_timestamp_s: Annotated[np.ndarray, Array(F64, ("n",))]
+    host_receive_ns: Annotated[np.ndarray, Array(I64, ("n",))]
+    sample_stamp_ns: Annotated[np.ndarray, Array(I64, ("n",))]
+    tcp_pose_base: Annotated[np.ndarray, Array(F64, ("n", 6))]
+    tcp_speed_base: Annotated[np.ndarray, Array(F64, ("n", 6))]
+    robot_mode: Annotated[np.ndarray, Array(I32, ("n",))]
+    safety_mode: Annotated[np.ndarray, Array(I32, ("n",))]
+    runtime_state: Annotated[np.ndarray, Array(U32, ("n",))]
 
 
 @message(type_id=3, binary=True)
@@ -562,6 +573,28 @@ class ConfigSnapshot(Message):
     """The reply of the ``config`` queryable: the daemon's effective configuration as a JSON object."""
 
     config: dict
+
+
+@message(type_id=9)
+class SimStatus(Message):
+    """The simulator's own health at ~1 Hz: whether its plant keeps real time.
+
+    realtime_ok            no late plant block and no padded F/T sample in the last period
+    behind_s               how far the plant is behind real time now [s] (<= 0: ahead)
+    max_behind_s           the worst lag since start [s]
+    late_blocks, padded    in the last period: plant blocks finished after their first sample was
+                           due, and F/T readings repeated because the plant was late beyond its wait
+    ft_rate_hz             F/T records served per second over the last period [Hz]
+    scenario               the scenario name ("membrane", "plane", ...)
+    """
+
+    realtime_ok: bool
+    behind_s: float
+    max_behind_s: float
+    late_blocks: int
+    padded: int
+    ft_rate_hz: float
+    scenario: str
 
 
 @message(type_id=64, binary=True)

@@ -187,7 +187,7 @@ def test_command_queryables(buses):
     assert gains_seen == [good]
     bad = viewer.session.get(
         keys.RobotKeys("ur5e").command("gains"),
-        payload=b'{"message_type": "Gains", "schema_version": "1.0", '
+        payload=b'{"message_type": "Gains", "schema_version": "2.0", '
         b'"robot_id": "ur5e", "stamp_ns": 1, "gamma1": 1, "gamma2": 1, "beta": -2}',
         timeout=WAIT_S,
     )

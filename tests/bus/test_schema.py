@@ -21,6 +21,7 @@ from flexserve.bus.schema import (
     PlantTruth,
     ReferenceNormal,
     RobotState,
+    SimStatus,
     SchemaError,
     Status,
     WrenchBatch,
@@ -82,14 +83,14 @@ def every_message() -> list:
         RobotState(
             robot_id="ur5e",
             stamp_ns=STAMP,
-            controller_timestamp_s=1234.566,
-            host_receive_ns=STAMP - 50_000,
-            sample_stamp_ns=STAMP - 150_000,
-            tcp_pose_base=[0.4, -0.1, 0.3, 0.0, 3.1, 0.05],
-            tcp_speed_base=[0.01, 0, 0, 0, 0, 0.1],
-            robot_mode=7,
-            safety_mode=1,
-            runtime_state=2,
+            controller_timestamp_s=[1234.564, 1234.566],
+            host_receive_ns=[STAMP - 2_050_000, STAMP - 50_000],
+            sample_stamp_ns=[STAMP - 2_150_000, STAMP - 150_000],
+            tcp_pose_base=[[0.4, -0.1, 0.3, 0.0, 3.1, 0.05], [0.4, -0.1, 0.30002, 0.0, 3.1, 0.05]],
+            tcp_speed_base=[[0.01, 0, 0, 0, 0, 0.1], [0.01, 0, 0, 0, 0, 0.1]],
+            robot_mode=[7, 7],
+            safety_mode=[1, 1],
+            runtime_state=[2, 2],
         ),
         estimate(5),
         ReferenceNormal(
@@ -110,6 +111,8 @@ def every_message() -> list:
                    tip_force_world_N=np.ones((3, 3)), tip_world_m=np.zeros((3, 3)), contact_point_world_m=np.full((3, 3), np.nan),
                    normal_world=np.tile([0.0, 0.0, 1.0], (3, 1)), in_contact=np.array([True, False, True])),
         CommandReply(robot_id="ur5e", stamp_ns=STAMP, ok=False, message="not in contact"),
+        SimStatus(robot_id="ur5e", stamp_ns=STAMP, realtime_ok=False, behind_s=0.0042, max_behind_s=0.011, late_blocks=3,
+                  padded=17, ft_rate_hz=7790.5, scenario="membrane"),
         ConfigSnapshot(robot_id="ur5e", stamp_ns=STAMP, config={"robot": {"host": "127.0.0.1"}, "rate_hz": 500}),
     ]
 
@@ -151,7 +154,7 @@ def test_binary_golden_bytes():
     )
     expected = (
         b"FXSB"
-        + bytes([1, 0, 1, 2])  # magic, major 1, minor 0, type 1, len("r1")
+        + bytes([2, 0, 1, 2])  # magic, major 2, minor 0, type 1, len("r1")
         + bytes([2, 0, 0, 0])  # n = 2
         + bytes([32, 0, 0, 0])  # D = 24 + 2 rounded up to 8
         + bytes([8, 7, 6, 5, 4, 3, 2, 1])  # stamp_ns, little-endian
@@ -220,20 +223,20 @@ def test_garbage_gives_schema_error_only(data):
 
 def test_newer_major_version_is_refused_naming_message_and_versions():
     document = json.loads(encode_json(estimate(1)))
-    document["schema_version"] = "2.0"
-    with pytest.raises(SchemaError, match=r"Estimate.*2\.0.*1\.0"):
+    document["schema_version"] = "3.0"
+    with pytest.raises(SchemaError, match=r"Estimate.*3\.0.*2\.0"):
         decode(json.dumps(document).encode())
     data = bytearray(encode(wrench_batch(2)))
-    data[4] = 2
-    with pytest.raises(SchemaError, match=r"WrenchBatch.*2\.0.*1\.0"):
+    data[4] = 3
+    with pytest.raises(SchemaError, match=r"WrenchBatch.*3\.0.*2\.0"):
         decode(bytes(data))
 
 
 def test_newer_minor_version_ignores_unknown_fields_and_trailing_arrays():
     document = json.loads(encode(Gains(robot_id="r", stamp_ns=1, gamma1=1, gamma2=2, beta=3)))
-    document.update(schema_version="1.7", gamma3=9.0)
+    document.update(schema_version="2.7", gamma3=9.0)
     msg = decode(json.dumps(document).encode(), Gains)
-    assert (msg.gamma1, msg.gamma2, msg.beta, msg.schema_version) == (1.0, 2.0, 3.0, "1.7")
+    assert (msg.gamma1, msg.gamma2, msg.beta, msg.schema_version) == (1.0, 2.0, 3.0, "2.7")
     data = bytearray(encode(wrench_batch(2)))
     data[5] = 3  # minor 3 may append arrays
     assert decode(bytes(data) + bytes(16)).ft_sequence.tolist() == wrench_batch(2).ft_sequence.tolist()
@@ -247,7 +250,7 @@ def test_missing_fields():
     with pytest.raises(SchemaError, match=r"Estimate.*'q'.*'valid'"):
         decode(json.dumps(document).encode())
     status = decode(
-        b'{"message_type": "Status", "schema_version": "1.0", "robot_id": "r", "stamp_ns": 5, "rdt_lost": 2}'
+        b'{"message_type": "Status", "schema_version": "2.0", "robot_id": "r", "stamp_ns": 5, "rdt_lost": 2}'
     )
     assert status.rdt_lost == 2 and status.rtde_gaps == 0 and status.notes == ()
     with pytest.raises(SchemaError, match="schema_version"):
@@ -313,14 +316,14 @@ def test_construction_checks_shapes_types_and_robot_id():
         RobotState(
             robot_id="r",
             stamp_ns=1,
-            controller_timestamp_s=0.0,
-            host_receive_ns=0,
-            sample_stamp_ns=0,
-            tcp_pose_base=np.zeros(6),
-            tcp_speed_base=np.zeros(6),
-            robot_mode=7.5,
-            safety_mode=1,
-            runtime_state=0,
+            controller_timestamp_s=[0.0],
+            host_receive_ns=[0],
+            sample_stamp_ns=[0],
+            tcp_pose_base=np.zeros((1, 6)),
+            tcp_speed_base=np.zeros((1, 6)),
+            robot_mode=[7.5],
+            safety_mode=[1],
+            runtime_state=[0],
         )
     with pytest.raises(SchemaError, match=r"Status\.saturated.*boolean"):
         Status(robot_id="r", stamp_ns=1, saturated=1)

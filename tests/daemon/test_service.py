@@ -152,7 +152,7 @@ def test_reset_and_gains_through_queryables(harness):
     reply = harness.bus.command(ROBOT, "gains", Gains(robot_id=ROBOT, stamp_ns=time.time_ns(), gamma1=30.0, gamma2=30.0, beta=5.0))
     assert reply.ok and "gamma1=30" in reply.message
     assert not harness.bus.command(ROBOT, "gains", None).ok  # no payload
-    bad = json.dumps({"message_type": "Gains", "schema_version": "1.0", "robot_id": ROBOT, "stamp_ns": 0,
+    bad = json.dumps({"message_type": "Gains", "schema_version": "2.0", "robot_id": ROBOT, "stamp_ns": 0,
                       "gamma1": 30.0, "gamma2": 30.0, "beta": -1.0}).encode()
     replies = list(harness.bus.session.get(f"flexserve/{ROBOT}/@cmd/gains", payload=bad, timeout=3.0))
     reply = decode(replies[0].ok.payload.to_bytes(), CommandReply)
