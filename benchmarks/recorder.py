@@ -86,9 +86,9 @@ with Bus({"listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}}) as bus:
         while robots < due_robots:
             t = robots / robot_rate
             stamp = wall0 + int(t * 1e9)
-            state.put(RobotState(robot_id=robot, stamp_ns=time.time_ns(), controller_timestamp_s=t, host_receive_ns=stamp,
-                                 sample_stamp_ns=stamp, tcp_pose_base=np.array([0.45, 0.0, 0.2, np.pi, 0.0, 0.0]),
-                                 tcp_speed_base=np.zeros(6), robot_mode=7, safety_mode=1, runtime_state=2))
+            state.put(RobotState(robot_id=robot, stamp_ns=time.time_ns(), controller_timestamp_s=[t], host_receive_ns=[stamp],
+                                 sample_stamp_ns=[stamp], tcp_pose_base=np.array([[0.45, 0.0, 0.2, np.pi, 0.0, 0.0]]),
+                                 tcp_speed_base=np.zeros((1, 6)), robot_mode=[7], safety_mode=[1], runtime_state=[2]))
             estimate.put(Estimate(robot_id=robot, stamp_ns=time.time_ns(), estimator="quasistatic", n_elements=1,
                                   sample_stamp_ns=np.array([stamp]), ft_sequence=np.array([robots]), q=np.zeros((1, 2, 2)),
                                   tip_position_nozzle=np.array([[0.015, 0, 0]]), tip_position_world=np.zeros((1, 3)),

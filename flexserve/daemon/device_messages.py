@@ -22,16 +22,11 @@ def wrench_batch(robot_id: str, stamp_ns: int, block: WrenchBlock, receive_ns: n
     )
 
 
-def robot_states(robot_id: str, stamp_ns: int, block: RTDEBlock, receive_ns: np.ndarray, sample_ns: np.ndarray) -> list[RobotState]:
-    """One message per RTDE package (500 Hz)."""
-    pose, speed = np.asarray(block.tcp_pose, np.float64), np.asarray(block.tcp_speed, np.float64)
-    timestamp, modes = block.timestamp_s.tolist(), (block.robot_mode.tolist(), block.safety_mode.tolist(), block.runtime_state.tolist())
-    receive, sample = receive_ns.tolist(), sample_ns.tolist()
-    return [
-        RobotState.trusted(
-            robot_id=robot_id, stamp_ns=stamp_ns, controller_timestamp_s=timestamp[i], host_receive_ns=receive[i],
-            sample_stamp_ns=sample[i], tcp_pose_base=pose[i], tcp_speed_base=speed[i], robot_mode=modes[0][i],
-            safety_mode=modes[1][i], runtime_state=modes[2][i],
-        )
-        for i in range(len(block))
-    ]
+def robot_state(robot_id: str, stamp_ns: int, block: RTDEBlock, receive_ns: np.ndarray, sample_ns: np.ndarray) -> RobotState:
+    """Every RTDE package of one drain (one loop iteration), as columns."""
+    return RobotState.trusted(
+        robot_id=robot_id, stamp_ns=stamp_ns, controller_timestamp_s=np.asarray(block.timestamp_s, np.float64),
+        host_receive_ns=receive_ns, sample_stamp_ns=sample_ns, tcp_pose_base=np.asarray(block.tcp_pose, np.float64),
+        tcp_speed_base=np.asarray(block.tcp_speed, np.float64), robot_mode=np.asarray(block.robot_mode, np.int32),
+        safety_mode=np.asarray(block.safety_mode, np.int32), runtime_state=np.asarray(block.runtime_state, np.uint32),
+    )

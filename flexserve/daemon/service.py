@@ -43,7 +43,7 @@ from flexserve.bus import messages
 from flexserve.daemon import device_messages
 from flexserve.daemon.config import DaemonConfig, config_snapshot
 from flexserve.daemon.control_link import ControlLink
-from flexserve.core.step import EstimationStep
+from flexserve.core.step import EstimationStep, StepOutput
 from flexserve.core.timesync import ControllerClock, RdtClock, hold_increasing
 from flexserve.devices.netft import NetFTClient, WrenchBlock
 from flexserve.devices.rdt import RdtStatus, is_saturated
@@ -269,11 +269,17 @@ class Daemon:
         return np.asarray(mono_ns, dtype=np.int64) + self.wall_offset_ns
 
     def _step(self) -> None:
+        """One loop iteration: wait for an estimation window of F/T samples, take the robot states
+        that came meanwhile, estimate, then publish everything in one burst (the bus's cost is per
+        wake-up of its transmit thread far more than per message): the estimate first, the raw
+        streams after it."""
         self._handle_commands()
-        self._read_robot()
         block = self._read_sensor()
+        robot = self._read_robot()
         if block is not None and len(block):
-            self._process(block)
+            self._process(block, robot)
+        elif robot is not None:
+            self.pub_robot.put(robot)
         if time.monotonic() >= self._next_status:
             self._publish_status()
 
@@ -315,28 +321,34 @@ class Daemon:
         self._ft_starting = threading.Thread(target=start, name="netft-start", daemon=True)
         self._ft_starting.start()
 
-    def _read_robot(self) -> None:
+    def _read_robot(self) -> RobotState | None:
+        """Give the step every robot state received since the last iteration; their message."""
         block = self.rtde.drain()
         if not len(block):
-            return
+            return None
         receive_ns = self._wall(block.host_monotonic_ns)
         sample_ns = self.controller_clock.update(block.timestamp_s, receive_ns)
         self.step.add_robot_states(sample_ns, block.tcp_pose, block.tcp_speed)
         self.period.robot_samples += len(block)
         self.rates["robot"].add(len(block), time.monotonic())
-        stamp = time.time_ns()
-        for message in device_messages.robot_states(self.robot_id, stamp, block, receive_ns, sample_ns):
-            self.pub_robot.put(message)
+        return device_messages.robot_state(self.robot_id, time.time_ns(), block, receive_ns, sample_ns)
 
-    def _process(self, block: WrenchBlock) -> None:
+    def _process(self, block: WrenchBlock, robot: RobotState | None) -> None:
         receive_ns = self._wall(block.receive_time_ns)
         # sample times at least half a period apart, even where the clock's fit moved back
         fitted_ns = self.rdt_clock.update(block.ft_sequence, receive_ns)
         sample_ns = hold_increasing(fitted_ns, self._last_sample_ns, int(0.5e9 / self.config.estimation.sensor_rate_hz))
         self.clock_corrections += int(np.count_nonzero(sample_ns != fitted_ns))
         self._last_sample_ns = int(sample_ns[-1])
-        if self.config.publish.raw_wrench:
-            self.pub_wrench.put(device_messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
+        try:
+            self._estimate(block, receive_ns, sample_ns)
+        finally:  # the raw streams go out after the estimate, and even when estimating failed
+            if self.config.publish.raw_wrench:
+                self.pub_wrench.put(device_messages.wrench_batch(self.robot_id, time.time_ns(), block, receive_ns, sample_ns))
+            if robot is not None:
+                self.pub_robot.put(robot)
+
+    def _estimate(self, block: WrenchBlock, receive_ns: np.ndarray, sample_ns: np.ndarray) -> None:
         self.period.ft_samples += len(block)
         self.rates["ft"].add(len(block), time.monotonic())
         self.period.status_or |= int(np.bitwise_or.reduce(block.status))
@@ -345,8 +357,6 @@ class Daemon:
         self.period.saturated |= bool(saturated.any())
         self._check_frozen(block.wrench_sensor)
         result = self.step.process(sample_ns, block.wrench_sensor, block.status, saturated, block.ft_sequence)
-        if self.ros2 is not None:  # ros2
-            self.ros2.publish_block(result, sample_ns, block.wrench_sensor)  # ros2
         self._robot_stale = result.robot_stale
         if result.tare is not None:
             self._note(result.tare.note)
@@ -354,13 +364,19 @@ class Daemon:
                 self._finish(self._tare_command, True, result.tare.note)
                 self._tare_command = None
         out = result.pipeline
-        if out is None or out.n_samples == 0:
-            return
+        if out is not None and out.n_samples:
+            self._publish_estimates(result, block)
+        if self.ros2 is not None:  # ros2
+            self.ros2.publish_block(result, sample_ns, block.wrench_sensor)  # ros2
+
+    def _publish_estimates(self, result: StepOutput, block: WrenchBlock) -> None:
+        out = result.pipeline
         estimates, reference = messages.step_messages(self.robot_id, time.time_ns(), result, self.step, self.config.mount)
         for message in estimates:
             self.pub_estimate.put(message)
         if reference is not None:
             self.pub_reference.put(reference)
+        self.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
         self.published_estimates += out.n_samples
         if self.control is not None:
             # the estimate's age is how long its newest data has been in the daemon: measured from the
@@ -371,7 +387,6 @@ class Daemon:
         self.rates["estimates"].add(out.n_samples, time.monotonic())
         self.period.valid_estimates += int(out.valid.sum())
         self._contact_now = bool(out.in_contact[-1])
-        self.latency_s.append((time.monotonic_ns() - int(block.receive_time_ns[-1])) * 1e-9)
 
     def _check_frozen(self, wrench: np.ndarray) -> None:
         """Track runs of bit-identical readings (a live sensor's noise never repeats for long)."""

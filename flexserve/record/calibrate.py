@@ -125,8 +125,9 @@ def _load(recording: Recording, config: DaemonConfig) -> _Signals:
     sample_ns = np.concatenate(stamps)
     order = np.argsort(sample_ns, kind="stable")
     sample_ns, wrench = sample_ns[order], np.concatenate(wrenches)[order]
-    robot_order = np.argsort(np.asarray(robot_ns), kind="stable")
-    robot_ns_a, pose = np.asarray(robot_ns)[robot_order], np.asarray(poses)[robot_order]
+    all_robot_ns = np.concatenate(robot_ns)
+    robot_order = np.argsort(all_robot_ns, kind="stable")
+    robot_ns_a, pose = all_robot_ns[robot_order], np.concatenate(poses)[robot_order]
     t0 = int(sample_ns[0])
     t = (sample_ns - t0) * 1e-9
     tr = (robot_ns_a - t0) * 1e-9

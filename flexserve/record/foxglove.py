@@ -2,7 +2,7 @@
 
 From the recorded flexserve messages the recorder derives, at most ``rate_hz`` each:
 
-* ``<prefix>/foxglove/tf`` — ``foxglove.FrameTransforms``: ``base → tcp`` from each RobotState
+* ``<prefix>/foxglove/tf`` — ``foxglove.FrameTransforms``: ``base → tcp`` from the newest package of each RobotState
   (the TCP pose), the fixed mount ``tcp → ft_sensor → nozzle_root`` (:class:`flexserve.model.ToolMount`
   of the daemon's configuration) and ``nozzle_root → nozzle_tip`` from the primary Estimate;
 * ``<prefix>/foxglove/scene`` — ``foxglove.SceneUpdate`` from the primary Estimate: entity
@@ -101,12 +101,12 @@ class FoxgloveView:
         if isinstance(msg, ReferenceNormal):
             self._reference = msg.normal_world
             return []
-        if isinstance(msg, RobotState):
-            stamp = msg.sample_stamp_ns
+        if isinstance(msg, RobotState) and msg.n_samples:
+            stamp = int(msg.sample_stamp_ns[-1])  # the newest package of the batch
             if stamp < self._next[RobotState]:
                 return []
             self._next[RobotState] = stamp + self._period_ns
-            return [self._document("foxglove.FrameTransforms", stamp, {"transforms": self._robot_transforms(msg)})]
+            return [self._document("foxglove.FrameTransforms", stamp, {"transforms": self._robot_transforms(stamp, msg.tcp_pose_base[-1])})]
         if isinstance(msg, Estimate) and msg.estimator == self.primary and msg.n_samples:
             stamp = int(msg.sample_stamp_ns[-1])
             if stamp < self._next[Estimate]:
@@ -120,9 +120,8 @@ class FoxgloveView:
     def _document(self, schema: str, stamp: int, body: dict[str, Any]) -> tuple[str, str, bytes, int]:
         return self.topics[schema], schema, json.dumps(body, separators=(",", ":")).encode(), stamp
 
-    def _robot_transforms(self, msg: RobotState) -> list[dict[str, Any]]:
-        stamp, f = msg.sample_stamp_ns, self.frames
-        pose = msg.tcp_pose_base
+    def _robot_transforms(self, stamp: int, pose: np.ndarray) -> list[dict[str, Any]]:
+        f = self.frames
         out = [_transform(stamp, self.base, f["tcp"], pose[:3], quaternion_xyzw(pose[3:].tolist()))]
         for (parent, child), (translation, rotation) in zip(((f["tcp"], f["ft_sensor"]), (f["ft_sensor"], f["nozzle_root"])),
                                                             mount_transforms(self.config.mount)):

@@ -17,26 +17,26 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexserve.bus.schema import RobotState, WrenchBatch
-from flexserve.record.columns import binary_columns, json_columns
+from flexserve.record.columns import binary_columns
 from flexserve.record.mcap_io import RecordedMessage, Recording
 from flexserve.record.truth import PlantTruth
 
 REORDER_NS = 2_000_000_000
-ROBOT_FIELDS = ("robot_id", "sample_stamp_ns", "tcp_pose_base", "tcp_speed_base")
 
 
 @dataclass(frozen=True)
 class DecodedWindow:
     """A few seconds of inputs in processing order.
 
-    is_wrench (k,): the events in order, True = the next F/T batch, False = the next robot state.
-    robot: RobotState columns :data:`ROBOT_FIELDS` (m rows); wrench: WrenchBatch columns (samples
-    concatenated) and ``counts`` (batches,) samples per batch; truth: PlantTruth messages read
+    is_wrench (k,): the events in order, True = the next F/T batch, False = the next RobotState message.
+    robot: RobotState columns (packages concatenated) and ``robot_counts`` (messages,) packages per
+    message; wrench: WrenchBatch columns (samples concatenated) and ``counts`` (batches,) samples per batch; truth: PlantTruth messages read
     meanwhile; log_end_ns: arrival time of the window's last message (progress).
     """
 
     is_wrench: np.ndarray
     robot: dict[str, np.ndarray]
+    robot_counts: np.ndarray
     wrench: dict[str, np.ndarray]
     counts: np.ndarray
     log_end_ns: int
@@ -72,8 +72,8 @@ def decoded_windows(recording: Recording) -> Iterator[DecodedWindow]:
     """The recording's inputs, decoded in this process."""
     truth: list[PlantTruth] = []
     for window in ordered_windows(recording, truth):
-        robot = json_columns([m.payload for m in window if m.message_type is RobotState], RobotState, ROBOT_FIELDS)
+        robot, robot_counts = binary_columns([m.payload for m in window if m.message_type is RobotState], RobotState)
         wrench, counts = binary_columns([m.payload for m in window if m.message_type is WrenchBatch], WrenchBatch)
-        yield DecodedWindow(np.array([m.message_type is WrenchBatch for m in window], dtype=bool), robot, wrench, counts,
+        yield DecodedWindow(np.array([m.message_type is WrenchBatch for m in window], dtype=bool), robot, robot_counts, wrench, counts,
                             window[-1].log_time_ns if window else 0, truth)
         truth = []

@@ -117,6 +117,7 @@ class EstimateReplay:
         for truth in window.truth:
             self.figures.add_truth(truth)
         offsets = np.concatenate([[0], np.cumsum(counts)])
+        robot_rows = np.concatenate([[0], np.cumsum(window.robot_counts)])
         r = w = 0
         run_start = 0  # first robot state not yet queued
         for is_wrench in window.is_wrench.tolist():
@@ -127,7 +128,7 @@ class EstimateReplay:
                 w += 1
                 continue
             if r > run_start:
-                self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
+                self._queue_robot(robot, slice(robot_rows[run_start], robot_rows[r]))
                 run_start = r
             rows = slice(offsets[w], offsets[w + 1])
             self._batches.append(_Batch(int(wrench["stamp_ns"][w]), wrench["sample_stamp_ns"][rows], wrench["wrench_sensor"][rows],
@@ -136,7 +137,10 @@ class EstimateReplay:
             if self._full():
                 self._flush(writer)
         if r > run_start:
-            self._robot.append((robot["sample_stamp_ns"][run_start:r], robot["tcp_pose_base"][run_start:r], robot["tcp_speed_base"][run_start:r]))
+            self._queue_robot(robot, slice(robot_rows[run_start], robot_rows[r]))
+
+    def _queue_robot(self, robot: dict[str, np.ndarray], rows: slice) -> None:
+        self._robot.append((robot["sample_stamp_ns"][rows], robot["tcp_pose_base"][rows], robot["tcp_speed_base"][rows]))
 
     def messages(self, out: StepOutput, stamp_ns: int) -> tuple[list[Estimate], ReferenceNormal | None]:
         """The bus messages of one step, as the daemon builds them."""

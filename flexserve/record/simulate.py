@@ -55,14 +55,15 @@ def write_plant_recording(path: str | Path, plant: Plant, duration_s: float, con
             if len(times):
                 motion = plant.scenario.motion(times)
                 robot_ns = EPOCH_NS + np.rint(times * 1e9).astype(np.int64)
-                for i, t in enumerate(times):
-                    stamp = int(robot_ns[i]) + TRANSPORT_DELAY_NS
-                    state = RobotState(robot_id=robot_id, stamp_ns=stamp, controller_timestamp_s=float(t), host_receive_ns=stamp,
-                                       sample_stamp_ns=int(robot_ns[i]),
-                                       tcp_pose_base=np.concatenate([motion.position_m[i], motion.rotvec[i]]),
-                                       tcp_speed_base=np.concatenate([motion.velocity_m_s[i], motion.angular_velocity_rad_s[i]]),
-                                       robot_mode=ROBOT_MODE_RUNNING, safety_mode=SAFETY_MODE_NORMAL, runtime_state=RUNTIME_PLAYING)
-                    writer.write(state, stamp)
+                received_ns = robot_ns + TRANSPORT_DELAY_NS
+                count = len(times)
+                state = RobotState(robot_id=robot_id, stamp_ns=int(received_ns[-1]), controller_timestamp_s=times,
+                                   host_receive_ns=received_ns, sample_stamp_ns=robot_ns,
+                                   tcp_pose_base=np.column_stack([motion.position_m, motion.rotvec]),
+                                   tcp_speed_base=np.column_stack([motion.velocity_m_s, motion.angular_velocity_rad_s]),
+                                   robot_mode=np.full(count, ROBOT_MODE_RUNNING), safety_mode=np.full(count, SAFETY_MODE_NORMAL),
+                                   runtime_state=np.full(count, RUNTIME_PLAYING))
+                writer.write(state, int(received_ns[-1]))
                 next_robot += len(times)
             stamp = int(sample_ns[-1]) + 2 * TRANSPORT_DELAY_NS
             sequence = produced + 1 + np.arange(n)

@@ -34,9 +34,9 @@ def wrench_batch(k: int, n: int = 16, rng: np.random.Generator | None = None) ->
 
 def robot_state(k: int) -> RobotState:
     t = k / 500.0
-    return RobotState(robot_id=ROBOT, stamp_ns=EPOCH + k * 2_000_000 + 50_000, controller_timestamp_s=t, host_receive_ns=EPOCH + k * 2_000_000 + 50_000,
-                      sample_stamp_ns=EPOCH + k * 2_000_000, tcp_pose_base=np.array([0.45, 0.01 * t, 0.1, np.pi, 0.0, 0.0]),
-                      tcp_speed_base=np.array([0.0, 0.01, 0.0, 0.0, 0.0, 0.0]), robot_mode=7, safety_mode=1, runtime_state=2)
+    return RobotState(robot_id=ROBOT, stamp_ns=EPOCH + k * 2_000_000 + 50_000, controller_timestamp_s=[t], host_receive_ns=[EPOCH + k * 2_000_000 + 50_000],
+                      sample_stamp_ns=[EPOCH + k * 2_000_000], tcp_pose_base=np.array([[0.45, 0.01 * t, 0.1, np.pi, 0.0, 0.0]]),
+                      tcp_speed_base=np.array([[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]]), robot_mode=[7], safety_mode=[1], runtime_state=[2])
 
 
 def estimate(k: int, n: int = 2) -> Estimate:

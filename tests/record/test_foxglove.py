@@ -52,12 +52,12 @@ def test_transforms_and_scene_follow_foxgloves_definitions_and_carry_the_estimat
     view = FoxgloveView(config, "flexserve/ur5e")
     state = robot_state(0)
     (topic, schema, document, stamp), = view.add(state)
-    assert (topic, schema, stamp) == ("flexserve/ur5e/foxglove/tf", "foxglove.FrameTransforms", state.sample_stamp_ns)
+    assert (topic, schema, stamp) == ("flexserve/ur5e/foxglove/tf", "foxglove.FrameTransforms", state.sample_stamp_ns[-1])
     transforms = _validate(schema, document).transforms
     assert [(t.parent_frame_id, t.child_frame_id) for t in transforms] == [
         ("base", "flexserve_tcp"), ("flexserve_tcp", "flexserve_ft_sensor"), ("flexserve_ft_sensor", "flexserve_nozzle_root")]
     np.testing.assert_allclose([transforms[0].translation.x, transforms[0].translation.y, transforms[0].translation.z],
-                               state.tcp_pose_base[:3])
+                               state.tcp_pose_base[-1, :3])
     assert abs(transforms[0].rotation.x) == pytest.approx(1.0)  # the pose's half turn about x
     assert view.add(robot_state(1)) == []  # 2 ms later: thinned to 30 Hz
 

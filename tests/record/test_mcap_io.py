@@ -93,11 +93,11 @@ def test_generated_json_schemas_accept_the_bus_payloads_and_refuse_wrong_ones() 
         documents = sample_documents(msg)[:3] if cls.FIXED_LAYOUT else [encode_json(msg)]
         for document in documents:
             validator.validate(json.loads(document))
-    bad = json.loads(encode(robot_state(0)))
+    bad = json.loads(sample_documents(robot_state(0))[0])
     bad["tcp_pose_base"] = bad["tcp_pose_base"][:5]
     with pytest.raises(jsonschema.ValidationError):
         validators[RobotState].validate(bad)
-    bad = json.loads(encode(robot_state(0)))
+    bad = json.loads(sample_documents(robot_state(0))[0])
     del bad["sample_stamp_ns"]
     with pytest.raises(jsonschema.ValidationError):
         validators[RobotState].validate(bad)
@@ -143,19 +143,19 @@ def test_a_file_from_a_newer_schema_major_is_refused_naming_the_version(tmp_path
     with open(path, "wb") as f:
         writer = Writer(f)
         writer.start()
-        writer.add_metadata(RECORDING_METADATA, {"schema_version": "2.0", "robot_id": ROBOT, "source": "flexserve 9"})
+        writer.add_metadata(RECORDING_METADATA, {"schema_version": "3.0", "robot_id": ROBOT, "source": "flexserve 9"})
         writer.finish()
-    with pytest.raises(RecordingError, match=r"future\.mcap.*schema 2\.0, newer than this reader's 1\.0"):
+    with pytest.raises(RecordingError, match=r"future\.mcap.*schema 3\.0, newer than this reader's 2\.0"):
         Recording(path)
 
     # a newer-major message inside an otherwise readable file: decoding names message and version
     path = tmp_path / "mixed.mcap"
     payload = bytearray(encode(wrench_batch(0)))
-    payload[4] = 2  # schema major of the binary header
+    payload[4] = 3  # schema major of the binary header
     with RecordingWriter(path, robot_id=ROBOT, source="test", samples=False) as writer:
         writer.write_payload(WrenchBatch, bytes(payload), EPOCH, EPOCH)
     (stored,) = Recording(path).messages()
-    with pytest.raises(SchemaError, match=r"WrenchBatch: schema version 2\.0 is newer than this decoder's 1\.0"):
+    with pytest.raises(SchemaError, match=r"WrenchBatch: schema version 3\.0 is newer than this decoder's 2\.0"):
         stored.decode()
 
 

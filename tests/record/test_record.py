@@ -53,7 +53,7 @@ def test_malformed_and_foreign_payloads_are_counted_and_not_stored(tmp_path: Pat
             raw.put(other)
             raw.put(encode(good[2]))
             daemon.session.put("flexserve/ur5e/robot/state", encode(robot_state(0)))
-            daemon.session.put("flexserve/ur5e/robot/state", b'{"message_type": "RobotState", "schema_version": "1.0"}')
+            daemon.session.put("flexserve/ur5e/robot/state", b'{"message_type": "RobotState", "schema_version": "2.0"}')
             deadline = time.monotonic() + 10.0
             while (sum(recorder.counts.messages.values()) < 4 or not recorder.config_written) and time.monotonic() < deadline:
                 recorder.poll()

@@ -64,7 +64,7 @@ def reference_estimates(recording: Recording, config: DaemonConfig) -> list[Esti
     out = []
     for msg in inputs:
         if isinstance(msg, RobotState):
-            poses.add(np.array([msg.sample_stamp_ns]), msg.tcp_pose_base[None], msg.tcp_speed_base[None])
+            poses.add(msg.sample_stamp_ns, msg.tcp_pose_base, msg.tcp_speed_base)
             continue
         pose = poses.interpolate(msg.sample_stamp_ns)
         result = pipeline.process(SensorBlock(msg.sample_stamp_ns * 1e-9, msg.wrench_sensor, msg.status, is_saturated(msg.status)),
@@ -166,4 +166,4 @@ def test_publish_replays_every_message_on_its_key_with_the_recorded_config(plane
     assert len(robot_states) > 0 and live == ["ur5e"]
     assert json.dumps(config.config, sort_keys=True) == json.dumps(recording.config_json(), sort_keys=True)
     assert sent and sent[0] > len(wanted)
-    assert decode(b'{"message_type":"Gains","schema_version":"1.0","robot_id":"ur5e","stamp_ns":1,"gamma1":1,"gamma2":1,"beta":1}')
+    assert decode(b'{"message_type":"Gains","schema_version":"2.0","robot_id":"ur5e","stamp_ns":1,"gamma1":1,"gamma2":1,"beta":1}')

@@ -198,9 +198,9 @@ class SyntheticDaemon:
         now = time.time_ns()
         pose = np.concatenate([state["tcp"], Rotation.from_matrix(R_WORLD_TCP).as_rotvec()])
         self._state.put(RobotState(
-            robot_id=self.robot_id, stamp_ns=now, controller_timestamp_s=elapsed_s, host_receive_ns=now,
-            sample_stamp_ns=now, tcp_pose_base=pose, tcp_speed_base=np.concatenate([state["velocity"], np.zeros(3)]),
-            robot_mode=7, safety_mode=1, runtime_state=2,
+            robot_id=self.robot_id, stamp_ns=now, controller_timestamp_s=[elapsed_s], host_receive_ns=[now],
+            sample_stamp_ns=[now], tcp_pose_base=pose[None], tcp_speed_base=np.concatenate([state["velocity"], np.zeros(3)])[None],
+            robot_mode=[7], safety_mode=[1], runtime_state=[2],
         ))
 
     def _publish_wrench(self, start_ns: int, elapsed_s: float, rdt: int) -> int:
