@@ -1,9 +1,11 @@
 """NetFT RDT client for the daemon: streams an ATI Axia80 and hands out timestamped blocks of wrenches.
 
 One dedicated reader thread per sensor (see ``benchmarks/devices_netft.py`` for the measurement
-against an asyncio datagram protocol): it waits in ``poll``, drains every datagram that has arrived
-without blocking, stamps each with ``time.monotonic_ns()``, validates it and stages its records in a
-bounded buffer. The daemon takes everything staged as one :class:`WrenchBlock` with :meth:`NetFTClient.read_block`
+against an asyncio datagram protocol): it waits in ``poll``, lets up to ``drain_period_s`` of
+datagrams queue in the kernel, then drains them all without blocking, each stamped with its kernel
+arrival time (Linux ``SO_TIMESTAMPNS``), and stages their records in a bounded buffer. Waking about
+once per millisecond instead of once per datagram is what keeps the client cheap in Python: each
+wake-up is a GIL hand-over. The daemon takes everything staged as one :class:`WrenchBlock` with :meth:`NetFTClient.read_block`
 (2-10 ms of samples per call is the intended use). Nothing is dropped silently: malformed datagrams,
 lost / late / duplicate records and records that did not fit the buffer are counted in
 :class:`NetFTHealth`. A bad datagram never raises out of the reader.
@@ -19,7 +21,10 @@ from __future__ import annotations
 
 import collections
 import math
+import select
 import socket
+import struct
+import sys
 import threading
 import time
 import urllib.error
@@ -39,6 +44,7 @@ from flexserve.devices.rdt import (
     NetFTSettings,
     RdtCommand,
     RdtFormatError,
+    RdtRecords,
     RdtSequenceTracker,
     decode_records,
     pack_request,
@@ -48,6 +54,24 @@ from flexserve.devices.rdt import (
 
 _NS_PER_S = 1_000_000_000
 _MAX_DATAGRAM = 65536  # larger than any UDP payload: a datagram is never truncated by the read
+# Linux's SO_TIMESTAMPNS (not in Python's socket module): every datagram carries its kernel arrival
+# time (CLOCK_REALTIME) as a struct timespec in the ancillary data of recvmsg.
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+_TIMESPEC_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def _kernel_stamps(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp each datagram on arrival; False where it cannot (other systems)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
 
 
 class NetFTCalibrationError(RuntimeError):
@@ -71,6 +95,7 @@ class NetFTClientConfig:
     max_backoff_s: float = 2.0  # re-send interval doubles from silence_timeout_s up to this
     max_pending_records: int = 65536  # staged records waiting for read_block (8 s at 7812 Hz)
     receive_buffer_bytes: int = 4 << 20  # SO_RCVBUF request (the kernel may cap it at rmem_max)
+    drain_period_s: float = 0.001  # the reader drains the socket at most this often (datagrams queue in the kernel meanwhile)
     reorder_window: int = 1024  # recently missing rdt_sequence numbers remembered to spot late records
     # A reading beyond these is not a measurement (the Axia80 saturates at ~1.05x its 500 N / 900 N /
     # 20 N m range and flags it): such records are counted as implausible and dropped.
@@ -87,6 +112,8 @@ class NetFTClientConfig:
             raise ValueError(f"NetFTClientConfig.start_command: {self.start_command!r} is not a start command")
         if not (math.isfinite(self.internal_rate_hz) and self.internal_rate_hz > 0):
             raise ValueError(f"NetFTClientConfig.internal_rate_hz: {self.internal_rate_hz!r} must be a finite rate > 0 Hz")
+        if not (isinstance(self.drain_period_s, (int, float)) and 0 <= self.drain_period_s <= 0.01):
+            raise ValueError(f"NetFTClientConfig.drain_period_s: {self.drain_period_s!r} must be in [0, 0.01] s")
         for name in ("http_timeout_s", "silence_timeout_s", "max_backoff_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"NetFTClientConfig.{name}: must be > 0 s")
@@ -294,8 +321,11 @@ class RecordIntake:
             return WrenchBlock.empty()
         records = decode_records(memoryview(self._buffers[active])[:n_bytes])
         receive_ns = np.repeat(self._datagram_ns[active][:n_datagrams], self._datagram_records[active][:n_datagrams])
-        keep = self._observe_sequences(records.rdt_sequence, receive_ns, active, generation)
         wrench = records.counts * self._si_per_count
+        clean = self._clean_block(records, receive_ns, wrench, generation)
+        if clean is not None:
+            return clean
+        keep = self._observe_sequences(records.rdt_sequence, receive_ns, active, generation)
         plausible = np.all(np.abs(wrench) <= self._limits, axis=1)
         self.implausible += int(np.count_nonzero(keep & ~plausible))
         keep &= plausible
@@ -322,6 +352,30 @@ class RecordIntake:
             status=_readonly(status),
             wrench_sensor=_readonly(wrench[keep]),
         )
+
+    def _clean_block(self, records: RdtRecords, receive_ns: np.ndarray, wrench: np.ndarray, generation: int) -> WrenchBlock | None:
+        """The normal case in a few numpy calls: rdt_sequence consecutive and continuing the stream,
+        every reading plausible, ft_sequence advancing, every status word 0. Anything else (None)
+        goes through the full accounting of :meth:`account`, which counts the same way."""
+        mark = self._new_stream_mark
+        if self._last_ft is None or (mark is not None and mark[0] == generation) or records.status.any():
+            return None
+        seq, ft = records.rdt_sequence, records.ft_sequence
+        n = seq.shape[0]
+        first_ft_step = (int(ft[0]) - self._last_ft) % SEQUENCE_MODULUS
+        if not 1 <= first_ft_step < SEQUENCE_MODULUS // 2:
+            return None
+        # uint32 differences wrap modulo 2**32, as the counters do
+        if n > 1 and not ((seq[1:] - seq[:-1] == 1).all() and ((ft[1:] - ft[:-1] - np.uint32(1)) < np.uint32(SEQUENCE_MODULUS // 2 - 1)).all()):
+            return None
+        if not (np.abs(wrench) <= self._limits).all() or not self.tracker.continue_with(int(seq[0]), n):
+            return None
+        self._last_ft = int(ft[-1])
+        self.last_status = 0
+        self.delivered += n
+        self.last_delivered_ns = int(receive_ns[-1])
+        return WrenchBlock(receive_time_ns=_readonly(receive_ns), rdt_sequence=_readonly(seq), ft_sequence=_readonly(ft),
+                           status=_readonly(records.status), wrench_sensor=_readonly(wrench))
 
     def _observe_sequences(self, rdt_sequence: np.ndarray, receive_ns: np.ndarray, buffer: int, generation: int) -> np.ndarray:
         """Sequence accounting of one stage, in order: records before a start command was sent, then
@@ -550,6 +604,32 @@ class NetFTClient:
         self._send(self.config.start_command)
         self._link.start_commands_sent += 1
 
+    def _drain(self, sock: socket.socket, intake: RecordIntake, kernel_stamps: bool) -> None:
+        """Stage every datagram queued in the kernel (read straight into the stage, no copy)."""
+        cond = self._cond
+        with cond:
+            if kernel_stamps:
+                realtime_minus_monotonic = time.time_ns() - time.monotonic_ns()
+                while True:
+                    try:
+                        n, ancillary, _flags, _address = sock.recvmsg_into([intake.free_view()], _TIMESPEC_SPACE)
+                    except BlockingIOError:
+                        break
+                    if ancillary and len(ancillary[0][2]) >= _TIMESPEC.size:
+                        seconds, nanoseconds = _TIMESPEC.unpack_from(ancillary[0][2])
+                        intake.commit(n, seconds * _NS_PER_S + nanoseconds - realtime_minus_monotonic)
+                    else:
+                        intake.commit(n, time.monotonic_ns())
+            else:
+                while True:
+                    try:
+                        n = sock.recv_into(intake.free_view())
+                    except BlockingIOError:
+                        break
+                    intake.commit(n, time.monotonic_ns())
+            if intake.pending >= self._wanted:
+                cond.notify()
+
     def _read_loop(self) -> None:
         """The reader thread: never dies of an exception (counted, kept in ``last_reader_error``, retried)."""
         while not self._stop.is_set():
@@ -561,32 +641,36 @@ class NetFTClient:
                 self._stop.wait(0.01)
 
     def _read_until_stopped(self) -> None:
-        """Blocking reads (the GIL is released while waiting), one datagram each: per datagram only the
-        read, its arrival time and a copy into the stage under the lock; a waiting consumer is woken
-        once enough records are staged. Silence / restart bookkeeping runs every millisecond or so."""
+        """Wait in ``poll`` for the first datagram, let the rest of the consumer's window (at most
+        ``drain_period_s``) queue in the kernel, then drain every queued datagram without blocking,
+        each stamped with its kernel arrival time (:func:`_kernel_stamps`; ``time.monotonic_ns()`` at
+        the read where the kernel cannot). So the thread takes the GIL about once per millisecond, not
+        once per datagram, and the stamps do not depend on when it got the GIL. A waiting consumer is
+        woken once enough records are staged. Silence / restart bookkeeping runs every millisecond or so."""
         sock, intake, cfg = self._sock, self._intake, self.config
         assert sock is not None and intake is not None
-        sock.settimeout(max(0.001, min(0.05, cfg.silence_timeout_s / 2)))
-        scratch = bytearray(_MAX_DATAGRAM)
-        view = memoryview(scratch)
-        cond = self._cond
+        sock.setblocking(False)
+        kernel_stamps = _kernel_stamps(sock)
+        poller = select.poll()
+        poller.register(sock, select.POLLIN)
+        poll_ms = max(1, min(50, int(cfg.silence_timeout_s * 500)))
+        record_s = 1.0 / cfg.internal_rate_hz  # the shortest record period: never sleeps past a window's end
         silence_ns = int(cfg.silence_timeout_s * _NS_PER_S)
         backoff_ns = silence_ns
         next_start_ns = self._started_ns + silence_ns
         next_mark_ns = next_housekeeping_ns = 0
         while not self._stop.is_set():
             try:
-                n = sock.recv_into(scratch)
-                now = time.monotonic_ns()
-                with cond:
-                    if intake.accept(view[:n], now) and intake.pending >= self._wanted:
-                        cond.notify()
-            except TimeoutError:
-                now = time.monotonic_ns()
+                if poller.poll(poll_ms):
+                    missing = self._wanted - intake.pending  # a racy read is fine: it only sets the pause
+                    pause = cfg.drain_period_s if missing == math.inf else min(cfg.drain_period_s, (missing - 1) * record_s)
+                    if pause > 0:
+                        time.sleep(pause)
+                    self._drain(sock, intake, kernel_stamps)
             except OSError:  # ICMP port unreachable while the sensor is down, etc.
                 self._link.receive_errors += 1
                 self._stop.wait(0.001)
-                now = time.monotonic_ns()
+            now = time.monotonic_ns()
             if now < next_housekeeping_ns:
                 continue
             next_housekeeping_ns = now + _NS_PER_S // 1000
@@ -599,6 +683,6 @@ class NetFTClient:
                 next_start_ns = now + backoff_ns
                 backoff_ns = min(2 * backoff_ns, int(cfg.max_backoff_s * _NS_PER_S))
             if now >= next_mark_ns:
-                with cond:
+                with self._cond:
                     self._link.rate_marks.append((now, intake.records))
                 next_mark_ns = now + _NS_PER_S // 10

@@ -248,6 +248,15 @@ class RdtSequenceTracker:
         """A start command went out: the next backwards jump of rdt_sequence begins a new stream."""
         self.new_stream_expected = True
 
+    def continue_with(self, first: int, count: int) -> bool:
+        """``count`` records numbered ``first``, ``first + 1``, ... (the caller checked that they are
+        consecutive): if they simply continue the stream, the normal case, account them and return
+        True; otherwise change nothing and return False (then use :meth:`observe_block`)."""
+        if self._expected != first or self.new_stream_expected or self._suspect is not None:
+            return False
+        self._expected = (first + count) % SEQUENCE_MODULUS
+        return True
+
     def observe_block(self, rdt_sequence: np.ndarray) -> np.ndarray:
         """Account for consecutive records at once; (n,) bool: which to deliver.
 
