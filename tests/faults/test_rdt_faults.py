@@ -114,6 +114,66 @@ def test_fuzz_intake_never_raises_and_accounts_every_record(datagrams, takes):
             + intake.implausible == intake.records)
 
 
+# a stream of 1-4 record datagrams, each record normal or with one fault: a sequence jump back or
+# forward, a stalled or jumping ft_sequence, a status bit, an implausible reading
+_FAULTS = st.sampled_from(["ok"] * 12 + ["gap", "back", "ft_stall", "ft_jump", "status", "implausible", "far"])
+
+
+def _datagrams(faults: list[str], per_datagram: int) -> list[bytes]:
+    from flexserve.devices.rdt import encode_records
+    rdt, ft, out = 1, 100, []
+    rows = []
+    for fault in faults:
+        seq = {"gap": rdt + 3, "back": max(1, rdt - 2), "far": rdt + 10**6}.get(fault, rdt)
+        ft_value = {"ft_stall": ft - 1, "ft_jump": ft + 2**31}.get(fault, ft)
+        status = 0x40000000 if fault == "status" else 0
+        counts = [10**9 if fault == "implausible" else 1000 * (seq % 7)] + [5, -5, 1, 2, 3]
+        rows.append((seq, ft_value, status, counts))
+        rdt, ft = (seq + 1 if fault != "far" else rdt + 1), ft + 1
+    for i in range(0, len(rows), per_datagram):
+        chunk = rows[i:i + per_datagram]
+        out.append(encode_records(*(np.array([r[k] for r in chunk]) for k in range(3)), np.array([r[3] for r in chunk])))
+    return out
+
+
+def _run_intake(datagrams: list[bytes], take_every: int, fast: bool) -> tuple[list[tuple], tuple]:
+    intake = RecordIntake(Calibration.axia80(), capacity=4096, max_force_N=2000.0, max_torque_Nm=100.0)
+    if not fast:
+        intake._clean_block = lambda *args: None  # the full accounting only
+    blocks = []
+    for i, d in enumerate(datagrams):
+        intake.accept(d, 1000 * i)
+        if i % take_every == take_every - 1:
+            blocks.append(intake.take())
+    blocks.append(intake.take())
+    t = intake.tracker
+    delivered = [tuple(np.concatenate([getattr(b, f) for b in blocks]).tobytes() for f in
+                       ("receive_time_ns", "rdt_sequence", "ft_sequence", "status", "wrench_sensor"))]
+    counters = (intake.delivered, intake.implausible, intake.ft_stalls, intake.status_nonzero, intake.saturated,
+                intake.last_status, intake.last_delivered_ns, t.lost, t.duplicate, t.out_of_order, t.bogus, t.resyncs)
+    return delivered, counters
+
+
+def _check_fast_path_agrees(faults: list[str], per_datagram: int, take_every: int) -> None:
+    datagrams = _datagrams(faults, per_datagram)
+    assert _run_intake(datagrams, take_every, fast=True) == _run_intake(datagrams, take_every, fast=False)
+
+
+@pytest.mark.unit
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_FAULTS, min_size=1, max_size=60), st.integers(1, 4), st.integers(1, 6))
+def test_clean_block_fast_path_accounts_as_the_full_path(faults, per_datagram, take_every):
+    """The intake's few-call path for clean blocks delivers and counts exactly what the full accounting does."""
+    _check_fast_path_agrees(faults, per_datagram, take_every)
+
+
+@pytest.mark.fuzz
+@settings(max_examples=10_000, deadline=None)
+@given(st.lists(_FAULTS, min_size=1, max_size=200), st.integers(1, 4), st.integers(1, 8))
+def test_fuzz_clean_block_fast_path_accounts_as_the_full_path(faults, per_datagram, take_every):
+    _check_fast_path_agrees(faults, per_datagram, take_every)
+
+
 XML = ("<netft><cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>N</scfgfu><scfgtu>Nm</scfgtu>"
        "<comrdtrate>{rate}</comrdtrate><comrdtbsiz>{size}</comrdtbsiz></netft>")
 numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**400, 10**400),
