@@ -5,9 +5,11 @@ topic is in use) run through the daemon's own EstimationStep first, untimed; the
 exactly what the daemon calls per block, :meth:`flexserve.ros2.node.Ros2Node.publish_block`
 (columnar CDR encoding plus the Zenoh puts with rmw_zenoh attachments), paced at the daemon's block
 rate (7812 Hz / 16 = 488 blocks/s), on a session that a subscriber in another process reads over
-loopback TCP (``**``), so every put is really sent. The cost is the process CPU of that loop (Zenoh's
-own threads included) minus the same paced loop without publishing, as a share of one core; issue 14
-asks for <= 3 %. The encoding alone (:meth:`BlockEncoder.block`) is timed per block too. Also with
+loopback TCP (``**``), so every put is really sent. Both loops also put one daemon-sized estimate
+payload per block, as the daemon does: it publishes ROS 2 in the same burst, and Zenoh's cost is
+mostly per wake-up of its transmit thread, which that estimate already pays. The cost is the process
+CPU of the loop with ROS 2 (Zenoh's own threads included) minus the same paced loop without it, as a
+share of one core; issue 14 asks for <= 3 %. The encoding alone (:meth:`BlockEncoder.block`) is timed per block too. Also with
 ``wrench_full_rate`` (every raw sample as a WrenchStamped).
 
     python benchmarks/ros2.py [--blocks 3000]
@@ -81,9 +83,10 @@ def run(blocks: int, full_rate: bool) -> None:
     node = Ros2Node(publisher, config, "ur5e", step, lambda name: (True, name))
     try:
         time.sleep(1.5)  # the subscriber connects, declarations propagate
-        idle_cpu = _paced(data, blocks_per_s, None)  # the same paced loop without publishing
+        estimate = publisher.declare_publisher("flexserve/ur5e/estimate")
+        idle_cpu = _paced(data, blocks_per_s, None, estimate)  # the same paced loop without ROS 2
         node.encoder = BlockEncoder(config, step)  # fresh decimator: the same windows as above
-        busy_cpu = _paced(data, blocks_per_s, node)
+        busy_cpu = _paced(data, blocks_per_s, node, estimate)
         time.sleep(0.5)
     finally:
         node.close()
@@ -107,14 +110,18 @@ signal.pause()
 """
 
 
-def _paced(data, blocks_per_s: float, node) -> float:
-    """Process CPU [s] of feeding ``data`` at the daemon's block rate (publishing only if ``node``)."""
+ESTIMATE_PAYLOAD = bytes(1400)  # about a daemon Estimate of one 16-sample window
+
+
+def _paced(data, blocks_per_s: float, node, estimate) -> float:
+    """Process CPU [s] of feeding ``data`` at the daemon's block rate: the estimate put, then ROS 2 if ``node``."""
     start_cpu, start = _cpu(), time.monotonic()
     for i, (result, sample_ns, wrench) in enumerate(data):
         due = start + i / blocks_per_s
         delay = due - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        estimate.put(ESTIMATE_PAYLOAD)
         if node is not None:
             node.publish_block(result, sample_ns, wrench)
     return _cpu() - start_cpu

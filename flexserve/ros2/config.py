@@ -36,7 +36,10 @@ class Ros2Config:
     ``base``); the tool frames are ``<frame_prefix>tcp``, ``..ft_sensor``, ``..nozzle_root`` and
     ``..nozzle_tip``, prefixed so that they never collide with a robot driver's ``tool0``/``flange``.
     ``wrench_full_rate`` publishes every raw F/T sample on ``~/wrench/sensor`` instead of the
-    estimation-rate window means (costs ~15 times as many messages). ``visual_rate_hz`` bounds the
+    estimation-rate window means (costs ~15 times as many messages). ``estimate_rate_hz`` bounds the
+    estimate topics (tip wrench, contact point, normals, ``/tf``): the newest estimate when one is due
+    (each message costs the daemon about as much as its whole estimation; 500 Hz is every estimate,
+    for a ROS 2 controller that needs them). ``visual_rate_hz`` bounds the
     RViz markers (nozzle line strip, normal arrows); ``nozzle_points`` is the line strip's resolution.
     """
 
@@ -46,6 +49,7 @@ class Ros2Config:
     base_frame: str = "base"
     frame_prefix: str = "flexserve_"
     wrench_full_rate: bool = False
+    estimate_rate_hz: float = 100.0
     visual_rate_hz: float = 30.0
     nozzle_points: int = 12
 
@@ -57,6 +61,8 @@ class Ros2Config:
             raise ValueError(f"base_frame = {self.base_frame!r}: a tf2 frame id (no leading '/', no spaces)")
         if self.frame_prefix and not _FRAME.fullmatch(self.frame_prefix):
             raise ValueError(f"frame_prefix = {self.frame_prefix!r}: must make tf2 frame ids (no leading '/', no spaces)")
+        if not 0.1 <= self.estimate_rate_hz <= 1000.0:
+            raise ValueError(f"estimate_rate_hz = {self.estimate_rate_hz!r}: must be in [0.1, 1000] Hz")
         if not 0.1 <= self.visual_rate_hz <= 500.0:
             raise ValueError(f"visual_rate_hz = {self.visual_rate_hz!r}: must be in [0.1, 500] Hz")
         if not (isinstance(self.nozzle_points, int) and 2 <= self.nozzle_points <= 100):

@@ -22,8 +22,11 @@ topic                      type                               content
 ``/diagnostics``           diagnostic_msgs/msg/DiagnosticArray  the daemon's status: level from its health, flags
 =========================  =================================  ==================================================
 
-Estimation-rate messages carry the Estimate's own ``sample_stamp_ns`` as header stamp, the values
-of the primary estimator, and are written columnar (:class:`flexserve.ros2.cdr.FixedLayout`).
+``~/wrench/sensor`` comes at the estimation rate (or the sensor's); the estimate topics
+(``~/wrench/tip``, ``~/contact_point``, both normals and ``/tf``) at most ``estimate_rate_hz``, the
+newest estimate when one is due: every message costs the daemon a Zenoh put. They carry the
+Estimate's own ``sample_stamp_ns`` as header stamp and the values of the primary estimator, and are
+written columnar (:class:`flexserve.ros2.cdr.FixedLayout`).
 """
 
 from __future__ import annotations
@@ -134,6 +137,8 @@ class BlockEncoder:
         self._decimator = Decimator(pipeline.sensor_rate_hz, pipeline.estimation_rate_hz)  # the pipeline's windows
         self._visual_period_ns = int(_NS_PER_S / config.visual_rate_hz)
         self._next_visual_ns = np.iinfo(np.int64).min
+        self._estimate_period_ns = int(_NS_PER_S / config.estimate_rate_hz)
+        self._next_estimate_ns = np.iinfo(np.int64).min
         self.misaligned_blocks = 0  # blocks whose windows did not match the pipeline's (sensor wrench skipped)
         p = _Prototypes()
         self._proto = p
@@ -182,14 +187,15 @@ class BlockEncoder:
         points, normals = out.contact.point_m.tolist(), out.normal_world.tolist()
         contact = (out.in_contact & np.isfinite(out.contact.point_m).all(axis=1)).tolist()
         wrench_tip, contact_points, normal_estimated, tf = [], [], [], []
-        for i, (sec, nanosec) in enumerate(stamps):
-            stamp = ([sec], [nanosec])
+        for i in self._due_estimates(step.window_ns):
+            stamp = ([stamps[i][0]], [stamps[i][1]])
             wrench_tip.append(self.wrench_tip.pack((*stamp, [axial[i], *tip_force[i], 0.0, 0.0, 0.0])))
             if contact[i]:
                 contact_points.append(self.point.pack((*stamp, points[i])))
             normal_estimated.append(self.vector.pack((*stamp, normals[i])))
             tf.append(self.tf.pack((*stamp, tcp[i][:3] + quaternion_xyzw(tcp[i][3:]), *stamp, tip[i] + _IDENTITY)))
-        payloads.update(wrench_tip=wrench_tip, normal_estimated=normal_estimated, tf=tf)
+        if tf:
+            payloads.update(wrench_tip=wrench_tip, normal_estimated=normal_estimated, tf=tf)
         if contact_points:
             payloads["contact_point"] = contact_points
         if not self.config.wrench_full_rate:
@@ -199,13 +205,25 @@ class BlockEncoder:
                 self.misaligned_blocks += 1
         reference = step.reference_normal_world
         last = ([stamps[-1][0]], [stamps[-1][1]])
-        if reference is not None:
+        if reference is not None and tf:
             payloads["normal_reference"] = [self.vector.pack((*last, reference.tolist()))]
         if step.window_ns[-1] >= self._next_visual_ns:
             self._next_visual_ns = int(step.window_ns[-1]) + self._visual_period_ns
             payloads["markers"] = self._markers(last, primary.q[-1:], out.tip_nozzle_m[-1:],
                                                 points[-1] if contact[-1] else None, normals[-1], reference)
         return payloads
+
+    def _due_estimates(self, window_ns: np.ndarray) -> list[int]:
+        """Indices of the estimates to publish: the first estimate at or after each tick of an
+        ``estimate_rate_hz`` grid (so the average rate is that rate; the grid restarts after a gap)."""
+        due = []
+        for i, stamp in enumerate(window_ns.tolist()):
+            if stamp >= self._next_estimate_ns:
+                due.append(i)
+                self._next_estimate_ns += self._estimate_period_ns
+                if self._next_estimate_ns <= stamp:
+                    self._next_estimate_ns = stamp + self._estimate_period_ns
+        return due
 
     def _markers(self, stamp: tuple[list, list], q: np.ndarray, tip_nozzle_m: np.ndarray, contact_point: list | None,
                  normal: list, reference: np.ndarray | None) -> list[bytes]:

@@ -134,7 +134,7 @@ def _stamp_ns(header) -> int:
 def test_every_message_decodes_into_its_type_with_the_estimates_values() -> None:
     surface = PlaneSurface((0.45, 0.0, 0.0), (0.0, 0.0, 1.0))
     step = EstimationStep(StepConfig(pipeline=PipelineConfig(), surface=surface, surface_name="plane", tare_at_start_s=0.0))
-    config = Ros2Config(enabled=True)
+    config = Ros2Config(enabled=True, estimate_rate_hz=1000.0)  # every estimate
     encoder = BlockEncoder(config, step)
     t0 = 1_766_000_000_000_000_000
     payloads: dict[str, list[bytes]] = {}
@@ -260,3 +260,21 @@ def test_the_daemon_config_reads_the_ros2_table_and_names_a_wrong_key(tmp_path) 
     path.write_text(zenoh_table + "[ros2]\ndomain_id = 300\n")
     with pytest.raises(ConfigError, match=r"ros2.*domain_id = 300"):
         load_config(path)
+
+
+def test_estimate_topics_come_at_most_at_estimate_rate_hz_and_the_sensor_wrench_at_every_window() -> None:
+    step = EstimationStep(StepConfig(pipeline=PipelineConfig(), tare_at_start_s=0.0))
+    encoder = BlockEncoder(Ros2Config(enabled=True, estimate_rate_hz=100.0), step)
+    t0 = 1_766_000_000_000_000_000
+    counts: dict[str, int] = {}
+    tip_stamps = []
+    for i in range(50):  # 50 windows of 2.048 ms: 102 ms
+        sample_ns, wrench = _block_in_contact(step, t0 + i * 2_048_000, 16, force_N=1.0)
+        result = step.process(sample_ns, wrench, np.zeros(16, np.uint32), np.zeros(16, bool), np.arange(16, dtype=np.uint32) + 16 * i)
+        for key, items in encoder.block(result, sample_ns, wrench).items():
+            counts[key] = counts.get(key, 0) + len(items)
+            if key == "wrench_tip":
+                tip_stamps += [_stamp_ns(_decode(p, types.WRENCH_STAMPED).header) for p in items]
+    assert counts["wrench_sensor"] >= 49  # every estimation window
+    assert counts["wrench_tip"] == counts["tf"] == counts["normal_estimated"] in (10, 11)  # 102 ms on a 100 Hz grid
+    assert np.diff(tip_stamps).min() >= 10_000_000 - 2_048_000  # the first window at or after each tick
