@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -412,8 +413,15 @@ def test_healthy_simulated_devices_pass(sensor: SimulatedAxia80, robot: Simulate
                                         capsys: pytest.CaptureFixture[str]) -> None:
     args = cli("--ft-host", "127.0.0.2", "--ft-port", str(sensor.address[1]), "--http-port", str(sensor.http_port),
                "--ft-rate", str(SIM_RATE_HZ), "--robot-host", "127.0.0.3", "--rtde-port", str(robot.address[1]))
-    assert probe.run(args) == 0
+    sent_before = robot.stats().data_packages_sent
+    code = probe.run(args)
+    sent_per_s = (robot.stats().data_packages_sent - sent_before) / LISTEN_S  # it streams only while the probe listens
     out = capsys.readouterr().out
+    if code != 0 and "distinct samples/s" in out and out.count("VERDICT      OK") == 1 and sent_per_s < 0.9 * 500:
+        # the simulated controller itself fell behind (a busy machine starves its thread): the probe was
+        # right to say so, and that is all this run can show
+        pytest.skip(f"the simulated controller sent {sent_per_s:.0f} packages/s over the probe; the probe flagged it")
+    assert code == 0, out
     assert out.count("VERDICT      OK") == 2 and "RESULT: all OK" in out
     assert "5.23.0.0" in out and "1000000 counts/N" in out and "RUNNING" in out and "NORMAL" in out
     assert not sensor.stats().streaming  # the probe sent stop
