@@ -111,16 +111,18 @@ def normal_planes(path: Path, planes: dict[str, "NormalRun"]) -> Path:
     """The normal error on tilted planes from the start of the slide."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for i, (label, run) in enumerate(planes.items()):
-        style = "-" if "fall" in label else "--"
-        ax.semilogy(run.time_s - run.slide_start_s, np.maximum(run.error_deg, 1e-3), color=f"C{i // 2}", ls=style,
-                    lw=1.2, label=label.replace("_", " "))
+    styles = {"fall_line": "-", "level_line": "--", "circle": ":", "zigzag": "-."}  # one colour per tilt
+    tilts = list(dict.fromkeys(label.split("_deg_")[0] for label in planes))
+    for label, run in planes.items():
+        tilt, shape = label.split("_deg_")
+        ax.semilogy(run.time_s - run.slide_start_s, np.maximum(run.error_deg, 1e-3), color=f"C{tilts.index(tilt)}",
+                    ls=styles.get(shape, "-"), lw=1.2, label=label.replace("_", " "))
     ax.axhline(2.0, color="k", lw=0.8, label="2°")
     ax.axvline(0.3, color="0.5", ls=":", lw=1, label="0.3 s target")
     ax.set_xlim(0, 1.0)
     ax.set_xlabel("time since the slide started [s]")
     ax.set_ylabel("angular error [deg]")
-    ax.set_title("Normal on tilted planes (vertical tool, 12 mm/s)")
+    ax.set_title("Normal on tilted planes (vertical tool, 12 mm/s): lines, a circle, a zig-zag")
     return _save(fig, path)
 
 

@@ -23,6 +23,7 @@ from flexserve.estimation.normal import NormalEstimatorConfig
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.experiments.normal_paths import (
     MEMBRANE_PATHS,
+    PLANE_PATHS,
     NormalRun,
     membrane_figures,
     membrane_path,
@@ -142,10 +143,10 @@ class _Progress:
 DYNAMIC_FREQUENCIES_HZ = (1.0, 5.0, 10.0, 20.0)
 DYNAMIC_ESTIMATORS = ("kalman", "quasistatic")
 PLANE_TILTS_DEG = (10.0, 30.0, 45.0)
-#: Faster normal gains for open-loop estimation only: they follow the membrane's creases about twice
-#: as fast, but destabilise the force controller that moves along the estimate (the default's rows).
-FAST_OPEN_LOOP_NORMAL = NormalEstimatorConfig(gamma1=500.0, gamma2=500.0, beta_per_s=20.0, max_beta_per_s=400.0)
-EXPERIMENTS = 3 + len(DYNAMIC_FREQUENCIES_HZ) + 1 + 3 + 3 + len(MEMBRANE_PATHS) + 1 + 2 * len(PLANE_TILTS_DEG) + 2 + 1  # progress lines
+#: TCP-speed noise of the coarse-data rows [m/s], one draw per robot tick
+SPEED_NOISE_M_S = (0.002, 0.010)
+EXPERIMENTS = (3 + len(DYNAMIC_FREQUENCIES_HZ) + 1 + 3 + 3 + len(MEMBRANE_PATHS) + len(SPEED_NOISE_M_S)
+               + len(PLANE_TILTS_DEG) * len(PLANE_PATHS) + 1)  # progress lines
 
 
 def dynamic_force_rows(noise: SensorNoise, progress) -> tuple[dict[str, object], dict[str, TipForceResult]]:
@@ -228,23 +229,20 @@ def normal_rows(seed: int, progress, line: MembraneResult) -> tuple[dict[str, ob
         progress(f"normal on the membrane, path {name}")
         paths[name] = membrane_normal_experiment(seed=seed, path=name)
         rows[f"membrane_{name}"] = paths[name].figures
-    progress("normal on the membrane, datasheet noise and 2 mm/s TCP-speed noise")
-    coarse = membrane_normal_experiment(seed=seed, noise=SensorNoise.datasheet_m20(seed=seed), speed_noise_m_s=0.002)
-    rows["membrane_line_datasheet_noise_speed_noise"] = coarse.figures
+    for speed_noise in SPEED_NOISE_M_S:
+        mm_s = f"{1e3 * speed_noise:g}"
+        progress(f"normal on the membrane, datasheet noise and {mm_s} mm/s TCP-speed noise")
+        coarse = membrane_normal_experiment(seed=seed, noise=SensorNoise.datasheet_m20(seed=seed), speed_noise_m_s=speed_noise)
+        rows[f"membrane_line_datasheet_noise_speed_noise_{mm_s}mm_s"] = coarse.figures
     planes: dict[str, object] = {}
     plane_runs: dict[str, NormalRun] = {}
     for tilt in PLANE_TILTS_DEG:
-        for across in (False, True):
-            label = f"{tilt:g}_deg_{'level_line' if across else 'fall_line'}"
-            progress(f"normal on a plane tilted {tilt:g} deg, {label.split('_', 2)[2].replace('_', ' ')}")
-            plane_runs[label] = normal_run(plane_path(tilt, across), seed=seed)
+        for name in PLANE_PATHS:
+            label = f"{tilt:g}_deg_{name}"
+            progress(f"normal on a plane tilted {tilt:g} deg, {name.replace('_', ' ')}")
+            plane_runs[label] = normal_run(plane_path(tilt, name), seed=seed)
             planes[label] = plane_figures(plane_runs[label])
     rows["planes"] = planes
-    progress("normal on the membrane line, fast open-loop gains")
-    rows["membrane_line_fast_gains"] = membrane_normal_experiment(seed=seed, normal=FAST_OPEN_LOOP_NORMAL).figures
-    progress("normal on a plane tilted 45 deg, fall line, fast open-loop gains")
-    fast = PipelineConfig(normal=FAST_OPEN_LOOP_NORMAL)
-    rows["planes_fast_gains"] = {"45_deg_fall_line": plane_figures(normal_run(plane_path(45.0, False), fast, seed=seed))}
     return rows, paths, plane_runs
 
 
@@ -341,18 +339,18 @@ def _table(results: dict[str, TipForceFigures], report: dict) -> str:
     lines += [
         "",
         "Fig. 9 - normal angular error along the path over the L-shaped membrane",
-        f"{'':<34}{'mean deg':>10}{'std deg':>10}{'max deg':>10}{'max >= 5 mm from a crease':>28}{'re-converged < 5 deg':>22}",
-        f"{'paper (experiment)':<34}{PAPER_MEMBRANE['mean_deg']:>10.2f}{PAPER_MEMBRANE['std_deg']:>10.2f}{'< 15':>10}",
+        f"{'':<52}{'mean deg':>10}{'std deg':>10}{'max deg':>10}{'max >= 5 mm from a crease':>28}{'re-converged < 5 deg':>22}",
+        f"{'paper (experiment)':<52}{PAPER_MEMBRANE['mean_deg']:>10.2f}{PAPER_MEMBRANE['std_deg']:>10.2f}{'< 15':>10}",
     ]
     rows = [(f"flexserve, {name.removeprefix('membrane_').replace('_', ' ')}", f)
             for name, f in report["normal"].items() if name.startswith("membrane_")]
     for label, f in rows:
-        lines.append(f"{label[:34]:<34}{f['mean_deg']:>10.2f}{f['std_deg']:>10.2f}{f['max_deg']:>10.2f}"
+        lines.append(f"{label[:52]:<52}{f['mean_deg']:>10.2f}{f['std_deg']:>10.2f}{f['max_deg']:>10.2f}"
                      f"{f['max_deg_interior']:>28.2f}{1e3 * f['reconverge_s']:>19.0f} ms")
-    lines += ["", "Normal on tilted planes (vertical tool, 12 mm/s): time until the error stays below 2 deg"]
-    planes = {**report["normal"]["planes"], **{f"{k}_fast_gains": v for k, v in report["normal"]["planes_fast_gains"].items()}}
-    for label, f in planes.items():
-        lines.append(f"  {label.replace('_', ' '):<26}{1e3 * f['converged_s']:>8.0f} ms (from {f['initial_deg']:.1f} deg), final {f['final_deg']:.3f} deg")
+    lines += ["", "Normal on tilted planes (vertical tool, 12 mm/s; lines, a circle, a zig-zag): time until the error stays below 2 deg"]
+    for label, f in report["normal"]["planes"].items():
+        lines.append(f"  {label.replace('_', ' '):<26}{1e3 * f['converged_s']:>8.0f} ms (from {f['initial_deg']:.1f} deg; first below "
+                     f"{1e3 * f['reached_s']:.0f} ms, then max {f['max_deg_after_reached']:.2f} deg), final {f['final_deg']:.3f} deg")
     lines += [
         "",
         f"Closed loop - force/position control along the membrane line, set point {closed_loop['force_setpoint_N']:g} N, "

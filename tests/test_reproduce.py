@@ -33,7 +33,7 @@ def test_membrane_normal_error_within_the_papers_experiment_and_issue_13(membran
     assert f["judged_s"] > 6.0 and f["creases_crossed"] == 2
     assert f["mean_deg"] < 8.02 and f["std_deg"] < 5.0 and f["max_deg"] < 20.0
     assert f["mean_deg"] <= 2.0 and f["max_deg_interior"] <= 5.0  # >= 5 mm from a crease
-    assert f["reconverge_s"] < 0.35  # issue 13 asks 0.1 s: only the faster open-loop gains come near (0.12 s)
+    assert f["reconverge_s"] < 0.1  # issue 13: back below 5 deg within 0.1 s after a crease
 
 
 def _stub_normal_rows(membrane):
@@ -41,9 +41,9 @@ def _stub_normal_rows(membrane):
                       np.linspace(10, 0, 50), np.zeros((50, 2)), 1.3, 3.8)
 
     def normal_rows(seed, progress, line):
-        return ({"membrane_line": membrane.figures, "planes": {"10_deg_fall_line": {"converged_s": 0.1, "final_deg": 0.0,
-                                                                                    "initial_deg": 10.0, "slide_s": 2.5}},
-                 "planes_fast_gains": {}},
+        return ({"membrane_line": membrane.figures, "planes": {"10_deg_fall_line": {
+                    "converged_s": 0.1, "reached_s": 0.1, "max_deg_after_reached": 1.0, "above_after_reached_s": 0.0,
+                    "final_deg": 0.0, "initial_deg": 10.0, "slide_s": 2.5}}},
                 {"line": membrane}, {"10_deg_fall_line": plane})
     return normal_rows
 

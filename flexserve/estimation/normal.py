@@ -34,6 +34,37 @@ and the input is scaled by beta/beta0 with it, so that L stays a forgetting *ave
 gamma/beta0 does not drop while the memory is short. On a plane or a smooth patch e ~ 0 and the
 law is the paper's with beta0.
 
+**Scheduled gamma1** (the default). Some errors are visible only to eq. 27: a normal tilted in the
+sliding direction (down a fall line, over a crease met head-on) leaves eta = f x pdot_c
+perpendicular to n (f lies in the plane of n* and pdot_c), so only the velocity regressor corrects
+it. That regressor is also the one a force controller corrupts: it moves the tool along the
+estimate to hold the force, the contact (surface and nozzle) gives way, and the measured pdot_c
+gets a component along n that is no sliding at all. With a fast gamma1 this closes a loop
+(estimate -> pressing direction -> pdot_c -> estimate) that oscillated at ~2 Hz in
+:mod:`flexserve.experiments.control_experiment`, the measured pdot_c . n* following d|f|/dt.
+So gamma1 is raised only while the evidence says the normal is wrong and the force says nobody is
+pressing:
+
+    e1 = mean over ``prediction_error_time_s`` of n . x1,   x1 = pdot_c scaled to unit size,
+    r  = d|f_c|/dt, low-passed over ``force_rate_time_s``,
+    s  = min(1, v / v_min - 1)^2,   v = |pdot_c| across n, v_min = ``min_sliding_speed_mps``,
+    gamma1 = gamma1_0 + (max_gamma1 - gamma1_0) min(1, e1^2 / e_ref^2) s / (1 + r^2 / r_ref^2)
+
+A wrong normal under a sliding tip gives a persistent e1 at a steady force; pressing changes the
+force, sliding on a rigid surface does not. The ramp s keeps the schedule off below twice the
+sliding bar: while the robot slows down the deflection relaxes, and pdot_c (the TCP's velocity:
+the quasi-static estimate has no deflection rate) stops being the tip's. Settled (e1 ~ 0), pressed
+(r large) or slow, the law is the paper's with gamma1_0.
+
+Stability: with V = 1 - (n* . n)^2 and the regressors tangent to the surface (eq. 27, 29, x . n* =
+0), dV/dt = -2 (n* . n)^2 n^T A n <= 0 along eq. 30 for *any* symmetric positive semi-definite A(t):
+the Lyapunov argument of the paper needs A >= 0, not a constant gain. gamma1(t) lies in [gamma1_0,
+max_gamma1] and beta(t) in [beta0, max_beta], both bounded and positive, so A(t) stays positive
+semi-definite and bounded and the convergence argument (V decreasing, strictly while A is
+persistently exciting in the tangent plane) is unchanged; e^{-A dt} keeps |n| = 1 exactly for any
+gain. What scheduling can change is the loop *through the plant* (the pressing above), which the
+force-rate factor cuts.
+
 Regressor weight w(x): ``"normalised"`` 1 / (eps^2 + |x|^2) (default, docs/model.md §8: the rate is
 then about gamma / beta whatever the speed) or the paper's ``"paper"`` 1 / (1 + |x|^2) in SI units
 (then gamma must be ~1e5 at 10-20 mm/s, E8). The law exactly as printed is ``weighting = "paper"``,
@@ -51,10 +82,12 @@ The caller resets the estimator when the tool meets a new surface.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
+from scipy.signal import lfilter
 
 from flexserve.estimation.contact import cross
 
@@ -65,16 +98,17 @@ __all__ = ["NormalEstimator", "NormalEstimatorConfig", "NormalEstimatorState"]
 class NormalEstimatorConfig:
     """Gains of the adaptive law (30)-(32).
 
-    Defaults: normalised regressors, gamma = 100, beta0 = 10 1/s (rate ~ gamma/beta0 = 10 1/s,
-    memory 1/beta0 = 0.1 s), adaptive forgetting up to 200 1/s (memory 5 ms) when eq. 29 is
-    violated by e_ref = 0.05 (~3 deg) over 10 ms. Faster gains (e.g. 500 / 20 / 400) track the
-    membrane's creases about twice as fast in open loop, but the force controller moves along the
-    estimate, and with them its force error on the membrane grows tenfold
-    (:mod:`flexserve.experiments.control_experiment`); these keep both. On a curved surface the error is mostly lag,
-    about (turn rate) x (1/beta + beta/gamma), so these are much faster than docs/model.md §8's
-    25 / 5 1/s; the membrane's creases need the adaptive memory to re-converge within 0.1 s
-    (``flexserve reproduce``, rows "normal ..."). The paper's law as printed: ``weighting =
-    "paper"``, ``max_beta_per_s = beta_per_s`` and gammas ~1e5 (docs/model.md E8).
+    Defaults: normalised regressors; gamma2 = 500 and beta0 = 20 1/s (the eta regressor tracks at
+    ~gamma2/beta0 = 25 1/s with a 50 ms memory; a force controller pressing along the estimate does
+    not disturb it); gamma1 = 100 when settled, scheduled up to 2500 (~125 1/s) while eq. 27 is
+    violated on average at a steady force (module docstring); adaptive forgetting up to 400 1/s
+    (memory 2.5 ms) when eq. 29 is violated by e_ref = 0.05 (~3 deg) over 20 ms. A *constant* gamma1
+    of 500 tracks about as fast in open loop but makes the force controller oscillate on the
+    membrane (:mod:`flexserve.experiments.control_experiment`); the schedule keeps the closed loop's
+    figures. On a curved surface the error is mostly lag, about (turn rate) x (1/beta + beta/gamma),
+    so these are much faster than docs/model.md §8's 25 / 5 1/s. The paper's law as printed:
+    ``weighting = "paper"``, ``max_beta_per_s = beta_per_s``, ``max_gamma1 = gamma1`` and gammas
+    ~1e5 (docs/model.md E8).
 
     gamma1: gain on the contact-velocity regressor pdot_c (eq. 31) [1/s with "normalised"].
     gamma2: gain on the force regressor eta = f_c x pdot_c (eq. 32); 0 disables it (then n is
@@ -82,8 +116,11 @@ class NormalEstimatorConfig:
     beta_per_s: forgetting rate beta0 of L1, L2 [1/s]; 0 = no forgetting (then no adaptive forgetting).
     max_beta_per_s: the largest forgetting rate of the adaptive memory [1/s]; equal to beta_per_s
         (or below it) = constant forgetting, the paper's law.
-    prediction_error_ref: e at which the forgetting reaches max_beta_per_s (unit regressors).
-    prediction_error_time_s: averaging time of the signed prediction errors e_1, e_2 [s].
+    max_gamma1: the largest scheduled gamma1 [1/s]; equal to gamma1 (or below it) = constant gamma1.
+    force_rate_ref_N_s: d|f_c|/dt at which the gamma1 schedule is halved [N/s] (the tool is pressing).
+    force_rate_time_s: low-pass time of d|f_c|/dt [s].
+    prediction_error_ref: e (e1) at which the forgetting (the gamma1 schedule) is complete (unit regressors).
+    prediction_error_time_s: averaging time of the signed prediction errors e1, e [s].
     weighting: "normalised" 1/(eps^2 + |x|^2) or "paper" 1/(1 + |x|^2) (SI units).
     eps_velocity_mps: eps of the pdot_c weight [m/s] ("normalised" only).
     eps_eta_Nmps: eps of the eta weight [N m/s] ("normalised" only).
@@ -94,24 +131,28 @@ class NormalEstimatorConfig:
     """
 
     gamma1: float = 100.0
-    gamma2: float = 100.0
-    beta_per_s: float = 10.0
-    max_beta_per_s: float = 200.0
+    gamma2: float = 500.0
+    beta_per_s: float = 20.0
+    max_beta_per_s: float = 400.0
+    max_gamma1: float = 2500.0
+    force_rate_ref_N_s: float = 0.4
+    force_rate_time_s: float = 0.05
     prediction_error_ref: float = 0.05
-    prediction_error_time_s: float = 0.01
+    prediction_error_time_s: float = 0.02
     weighting: Literal["normalised", "paper"] = "normalised"
     eps_velocity_mps: float = 1e-3
     eps_eta_Nmps: float = 2e-3
     min_sliding_speed_mps: float = 3e-3
 
     def __post_init__(self) -> None:
-        for name in ("gamma1", "gamma2", "beta_per_s", "max_beta_per_s", "min_sliding_speed_mps"):
+        for name in ("gamma1", "gamma2", "beta_per_s", "max_beta_per_s", "max_gamma1", "min_sliding_speed_mps"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0.0:
                 raise ValueError(f"NormalEstimatorConfig.{name} must be finite and >= 0, got {value!r}")
         if self.gamma1 + self.gamma2 <= 0.0:
             raise ValueError("NormalEstimatorConfig.gamma1 + gamma2 must be > 0 (no adaptation otherwise)")
-        for name in ("eps_velocity_mps", "eps_eta_Nmps", "prediction_error_ref", "prediction_error_time_s"):
+        for name in ("eps_velocity_mps", "eps_eta_Nmps", "prediction_error_ref", "prediction_error_time_s",
+                     "force_rate_ref_N_s", "force_rate_time_s"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0.0:
                 raise ValueError(f"NormalEstimatorConfig.{name} must be finite and > 0, got {value!r}")
@@ -127,7 +168,10 @@ class NormalEstimatorState:
 
     normal: current unit estimate n_c (world frame).
     L1, L2: the integrated regressor matrices of eq. 31 / 32 (3 x 3, symmetric).
-    prediction_error: the averaged signed error e of the adaptive forgetting.
+    prediction_error: the averaged signed error e of the adaptive forgetting (eq. 29).
+    velocity_error: the averaged signed error e1 of the gamma1 schedule (eq. 27).
+    force_magnitude_N, force_rate_N_s: the last |f_c| in contact (NaN out of contact) and the
+        low-passed d|f_c|/dt.
     adapted_samples: samples that updated the estimate since the last reset.
     rejected_samples: samples skipped because an input was not finite.
     """
@@ -136,6 +180,9 @@ class NormalEstimatorState:
     L1: np.ndarray
     L2: np.ndarray
     prediction_error: float = 0.0
+    velocity_error: float = 0.0
+    force_magnitude_N: float = float("nan")
+    force_rate_N_s: float = 0.0
     adapted_samples: int = 0
     rejected_samples: int = 0
 
@@ -159,8 +206,7 @@ class NormalEstimator:
     def state(self) -> NormalEstimatorState:
         """A copy of the current state."""
         s = self._state
-        return NormalEstimatorState(s.normal.copy(), s.L1.copy(), s.L2.copy(), s.prediction_error, s.adapted_samples,
-                                    s.rejected_samples)
+        return replace(s, normal=s.normal.copy(), L1=s.L1.copy(), L2=s.L2.copy())
 
     @property
     def normal(self) -> np.ndarray:
@@ -175,6 +221,23 @@ class NormalEstimator:
         if self.config.weighting == "normalised":
             return 1.0 / (eps * eps + squared_norm)
         return 1.0 / (1.0 + squared_norm)
+
+    def _force_rate(self, magnitude_N: np.ndarray, valid: np.ndarray, smoothing: float, dt_s: float) -> np.ndarray:
+        """d|f_c|/dt low-passed (first order) over each run of valid samples; 0 and restarted elsewhere.
+
+        Updates ``force_magnitude_N`` and ``force_rate_N_s`` of the state (the filter carries over blocks)."""
+        state = self._state
+        rate = np.zeros(magnitude_N.shape[0])
+        edges = np.flatnonzero(np.diff(np.concatenate([[False], valid, [False]]).astype(np.int8)))
+        for start, stop in zip(edges[::2], edges[1::2]):  # runs of valid samples, usually one per block
+            carried = start == 0 and np.isfinite(state.force_magnitude_N)
+            previous = np.concatenate([[state.force_magnitude_N if carried else magnitude_N[start]], magnitude_N[start:stop - 1]])
+            zi = [(1.0 - smoothing) * (state.force_rate_N_s if carried else 0.0)]
+            rate[start:stop], _ = lfilter([smoothing], [1.0, smoothing - 1.0], (magnitude_N[start:stop] - previous) / dt_s, zi=zi)
+        if valid.shape[0]:
+            state.force_magnitude_N = float(magnitude_N[-1]) if valid[-1] else float("nan")
+            state.force_rate_N_s = float(rate[-1])
+        return rate
 
     def update(
         self, contact_velocity_mps: np.ndarray, contact_force_N: np.ndarray, in_contact: np.ndarray, dt_s: float
@@ -210,21 +273,28 @@ class NormalEstimator:
         gain0 = -np.expm1(-beta0 * dt_s) / beta0 if beta0 > 0.0 else dt_s
         w1 = self._weights(speed_sq, cfg.eps_velocity_mps)
         w2 = self._weights(eta_sq, cfg.eps_eta_Nmps)
+        x1 = velocity / np.sqrt(cfg.eps_velocity_mps**2 + speed_sq)[:, None]  # unit size, for e1
         x2 = eta / np.sqrt(cfg.eps_eta_Nmps**2 + eta_sq)[:, None]  # unit size, for e
+        force_magnitude = np.sqrt(np.einsum("ij,ij->i", force, force))
         d_L1 = w1[:, None, None] * velocity[:, :, None] * velocity[:, None, :]  # eq. 31 input, (n, 3, 3)
         d_L2 = w2[:, None, None] * eta[:, :, None] * eta[:, None, :]  # eq. 32 input
         adaptive = beta0 > 0.0 and cfg.max_beta_per_s > beta0
+        gamma1_boost = max(0.0, cfg.max_gamma1 - cfg.gamma1)
         smoothing = -np.expm1(-dt_s / cfg.prediction_error_time_s)
+        rate_smoothing = -np.expm1(-dt_s / cfg.force_rate_time_s)
 
         state = self._state
+        force_rate = self._force_rate(force_magnitude, contact & finite, rate_smoothing, dt_s).tolist()
         L1, L2, normal = state.L1, state.L2, state.normal
-        error = state.prediction_error
+        error, error1 = state.prediction_error, state.velocity_error
+        speed_sq_list = speed_sq.tolist()
         normals = np.empty_like(velocity)
         for k in range(velocity.shape[0]):
             # sliding means moving along the surface: the speed across the current estimate counts,
             # not the pressing speed along it (which would tilt n towards the tangent plane)
-            along = velocity[k] @ normal
-            if adapt[k] and speed_sq[k] - along * along < cfg.min_sliding_speed_mps**2:
+            along = float(velocity[k] @ normal)
+            sliding_sq = speed_sq_list[k] - along * along
+            if adapt[k] and sliding_sq < cfg.min_sliding_speed_mps**2:
                 adapt[k] = False
             if adapt[k]:
                 beta, gain = beta0, gain0
@@ -232,14 +302,21 @@ class NormalEstimator:
                     error += smoothing * (normal @ x2[k] - error)
                     beta = beta0 + (cfg.max_beta_per_s - beta0) * min(1.0, (error / cfg.prediction_error_ref) ** 2)
                     gain = -np.expm1(-beta * dt_s) / beta0
+                # scheduled gamma1: eq. 27 violated on average while the force is steady (module docstring)
+                error1 += smoothing * (normal @ x1[k] - error1)
+                evidence = min(1.0, (error1 / cfg.prediction_error_ref) ** 2)
+                # and only at twice the sliding bar: slowing down, the deflection relaxes (pdot_c is the TCP's)
+                evidence *= min(1.0, math.sqrt(sliding_sq) / cfg.min_sliding_speed_mps - 1.0) ** 2
+                gamma1 = cfg.gamma1 + gamma1_boost * evidence / (1.0 + (force_rate[k] / cfg.force_rate_ref_N_s) ** 2)
                 decay = np.exp(-beta * dt_s)
                 L1 = decay * L1 + gain * d_L1[k]
                 L2 = decay * L2 + gain * d_L2[k]
-                eigenvalues, eigenvectors = np.linalg.eigh(cfg.gamma1 * L1 + cfg.gamma2 * L2)
+                eigenvalues, eigenvectors = np.linalg.eigh(gamma1 * L1 + cfg.gamma2 * L2)
                 flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ normal))  # e^{-A dt} n
                 normal = flowed / np.sqrt(flowed @ flowed)  # eq. 30, exact for A held over the step
             normals[k] = normal
-        state.L1, state.L2, state.normal, state.prediction_error = L1, L2, normal, float(error)
+        state.L1, state.L2, state.normal = L1, L2, normal
+        state.prediction_error, state.velocity_error = float(error), float(error1)
         state.adapted_samples += int(np.count_nonzero(adapt))
         state.rejected_samples += int(np.count_nonzero(~finite))
         return normals

@@ -1,6 +1,7 @@
 """Surface-normal estimation on the full plant along several paths: the membrane (Fig. 9) and tilted planes.
 
-Each run slides the tool (vertical, ~2 N, 12 mm/s) along a straight path with
+Each run slides the tool (vertical, ~2 N, 12 mm/s) along a path (a polyline: lines, an arc, a circle, a
+zig-zag) with
 :class:`~flexserve.sim.scenarios.SurfaceSlide`, feeds the plant's F/T readings and TCP states
 through the same :class:`~flexserve.core.pipeline.EstimationPipeline` as the daemon (tared on the
 approach, which starts out of contact) and compares the estimated normal with the plant's true
@@ -14,7 +15,10 @@ Figures (degrees, seconds):
   paper's Fig. 9; ``*_interior`` only ≥ 5 mm from a crease (the membrane's edge, where its slope
   meets the flat base); and the worst time to re-converge below 5° after crossing a crease, until
   the path reaches the next crease band (``reconverge_s``);
-* plane: the time from the start of the slide until the error stays below 2°, and the final error.
+* plane: the time from the start of the slide until the error stays below 2° and until it first
+  gets there; the largest error after that (at a zig-zag's corners the tip sticks while the TCP
+  turns, and the contact velocity, which ignores the deflection rate, briefly is not the tip's) and
+  the final error.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from flexserve.sim.plant import Plant, PlantConfig
 from flexserve.sim.scenarios import MEMBRANE_CENTRE_M, PLANE_POINT_M, SurfaceSlide, tabulated_membrane, tilted_plane
 from flexserve.sim.sensor import SensorNoise
 
-__all__ = ["MEMBRANE_PATHS", "MembraneJudgement", "NormalRun", "membrane_figures", "membrane_path", "normal_run",
+__all__ = ["MEMBRANE_PATHS", "PLANE_PATHS", "MembraneJudgement", "NormalRun", "membrane_figures", "membrane_path", "normal_run",
            "plane_figures", "plane_path"]
 
 BLOCK_SAMPLES = 64  # ~8 ms of sensor samples per pipeline call, as the daemon does
@@ -41,12 +45,33 @@ RECONVERGED_DEG = 5.0
 PLANE_CONVERGED_DEG = 2.0
 ROBOT_RATE_HZ = 500.0
 
-#: Membrane paths in its unit coordinates (half-width 1 = 50 mm): the paper's line at y = -0.5 both
-#: ways, and a diagonal that passes the re-entrant corner 18 mm away. All start and end on the flat base.
+
+
+def _arc(centre: tuple[float, float], radius: float, from_deg: float, to_deg: float, corners: int) -> tuple[tuple[float, float], ...]:
+    """``corners`` + 1 points on a circle, from one angle to the other (a polygon the slide follows)."""
+    angles = np.deg2rad(np.linspace(from_deg, to_deg, corners + 1))
+    return tuple((centre[0] + radius * float(np.cos(a)), centre[1] + radius * float(np.sin(a))) for a in angles)
+
+
+#: Membrane paths in its unit coordinates (half-width 1 = 50 mm), as polylines: the paper's line at
+#: y = -0.5 both ways, a diagonal that passes the re-entrant corner 18 mm away, and an arc that sags
+#: from the line's ends to y = -0.8 (radius 2.17, so the sliding direction turns by 61 deg). All
+#: start and end on the flat base.
 MEMBRANE_PATHS = {
     "line": ((-1.1, -0.5), (1.1, -0.5)),
     "line_reversed": ((1.1, -0.5), (-1.1, -0.5)),
     "diagonal": ((-0.6, -1.1), (1.1, 0.6)),
+    "arc": _arc((0.0, 1.367), 2.167, 239.5, 300.5, 48),
+}
+
+#: Slides on a tilted plane in metres from :data:`PLANE_POINT_M` (the plane rises towards -x): down the
+#: fall line, along the level line, a circle of 6 mm radius (the sliding direction turns once round)
+#: and a zig-zag of four 10.6 mm legs at +-45 deg to the fall line.
+PLANE_PATHS = {
+    "fall_line": ((-0.015, 0.0), (0.015, 0.0)),
+    "level_line": ((0.0, -0.015), (0.0, 0.015)),
+    "circle": _arc((0.0, 0.0), 0.006, 180.0, 540.0, 72),
+    "zigzag": ((-0.015, -0.00375), (-0.0075, 0.00375), (0.0, -0.00375), (0.0075, 0.00375), (0.015, -0.00375)),
 }
 
 
@@ -64,22 +89,21 @@ class NormalRun:
     slide_end_s: float
 
 
+def _slide(name: str, surface, offset_xy_m: tuple[float, float], points_m, speed_m_s: float) -> SurfaceSlide:
+    xy = [(offset_xy_m[0] + x, offset_xy_m[1] + y) for x, y in points_m]
+    return SurfaceSlide(name, surface, xy[0], xy[-1], via_xy_m=tuple(xy[1:-1]), speed_m_s=speed_m_s)
+
+
 def membrane_path(name: str, speed_m_s: float = 0.012) -> SurfaceSlide:
     """One of :data:`MEMBRANE_PATHS` on the tabulated membrane at :data:`MEMBRANE_CENTRE_M`."""
-    (u0, v0), (u1, v1) = MEMBRANE_PATHS[name]
-    x0, y0, _ = MEMBRANE_CENTRE_M
     scale = MembraneConfig().scale_xy_m
-    return SurfaceSlide(f"membrane {name}", tabulated_membrane(), (x0 + scale * u0, y0 + scale * v0),
-                        (x0 + scale * u1, y0 + scale * v1), speed_m_s=speed_m_s)
+    points = [(scale * u, scale * v) for u, v in MEMBRANE_PATHS[name]]
+    return _slide(f"membrane {name}", tabulated_membrane(), MEMBRANE_CENTRE_M[:2], points, speed_m_s)
 
 
-def plane_path(tilt_deg: float, across: bool, length_m: float = 0.03, speed_m_s: float = 0.012) -> SurfaceSlide:
-    """A straight slide on a plane tilted by ``tilt_deg`` (rising towards -x): down its fall line, or
-    ``across`` it along the level line."""
-    x0, y0, _ = PLANE_POINT_M
-    half = 0.5 * length_m
-    start, end = ((x0, y0 - half), (x0, y0 + half)) if across else ((x0 - half, y0), (x0 + half, y0))
-    return SurfaceSlide(f"plane {tilt_deg:g} deg", tilted_plane(tilt_deg), start, end, speed_m_s=speed_m_s)
+def plane_path(tilt_deg: float, name: str, speed_m_s: float = 0.012) -> SurfaceSlide:
+    """One of :data:`PLANE_PATHS` on a plane tilted by ``tilt_deg`` (rising towards -x)."""
+    return _slide(f"plane {tilt_deg:g} deg {name}", tilted_plane(tilt_deg), PLANE_POINT_M[:2], PLANE_PATHS[name], speed_m_s)
 
 
 def normal_run(scenario: SurfaceSlide, pipeline: PipelineConfig | None = None, noise: SensorNoise | None = None,
@@ -174,8 +198,17 @@ def membrane_figures(run: NormalRun, transient_s: float = 0.5) -> MembraneJudgem
 
 
 def plane_figures(run: NormalRun) -> dict[str, float]:
-    """Time from the slide's start until the error stays below 2°, and the error at the end."""
-    above = np.flatnonzero(run.error_deg >= PLANE_CONVERGED_DEG)
-    settled = run.time_s[above[-1]] - run.slide_start_s + 1.0 / ROBOT_RATE_HZ if len(above) else 0.0
-    return {"converged_s": float(settled), "final_deg": float(run.error_deg[-1]),
-            "initial_deg": float(run.error_deg[0]), "slide_s": float(run.slide_end_s - run.slide_start_s)}
+    """Time from the slide's start until the error stays below 2° (``converged_s``) and until it first
+    drops below 2° (``reached_s``); the largest error after that (a zig-zag's corners) and the time spent
+    above 2° after it; the error at the end."""
+    since = run.time_s - run.slide_start_s
+    above = run.error_deg >= PLANE_CONVERGED_DEG
+    late = np.flatnonzero(above)
+    settled = since[late[-1]] + 1.0 / ROBOT_RATE_HZ if len(late) else 0.0
+    first = int(np.argmax(~above)) if (~above).any() else len(above)
+    after = run.error_deg[first:]
+    return {"converged_s": float(settled), "reached_s": float(since[first]) if first < len(above) else float("nan"),
+            "max_deg_after_reached": float(after.max()) if len(after) else float("nan"),
+            "above_after_reached_s": float(np.count_nonzero(above[first:]) / ROBOT_RATE_HZ),
+            "final_deg": float(run.error_deg[-1]), "initial_deg": float(run.error_deg[0]),
+            "slide_s": float(run.slide_end_s - run.slide_start_s)}

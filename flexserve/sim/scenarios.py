@@ -154,6 +154,7 @@ class SurfaceSlide(_Scripted):
     return_s: float = 2.0
     lift_m: float = 0.003
     profile_step_m: float = 2.5e-4
+    via_xy_m: tuple[tuple[float, float], ...] = ()  # corners between start and end (a polyline); () = straight
     mount: ToolMount = field(default_factory=ToolMount, repr=False)
     beam: BeamParameters = field(default_factory=lambda: BeamParameters(n_elements=10), repr=False)
     contact: ContactParameters = field(default_factory=ContactParameters, repr=False)
@@ -171,18 +172,20 @@ class SurfaceSlide(_Scripted):
                 raise ValueError(f"SurfaceSlide.{key} = {getattr(self, key)!r}: must be > 0")
         if not self.dwell_s >= 0:
             raise ValueError(f"SurfaceSlide.dwell_s = {self.dwell_s!r}: must be >= 0")
-        start, end = np.asarray(self.start_xy_m, float), np.asarray(self.end_xy_m, float)
-        length = float(np.linalg.norm(end - start))
+        corners = np.array([self.start_xy_m, *self.via_xy_m, self.end_xy_m], float)
+        at = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))])
+        length = float(at[-1])
         if not length > 0:
             raise ValueError("SurfaceSlide: start_xy_m and end_xy_m must differ")
         rotation = Rotation.from_rotvec(self.rotvec).as_matrix()
         rotation_world_nozzle = rotation @ self.mount.R_tcp_nozzle
         axis = rotation_world_nozzle[:, 0]
         s = np.linspace(0.0, length, max(2, int(np.ceil(length / self.profile_step_m)) + 1))
-        xy = start + np.outer(s / length, end - start)
+        xy = np.column_stack([np.interp(s, at, corners[:, 0]), np.interp(s, at, corners[:, 1])])
         tip = np.column_stack([xy, np.asarray(self.surface.height(xy[:, 0], xy[:, 1]), float)])
         normal = np.asarray(self.surface.normal(xy[:, 0], xy[:, 1]), float)
-        direction = np.tile(np.append((end - start) / length, 0.0), (len(s), 1))
+        heading = np.gradient(xy, s, axis=0)
+        direction = np.column_stack([heading / np.linalg.norm(heading, axis=1, keepdims=True), np.zeros(len(s))])
         curve = quasi_static_rigid_tip_m(
             tip, normal, direction, rotation_world_nozzle, self.contact_force_N, self.contact, BeamModel(self.beam)
         )

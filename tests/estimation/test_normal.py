@@ -105,7 +105,7 @@ def test_fixed_point_is_eigenvector_of_the_smallest_eigenvalue() -> None:
     velocities = np.array([[0.02, 0.0, 0.004], [0.0, 0.015, 0.0], [0.01, 0.01, -0.003]])
     forces = np.array([[0.0, 1.0, 2.0], [1.5, 0.0, 2.0], [-0.5, 0.5, 1.0]])
     cycles = 1500  # 9 s
-    config = NormalEstimatorConfig(gamma1=25.0, gamma2=10.0, beta_per_s=2.0, max_beta_per_s=2.0)
+    config = NormalEstimatorConfig(gamma1=25.0, gamma2=10.0, beta_per_s=2.0, max_beta_per_s=2.0, max_gamma1=25.0)  # constant gains
     estimator = NormalEstimator(config, initial_normal=VERTICAL)
     estimator.update(np.tile(velocities, (cycles, 1)), np.tile(forces, (cycles, 1)), np.ones(3 * cycles, bool), DT)
     state = estimator.state
@@ -198,6 +198,9 @@ def test_tracks_the_membrane_path() -> None:
         ({"weighting": "unit"}, "weighting"),
         ({"max_beta_per_s": -1.0}, "max_beta_per_s"),
         ({"prediction_error_ref": 0.0}, "prediction_error_ref"),
+        ({"max_gamma1": -1.0}, "max_gamma1"),
+        ({"force_rate_ref_N_s": 0.0}, "force_rate_ref_N_s"),
+        ({"force_rate_time_s": float("nan")}, "force_rate_time_s"),
     ],
 )
 def test_config_errors_name_the_field(kwargs: dict, field: str) -> None:
@@ -237,3 +240,37 @@ def test_adaptive_forgetting_re_converges_faster_after_a_crease() -> None:
 
     adaptive, constant = NormalEstimatorConfig(), NormalEstimatorConfig(max_beta_per_s=NormalEstimatorConfig().beta_per_s)
     assert settle(adaptive) < 0.8 * settle(constant)
+
+
+def test_scheduled_gamma1_speeds_up_the_fall_line() -> None:
+    """Sliding down the fall line only eq. 27 sees the tilt (eta stays perpendicular to n): the schedule
+    raises gamma1 while n . pdot_c stays off zero at a steady force, and the 2 deg target is met."""
+    uphill = np.cross(PLANE.unit_normal, np.array([1.0, 0.0, 0.0]))
+    velocity = np.tile(0.012 * uphill, (int(RATE_HZ), 1))
+    force = coulomb_contact_force(PLANE.unit_normal, velocity)
+    scheduled = time_to_within(angle_between_deg(run(NormalEstimatorConfig(), velocity, force), PLANE.unit_normal), 2.0)
+    constant = NormalEstimatorConfig(max_gamma1=NormalEstimatorConfig().gamma1)
+    unscheduled = time_to_within(angle_between_deg(run(constant, velocity, force), PLANE.unit_normal), 2.0)
+    assert scheduled < 0.3 < unscheduled
+
+
+def test_pressing_holds_the_gamma1_schedule_back() -> None:
+    """A force controller pressing along the estimate: pdot_c gets a 2 Hz component along n while |f|
+    swings with it (the contact giving way). Without the force-rate factor (a huge force_rate_ref) the
+    schedule follows the pressing; the factor takes most of that back towards the constant gamma1's error."""
+    t = np.arange(int(2.0 * RATE_HZ)) * DT
+    level = np.array([1.0, 0.0, 0.0])
+    pressing = 0.002 * np.sin(2 * np.pi * 2.0 * t)  # m/s along n
+    velocity = 0.008 * level + pressing[:, None] * PLANE.unit_normal
+    force = coulomb_contact_force(PLANE.unit_normal, 0.008 * np.tile(level, (len(t), 1)))
+    force *= (1.0 + 0.2 * np.cos(2 * np.pi * 2.0 * t))[:, None]  # |f| rate ~5 N/s
+
+    def mean_error(config: NormalEstimatorConfig) -> float:
+        errors = angle_between_deg(run(config, velocity, force, initial=PLANE.unit_normal), PLANE.unit_normal)
+        return float(errors[int(0.5 * RATE_HZ):].mean())
+
+    default = NormalEstimatorConfig()
+    constant = mean_error(NormalEstimatorConfig(max_gamma1=default.gamma1))
+    ungated = mean_error(NormalEstimatorConfig(force_rate_ref_N_s=1e6))
+    assert ungated > 2.0 * constant
+    assert mean_error(default) - constant < 0.4 * (ungated - constant)
