@@ -13,10 +13,19 @@ stamps at publish; so per browser:
 * lag = browser clock at the DOM update - sample time = daemon publish -> Zenoh -> viewer tick ->
   websocket -> React commit (same host, same clock; the readout has ms resolution).
 
+Where the browser's time goes, per delivered update: CPU of each Chromium process type (the
+renderer runs the page's JS, the GPU process runs software WebGL) and, from the DevTools
+Performance domain, the renderer main thread's task, script, layout and style time. The page applies
+Viser's queued messages once per rendered frame, so with the canvas shown updates/s is the frame
+rate, and the cost of one frame is what to cut. Without a GPU the software compositor reads every
+frame of the canvas back, so the main thread's task time beyond its script is mostly waiting for
+the GPU process to finish drawing that frame.
+
 Targets: first frame within 5 s; >= 20 updates/s with the 3D canvas in one software-WebGL browser
 (>= 30 with the canvas hidden), lag p99 <= 100 ms. Needs /usr/bin/chromium and playwright.
 
     .venv/bin/python benchmarks/viewer.py [--seconds 10] [--rate 30] [--browsers 1] [--environment-map]
+                                          [--fixed-dpr 0.5] [--hide-canvas]
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import datetime
 import io
 import multiprocessing
 import os
+import re
 import resource
 import sys
 import tempfile
@@ -63,7 +73,8 @@ _OBSERVE_JS = """() => {
 
 
 def _process_cpu_s() -> dict[int, tuple[str, float]]:
-    """(name, user + system CPU seconds) of every process descending from this one (Linux /proc)."""
+    """(name, user + system CPU seconds) of every process descending from this one (Linux /proc);
+    a Chromium child is named by its ``--type`` (renderer, gpu-process, utility, ...)."""
     table: dict[int, tuple[int, str, float]] = {}
     tick = os.sysconf("SC_CLK_TCK")
     for stat in Path("/proc").glob("[0-9]*/stat"):
@@ -72,6 +83,12 @@ def _process_cpu_s() -> dict[int, tuple[str, float]]:
         except OSError:
             continue
         name, fields = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :].split()
+        if "chrom" in name:
+            try:  # zygote children rewrite their command line into one space-separated string
+                kind = re.search(rb"--type=([a-z-]+)", (stat.parent / "cmdline").read_bytes())
+            except OSError:
+                kind = None
+            name = f"chromium {kind.group(1).decode() if kind else 'browser'}"
         table[int(stat.parent.name)] = (int(fields[1]), name, (int(fields[11]) + int(fields[12])) / tick)
     own, frontier = {}, [os.getpid()]
     while frontier:
@@ -88,6 +105,14 @@ def _cpu_share(before: dict[int, tuple[str, float]], after: dict[int, tuple[str,
     """CPU of the matching processes over the window, in % of one core."""
     used = sum(cpu - before.get(pid, (name, 0.0))[1] for pid, (name, cpu) in after.items() if match(pid, name))
     return 100.0 * used / wall_s
+
+
+#: DevTools Performance metrics of the renderer main thread [s], reported per update
+RENDERER_METRICS = ("TaskDuration", "ScriptDuration", "LayoutDuration", "RecalcStyleDuration")
+
+
+def _renderer_metrics(cdp) -> dict[str, float]:
+    return {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"] if m["name"] in RENDERER_METRICS}
 
 
 def _run_daemon(endpoint: str, stop: multiprocessing.synchronize.Event) -> None:
@@ -132,6 +157,8 @@ def main() -> int:
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=800)
     parser.add_argument("--environment-map", action="store_true", help="viewer.scene.environment_map = true (off by default)")
+    parser.add_argument("--fixed-dpr", type=float, default=None,
+                        help="open the page with Viser's ?fixedDpr= (canvas pixels per CSS pixel; default: adaptive)")
     parser.add_argument("--hide-canvas", action="store_true",
                         help="hide the 3D canvas (no WebGL rendering): delivery to the GUI without software rendering")
     args = parser.parse_args()
@@ -157,7 +184,8 @@ def main() -> int:
                     page = context.pages[0] if context.pages else context.new_page()
                     page.set_default_timeout(30_000)
                     opened = time.monotonic()
-                    page.goto(viewer.operator_url)
+                    suffix = "" if args.fixed_dpr is None else f"&fixedDpr={args.fixed_dpr:g}"
+                    page.goto(viewer.operator_url + suffix)
                     if index == 0 and not args.hide_canvas:
                         first_frame_s = _first_frame_s(page, opened, args.width)
                     if args.hide_canvas:  # hide react-three-fiber's canvas root: out of view, Viser stops rendering
@@ -174,10 +202,14 @@ def main() -> int:
                 time.sleep(2.0)  # warm-up: scene built, plots filled
                 for page in pages:
                     assert page.evaluate(_OBSERVE_JS), "Sample time readout not found"
+                cdp = contexts[0].new_cdp_session(pages[0])
+                cdp.send("Performance.enable")
                 ticks0, late0 = viewer.stats.ticks, viewer.stats.late_ticks
+                metrics0 = _renderer_metrics(cdp)
                 cpu0, children0, wall0 = resource.getrusage(resource.RUSAGE_SELF), _process_cpu_s(), time.monotonic()
                 time.sleep(args.seconds)
                 cpu1, children1 = resource.getrusage(resource.RUSAGE_SELF), _process_cpu_s()
+                metrics1 = _renderer_metrics(cdp)
                 wall = time.monotonic() - wall0
                 ticks, late = viewer.stats.ticks - ticks0, viewer.stats.late_ticks - late0
                 results = [page.evaluate("() => window.__updates") for page in pages]
@@ -198,11 +230,22 @@ def main() -> int:
     daemon_cpu = _cpu_share(children0, children1, wall, lambda pid, name: pid == daemon.pid)
     print(f"CPU over the window: {args.browsers} Chromium {browsers_cpu:.0f} %, synthetic daemon {daemon_cpu:.0f} % "
           f"(of one core; {os.cpu_count()} cores)")
+    updates = max(1, len(_figures(results[0], wall)[1]))  # browser 1's: the per-update denominators
+    kinds = sorted({name for name, _cpu in children1.values() if name.startswith("chromium")})
+    per_kind = ", ".join(  # CPU share [% of a core] x wall [s] x 10 = CPU [ms]
+        f"{kind.removeprefix('chromium ')} "
+        f"{10 * wall * _cpu_share(children0, children1, wall, lambda _pid, name, k=kind: name == k) / updates:.0f}"
+        for kind in kinds)
+    thread = ", ".join(f"{name.removesuffix('Duration').lower()} {1e3 * (metrics1[name] - metrics0[name]) / updates:.0f}"
+                       for name in RENDERER_METRICS if name in metrics0 and name in metrics1)
+    print(f"browser CPU per update [ms] (all {args.browsers} browsers over browser 1's updates): {per_kind}; "
+          f"browser 1 renderer main thread: {thread}")
     print(f"viewer: {args.rate:g} Hz configured, {ticks / wall:.1f} ticks/s, {late} late ticks, "
           f"max tick {max_tick_ms:.1f} ms, CPU {100 * cpu_s / wall:.0f} % of one core "
           f"(viewer + playwright client), {clients} browser clients, {args.width}x{args.height} px"
           f"{', 3D canvas hidden' if args.hide_canvas else ''}"
-          f"{', environment map' if args.environment_map else ''}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+          f"{', environment map' if args.environment_map else ''}"
+          f"{f', fixedDpr {args.fixed_dpr:g}' if args.fixed_dpr is not None else ''}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ok = True
     if not args.hide_canvas:
         shown = "not within 30 s" if first_frame_s is None else f"{first_frame_s:.1f} s"

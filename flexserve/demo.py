@@ -2,10 +2,10 @@
 
 Starts three processes — the estimator daemon (`flexserve run`, the shipped web_config), the viewer
 (`flexserve view`) and then the simulated Axia80 and UR controller (`flexserve sim`, membrane
-scenario) — and prints the URL to open only once the page will show live data (the daemon's
-liveliness token seen and its first estimate received); until then one progress line. Separate
-processes, so the plant, the daemon and the viewer each get a core's worth of Python rather than
-sharing one interpreter's lock. Everything listens on 127.0.0.1 only.
+scenario, publishing its real-time health on ``sim/status``) — and prints the URL to open only once
+the page will show live data (the daemon's liveliness token seen and its first estimate received);
+until then one progress line. Separate processes, so the plant, the daemon and the viewer each get
+a core's worth of Python rather than sharing one interpreter's lock. Everything listens on 127.0.0.1 only.
 
 The terminal shows what a user needs, not the start-up's own noise: the children run in their own
 session (Ctrl-C reaches the demo alone, which stops them in reverse order) and their output passes
@@ -244,7 +244,8 @@ def _supervise(args: argparse.Namespace, config, children: _Children, stop: thre
     progress.show("flexserve demo: starting the daemon and the viewer", 0.0)
     children.start("run", "run", "--config", str(args.config), *control)
     children.start("view", "view", "--robot", config.robot.id, "--port", str(args.port))
-    with Bus(config.zenoh_config_path().parent / "zenoh-client.json5") as bus:
+    zenoh_dir = config.zenoh_config_path().parent  # the shipped sessions beside the daemon's: client, simulator
+    with Bus(zenoh_dir / "zenoh-client.json5") as bus:
         estimates = bus.subscribe(config.robot.id, Estimate, newest_only=True)
         statuses = bus.subscribe(config.robot.id, Status, newest_only=True)
         stage = "daemon"
@@ -268,7 +269,8 @@ def _supervise(args: argparse.Namespace, config, children: _Children, stop: thre
                 stop.wait(VIEWER_STARTUP_S)
                 children.start("sim", "sim", "--scenario", "twist" if args.control else args.scenario, "--seed",
                                str(args.seed), *rate, "--ft-port", str(config.ft_sensor.port), "--http-port",
-                               str(config.ft_sensor.http_port), "--rtde-port", str(config.robot_controller.port))
+                               str(config.ft_sensor.http_port), "--rtde-port", str(config.robot_controller.port),
+                               "--zenoh-config", str(zenoh_dir / "zenoh-sim.json5"), "--robot-id", config.robot.id)
                 stage = "simulator"
             elif stage == "simulator" and estimates.recv(timeout_s=0.5) is not None:
                 children.go_live()

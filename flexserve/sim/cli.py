@@ -4,26 +4,38 @@ The lead's ``flexserve/cli.py`` wires :func:`add_arguments` and :func:`run` into
 Defaults: 127.0.0.1, RDT 49152/udp, calibration web page 8081/tcp (the real sensor uses 80, which
 needs privileges), RTDE 30004/tcp, 7812 Hz, Axia80-class noise.
 
-While it runs, a line every ``STATUS_PERIOD_S`` says so when the plant fell behind real time in
+While it runs, a line every ``TERMINAL_PERIOD_S`` says so when the plant fell behind real time in
 that period (late blocks, padded F/T samples, how far behind); the exit summary has the totals.
-The simulator has no Zenoh session, so this terminal line is its only status output.
+
+With ``--zenoh-config FILE`` it also publishes a :class:`~flexserve.bus.schema.SimStatus` every
+period on ``flexserve/<robot-id>/sim/status`` (the viewer's health banner shows it). Without that
+option it opens no Zenoh session at all. Zenoh peers do not forward between other peers, so a
+simulator that only connects to the daemon's peer is reached by the viewer only if it also listens
+(on loopback): the shipped ``zenoh-sim.json5`` does both, and ``flexserve demo`` uses it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import threading
 import time
+from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 
+from flexserve.bus.keys import validate_robot_id
+from flexserve.bus.schema import SimStatus
 from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults
 from flexserve.sim.rig import NOISE_LEVELS, RigConfig, RigStats, SimulatedRig
 from flexserve.sim.rtde_server import RTDEFaults
 from flexserve.sim.scenarios import SCENARIOS
 
 DEFAULT_HTTP_PORT = 8081
-STATUS_PERIOD_S = 2.0  # how often the terminal may say that the simulator is behind real time
+STATUS_PERIOD_S = 1.0  # how often SimStatus is sent (with --zenoh-config)
+TERMINAL_PERIOD_S = 2.0  # how often the terminal may say that the simulator is behind real time
+DEFAULT_ROBOT_ID = "ur5e"
 
 
 def _port(text: str) -> int:
@@ -62,6 +74,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise", choices=NOISE_LEVELS, default="axia80", help="F/T noise level (default axia80)")
     parser.add_argument(
         "--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: until Ctrl-C)"
+    )
+    parser.add_argument(
+        "--zenoh-config", type=Path, default=None, metavar="FILE",
+        help="publish SimStatus (real-time health) through a Zenoh session from this JSON5 file "
+        "(default: no Zenoh session)",
+    )
+    parser.add_argument(
+        "--robot-id", default=DEFAULT_ROBOT_ID, help=f"robot id of the SimStatus key (default {DEFAULT_ROBOT_ID})"
     )
     faults = parser.add_argument_group("fault injection")
     faults.add_argument(
@@ -152,19 +172,64 @@ def behind_line(before: RigStats, after: RigStats, period_s: float) -> str | Non
     )
 
 
-def _report_while_running(rig: SimulatedRig, stop: threading.Event, duration_s: float | None) -> None:
-    """Wait for ``stop`` (or ``duration_s``), printing :func:`behind_line` every period it applies."""
+def sim_status(before: RigStats, after: RigStats, period_s: float, robot_id: str, scenario: str) -> SimStatus:
+    """The SimStatus message of one status period (``period_s`` measured, > 0), from the same
+    counters as :func:`behind_line`: real time is kept when no block was late and nothing padded."""
+    late, padded = after.late_blocks - before.late_blocks, after.padded - before.padded
+    return SimStatus(
+        robot_id=robot_id,
+        stamp_ns=time.time_ns(),
+        realtime_ok=not (late or padded),
+        behind_s=after.behind_s,
+        max_behind_s=after.max_behind_s,
+        late_blocks=late,
+        padded=padded,
+        ft_rate_hz=(after.delivered - before.delivered) / period_s,
+        scenario=scenario,
+    )
+
+
+def _report_while_running(rig: SimulatedRig, stop: threading.Event, duration_s: float | None,
+                          publish: Callable[[SimStatus], None] | None, robot_id: str, scenario: str) -> None:
+    """Wait for ``stop`` (or ``duration_s``), printing :func:`behind_line` every period it applies
+    and handing every period's :func:`sim_status` to ``publish`` (when given)."""
     deadline = None if duration_s is None else time.monotonic() + duration_s
-    before = rig.stats()
+    before, since = rig.stats(), time.monotonic()
+    printed, printed_at = before, since
     while True:
         wait_s = STATUS_PERIOD_S if deadline is None else min(STATUS_PERIOD_S, deadline - time.monotonic())
         if stop.wait(max(wait_s, 0.0)) or (deadline is not None and time.monotonic() >= deadline):
             return
-        after = rig.stats()
-        line = behind_line(before, after, STATUS_PERIOD_S)
-        if line is not None:
-            print(line, flush=True)
-        before = after
+        after, now = rig.stats(), time.monotonic()
+        if now - printed_at >= TERMINAL_PERIOD_S - 1e-3:
+            line = behind_line(printed, after, TERMINAL_PERIOD_S)
+            if line is not None:
+                print(line, flush=True)
+            printed, printed_at = after, now
+        if publish is not None:
+            publish(sim_status(before, after, now - since, robot_id, scenario))
+        before, since = after, now
+
+
+def _status_publisher(stack: contextlib.ExitStack, config_file: Path | None,
+                      robot_id: str) -> Callable[[SimStatus], None] | None:
+    """The SimStatus publisher of a Zenoh session from ``config_file`` (closed with ``stack``), or
+    None without a file. Zenoh is imported only here: a bare simulator never loads it."""
+    if config_file is None:
+        return None
+    import zenoh
+
+    from flexserve.bus.client import Bus
+
+    try:
+        bus = stack.enter_context(Bus(config_file))
+    except OSError as error:  # e.g. no such file
+        raise OSError(f"--zenoh-config {config_file}: {error.strerror or error}") from None
+    except zenoh.ZError as error:  # e.g. its listen port in use
+        raise OSError(f"--zenoh-config {config_file}: {error}") from None
+    except ValueError as error:
+        raise ValueError(f"--zenoh-config {config_file}: {error}") from None
+    return bus.publisher(robot_id, SimStatus).put
 
 
 def run(args: argparse.Namespace) -> int:
@@ -174,6 +239,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"flexserve sim: {error}")
         return 2
+    try:
+        validate_robot_id(args.robot_id)
+    except ValueError as error:  # "robot_id = '…': must be …"
+        print(f"flexserve sim: --robot-id {args.robot_id!r}: {str(error).split(': ', 1)[-1]}")
+        return 2
     stop = threading.Event()
 
     def request_stop(signum: int, frame: FrameType | None) -> None:
@@ -181,7 +251,9 @@ def run(args: argparse.Namespace) -> int:
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with SimulatedRig(config) as rig:
+        with contextlib.ExitStack() as stack:
+            publish = _status_publisher(stack, args.zenoh_config, args.robot_id)
+            rig = stack.enter_context(SimulatedRig(config))
             host, ft_port = rig.ft_address
             rtde_host, rtde_port = rig.rtde_address
             print(
@@ -191,8 +263,10 @@ def run(args: argparse.Namespace) -> int:
             if rig.http_port is not None:
                 print(f"  Axia80 web    http://{host}:{rig.http_port}/netftapi2.xml")
             print(f"  UR RTDE       tcp://{rtde_host}:{rtde_port}")
+            if publish is not None:
+                print(f"  SimStatus     flexserve/{args.robot_id}/sim/status (Zenoh, every {STATUS_PERIOD_S:g} s)")
             print("Ctrl-C to stop.", flush=True)
-            _report_while_running(rig, stop, args.duration)
+            _report_while_running(rig, stop, args.duration, publish, args.robot_id, config.scenario)
             stats = rig.stats()
         print(
             f"flexserve sim: stopped after {stats.plant_time_s:.1f} s of plant time; "
@@ -205,6 +279,9 @@ def run(args: argparse.Namespace) -> int:
     except OSError as error:  # e.g. a port in use
         print(f"flexserve sim: {error}")
         return 1
+    except ValueError as error:  # a Zenoh config that zenoh rejects
+        print(f"flexserve sim: {error}")
+        return 2
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

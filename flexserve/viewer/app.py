@@ -6,7 +6,9 @@ their oldest), append every sample to the plot histories, then draw the scene an
 the NEWEST sample only, all in one ``server.atomic()`` so a tick reaches the browser as one batch
 (no half-updated frame, no backlog of stale ones), flushed at once instead of waiting for Viser's
 next 1/60 s window. The loop sleeps to its next tick and never catches up on missed ticks (a tight
-loop starves Viser's event loop). Plots refresh at ``PLOT_RATE_HZ``.
+loop starves Viser's event loop). Plots refresh at ``PLOT_RATE_HZ``. A simulator that publishes its
+SimStatus (``flexserve sim --zenoh-config``) and says it is behind real time is named in the health
+banner; a real rig publishes none, and then nothing is said.
 
 Commands (tare, reset, gains, re-arm) run only for a page opened with :attr:`ViewerApp.operator_url`
 and of the page's own origin (:mod:`flexserve.viewer.access`); every other page is read-only.
@@ -35,7 +37,8 @@ from scipy.spatial.transform import Rotation
 
 from flexserve.bus import keys
 from flexserve.bus.client import STREAM_KEYS, Bus, Subscription
-from flexserve.bus.schema import Estimate, Gains, Message, ReferenceNormal, RobotState, SchemaError, Status, WrenchBatch
+from flexserve.bus.schema import (Estimate, Gains, Message, ReferenceNormal, RobotState, SchemaError, SimStatus, Status,
+                                  WrenchBatch)
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.model import ToolMount
 from flexserve.viewer.access import AccessGuard
@@ -49,6 +52,8 @@ PLOT_RATE_HZ = 10.0
 DISCOVERY_PERIOD_S = 2.0
 #: no estimate for this long -> the connection is shown as stale
 STALE_AFTER_S = 1.0
+#: a simulator's SimStatus older than this is not shown (it sends one a second; a real rig sends none)
+SIM_STATUS_MAX_AGE_S = 3.0
 #: a reference normal older than this is not drawn (the daemon stopped publishing one)
 REFERENCE_MAX_AGE_S = 0.5
 #: ring depths of the plot streams, in messages: several ticks' worth, so a slow tick loses nothing
@@ -99,7 +104,7 @@ class _RobotFeed:
         self.wrench = _ring_subscription(bus, robot_id, WrenchBatch, PLOT_RING_MESSAGES[WrenchBatch])
         # a ring of recent poses: the tool is drawn at the pose of the estimate's own sample time
         self.robot_state = bus.subscribe(robot_id, RobotState, newest_only=True, capacity=POSE_RING_MESSAGES)
-        self._recent_states: deque[RobotState] = deque(maxlen=POSE_RING_MESSAGES)
+        self._recent_states: deque[RobotState] = deque(maxlen=POSE_RING_MESSAGES)  # batches, newest last
         self.reference = bus.subscribe(robot_id, ReferenceNormal, newest_only=True)
         self.status = bus.subscribe(robot_id, Status, newest_only=True)
         rows = int(history_s * HISTORY_ROWS_PER_S)
@@ -107,7 +112,7 @@ class _RobotFeed:
         self.estimate_history = History(rows, len(ESTIMATE_COLUMNS))
         self.error_history = History(rows, 1)
         self.latest_estimate: Estimate | None = None
-        self.latest_state: RobotState | None = None
+        self.latest_pose: np.ndarray | None = None  # (6,) the newest TCP pose, UR rotation-vector form
         self.latest_reference: tuple[ReferenceNormal, float] | None = None  # with arrival [s]
         self.latest_status: Status | None = None
         self.new_statuses: list[Status] = []
@@ -120,8 +125,9 @@ class _RobotFeed:
     def drain(self, now_s: float) -> int:
         """Take everything queued; returns the wrench samples found missing (RDT sequence gaps)."""
         for state in self.robot_state.drain():
-            self.latest_state = state
-            self._recent_states.append(state)
+            if state.n_samples:
+                self.latest_pose = state.tcp_pose_base[-1]
+                self._recent_states.append(state)
         for reference in self.reference.drain():
             self.latest_reference = (reference, now_s)
         self.new_statuses = self.status.drain()
@@ -151,13 +157,15 @@ class _RobotFeed:
                 self.error_history.extend(time_s, error[:, None])
         return lost
 
-    def state_at(self, stamp_ns: int | None) -> RobotState | None:
-        """The robot state nearest in time to ``stamp_ns`` (the newest if None): the pose the
+    def pose_at(self, stamp_ns: int | None) -> np.ndarray | None:
+        """The TCP pose (6,) nearest in time to ``stamp_ns`` (the newest if None): the pose the
         estimate's contact point belongs to, so that the drawn tip and the contact marker agree
         even while the robot moves (the newest pose is one estimate latency ahead)."""
         if stamp_ns is None or not self._recent_states:
-            return self.latest_state
-        return min(self._recent_states, key=lambda state: abs(state.sample_stamp_ns - stamp_ns))
+            return self.latest_pose
+        stamps = np.concatenate([state.sample_stamp_ns for state in self._recent_states])
+        poses = np.concatenate([state.tcp_pose_base for state in self._recent_states])
+        return poses[int(np.argmin(np.abs(stamps - stamp_ns)))]
 
     def _is_primary(self, estimate: Estimate) -> bool:
         """The daemon publishes one Estimate per estimator; the scene shows the primary one (it alone
@@ -180,15 +188,15 @@ class _RobotFeed:
             subscription.close()
 
 
-def scene_frame(estimate: Estimate | None, state: RobotState | None, reference_normal: np.ndarray | None) -> SceneFrame:
+def scene_frame(estimate: Estimate | None, tcp_pose: np.ndarray | None, reference_normal: np.ndarray | None) -> SceneFrame:
     """What to draw from the newest messages: the last sample of the newest estimate block.
 
     Arrows and trail sit at the contact point when in contact, else at the estimated tip; the
     reference normal only in contact.
     """
-    if state is not None:
-        pose = state.tcp_pose_base
-        tcp, rotation = pose[:3], Rotation.from_rotvec(pose[3:]).as_matrix()
+    if tcp_pose is not None:
+        # a copy: decoded message arrays are read-only views, which scipy's Rotation refuses
+        tcp, rotation = tcp_pose[:3], Rotation.from_rotvec(np.array(tcp_pose[3:])).as_matrix()
     else:
         tcp, rotation = np.zeros(3), np.eye(3)
     if estimate is None:
@@ -233,6 +241,8 @@ class ViewerApp:
         self._trail_clear = threading.Event()
         self.server: viser.ViserServer | None = None
         self._feed: _RobotFeed | None = None
+        self._sim_status: Subscription | None = None
+        self._latest_sim: tuple[SimStatus, float] | None = None  # with arrival [s]
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> Self:
@@ -245,6 +255,7 @@ class ViewerApp:
                 command=self._command, select_robot=self._select_robot, clear_trail=self._trail_clear.set,
                 show=self._show))
             self._feed = _RobotFeed(self._bus, config.robot_id, config.plot_history_s)
+            self._watch_simulator(config.robot_id)
         except BaseException:
             self.stop()
             raise
@@ -263,6 +274,9 @@ class ViewerApp:
         if self._feed is not None:
             self._feed.close()
             self._feed = None
+        if self._sim_status is not None:
+            self._sim_status.close()
+            self._sim_status = None
         if self._owns_bus:
             self._bus.close()
         if self.server is not None:
@@ -386,7 +400,24 @@ class ViewerApp:
             return
         self._feed.close()
         self._feed = _RobotFeed(self._bus, robot_id, self.config.plot_history_s)
+        self._watch_simulator(robot_id)
         self.scene.clear_trail()
+
+    def _watch_simulator(self, robot_id: str) -> None:
+        """Subscribe to the SimStatus of ``robot_id`` instead of the previous robot's."""
+        if self._sim_status is not None:
+            self._sim_status.close()
+        self._sim_status = self._bus.subscribe(robot_id, SimStatus, newest_only=True)
+        self._latest_sim = None
+
+    def _simulator(self, now_s: float) -> SimStatus | None:
+        """The simulator's newest SimStatus, or None when none arrived in ``SIM_STATUS_MAX_AGE_S``."""
+        if self._sim_status is not None:
+            for sim in self._sim_status.drain():
+                self._latest_sim = (sim, now_s)
+        if self._latest_sim is None or now_s - self._latest_sim[1] > SIM_STATUS_MAX_AGE_S:
+            return None
+        return self._latest_sim[0]
 
     def _tick(self, plot: bool) -> None:
         self._apply_pending()
@@ -421,13 +452,13 @@ class ViewerApp:
         for status in feed.new_statuses:
             panels.add_status(status)
         panels.show_status()
-        panels.show_health(*viewer_health(feed.latest_status, age_s, STALE_AFTER_S))
+        panels.show_health(*viewer_health(feed.latest_status, age_s, STALE_AFTER_S, self._simulator(now_s)))
         if panels.pause.value:
             return
         reference = feed.reference_normal(now_s)
-        state = feed.state_at(None if estimate is None else int(estimate.sample_stamp_ns[-1]))
-        frame = scene_frame(estimate, state, reference)
-        self.scene.draw(frame, float(panels.exaggeration.value))
+        pose = feed.pose_at(None if estimate is None else int(estimate.sample_stamp_ns[-1]))
+        frame = scene_frame(estimate, pose, reference)
+        self.scene.draw(frame, float(panels.exaggeration.value), time.monotonic())
         if panels.follow.value:
             self.scene.follow(server.get_clients(), frame)
         panels.show_readouts(None if estimate is None else Readouts.from_estimate(estimate, reference))

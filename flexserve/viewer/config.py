@@ -71,7 +71,8 @@ class SurfaceConfig:
     """The known surface drawn as a mesh: none, a plane, or the L-shaped membrane (world frame).
 
     plane_point_m / plane_normal: the plane; half_size_m: half the side of the drawn square around
-    plane_point_m (plane) or the membrane's own extent (membrane); resolution: grid points per side.
+    plane_point_m (plane) or the membrane's own extent (membrane); resolution: grid points per side
+    of the membrane mesh (a plane is exact with its four corners).
     """
 
     kind: Literal["none", "plane", "membrane"] = "none"

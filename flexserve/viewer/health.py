@@ -8,7 +8,9 @@ alone after a long run). :class:`StatusWindow` keeps the messages of the last
 the per-period rates weighted by the period length), losses as the counter increase over the window
 and its share of what should have arrived. Health comes from the daemon (``health``,
 ``health_reason``), else from its ``flags``; the viewer adds its own "waiting" and "no estimate"
-states (:func:`flexserve.viewer.panels.viewer_health`).
+states (:func:`flexserve.viewer.panels.viewer_health`) and, when a simulator publishes its
+:class:`SimStatus` and says it is late, that it is behind real time (:func:`with_simulator`): its
+data then lag the wall clock, which no daemon flag can tell from a slow daemon.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from flexserve.bus.schema import STATUS_FLAGS, Status
+from flexserve.bus.schema import STATUS_FLAGS, SimStatus, Status
 
 #: the three states of the banner, worst last
 HEALTH_LEVELS = ("ok", "degraded", "fault")
@@ -39,6 +41,32 @@ def status_health(status: Status) -> tuple[str, str]:
     if not known:
         return "ok", ""
     return max(known, key=lambda level_sentence: HEALTH_LEVELS.index(level_sentence[0]))
+
+
+def simulator_sentence(sim: SimStatus | None) -> str:
+    """What the banner says about the simulator: nothing while it keeps real time (or publishes
+    nothing), else how far behind it is and what that cost in its last report."""
+    if sim is None or sim.realtime_ok:
+        return ""
+    lateness = (f"behind real time by {1e3 * sim.behind_s:.0f} ms" if sim.behind_s > 0
+                else f"fell behind real time, at worst {1e3 * sim.max_behind_s:.0f} ms")
+    cost = f"{sim.late_blocks} late plant blocks"
+    if sim.padded:
+        cost += f", {sim.padded} F/T readings repeated"
+    return f"simulator {lateness} ({cost} in its last report)"
+
+
+def with_simulator(level: str, reason: str, sim: SimStatus | None) -> tuple[str, str]:
+    """(level, reason) with the simulator's lateness added: at least "degraded", the sentence of
+    :func:`simulator_sentence` after the daemon's own reason (instead of it when that was "ok")."""
+    sentence = simulator_sentence(sim)
+    if not sentence:
+        return level, reason
+    if level == "ok":
+        return "degraded", sentence
+    if level in HEALTH_LEVELS:
+        level = max(level, "degraded", key=HEALTH_LEVELS.index)
+    return level, f"{reason.rstrip('.')}; {sentence}" if reason else sentence
 
 
 @dataclass(frozen=True)

@@ -19,12 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from flexserve.bus.schema import Estimate, Status
+from flexserve.bus.schema import Estimate, SimStatus, Status
 from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.viewer.buffers import History
 from flexserve.viewer.config import ViewerConfig
 from flexserve.viewer.daemon_config import FALLBACK_GAINS
-from flexserve.viewer.health import HEALTH_RGB, StatusWindow, control_words, status_health
+from flexserve.viewer.health import HEALTH_RGB, StatusWindow, control_words, status_health, with_simulator
 from flexserve.viewer.scene import DISPLAY_ITEMS
 
 #: Plot windows offered in the GUI [s] (the configured one is added if missing).
@@ -109,16 +109,19 @@ def _escape(text: str) -> str:
     return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
 
 
-def viewer_health(status: Status | None, age_s: float | None, stale_after_s: float) -> tuple[str, str]:
+def viewer_health(status: Status | None, age_s: float | None, stale_after_s: float,
+                  simulator: SimStatus | None = None) -> tuple[str, str]:
     """(level, reason) as the page shows it: the daemon's verdict, or the viewer's own when the
-    daemon is silent or its estimates stop."""
+    daemon is silent or its estimates stop; a late simulator's report added (None: no report)."""
     if status is None and age_s is None:
-        return "waiting", "no data from the daemon yet"
-    if age_s is not None and age_s > stale_after_s:
-        return "fault", f"no estimate for {age_s:.1f} s"
-    if status is None:
-        return "degraded", "no status from the daemon"
-    return status_health(status)
+        verdict = "waiting", "no data from the daemon yet"
+    elif age_s is not None and age_s > stale_after_s:
+        verdict = "fault", f"no estimate for {age_s:.1f} s"
+    elif status is None:
+        verdict = "degraded", "no status from the daemon"
+    else:
+        verdict = status_health(status)
+    return with_simulator(*verdict, simulator)
 
 
 def status_markdown(window: StatusWindow) -> str:

@@ -57,6 +57,13 @@ FOLLOW_MIN_ANGLE_TO_TOOL_RAD = np.deg2rad(50.0)
 #: lying on it stay visible instead of fighting it in the depth buffer (far below what the eye resolves
 #: next to the 0.8 mm nozzle)
 SURFACE_DRAW_OFFSET_M = 2e-4
+#: geometry is re-sent to the browsers only when it moved more than this: far below a pixel at the
+#: follow camera's distance, so nothing visible is lost, while a still tool costs no geometry update
+#: (each one makes a software-WebGL browser rebuild and re-upload the buffers) [m]
+GEOMETRY_TOLERANCE_M = 5e-6
+#: the contact trail (up to ``trail_length`` segments) is re-sent at most this often [Hz]: it grows
+#: by a fraction of a millimetre per tick, and its geometry is the largest one updated while running
+TRAIL_RATE_HZ = 10.0
 
 # 3-point Gauss-Legendre rule on [-1, 1]: exact for polynomials up to degree 5, here w'(x)^2 (degree 4
 # on each cubic Hermite element), so u(x) below is exact, not a numerical approximation.
@@ -143,11 +150,16 @@ def height_field_mesh(
 
 
 def surface_mesh(surface: SurfaceConfig) -> tuple[np.ndarray, np.ndarray] | None:
-    """The configured surface as (vertices, faces) over its drawn extent, or None for "none"."""
+    """The configured surface as (vertices, faces) over its drawn extent, or None for "none".
+
+    A plane is exact with its four corners (two triangles); only a curved surface needs the
+    ``resolution`` grid. Thousands of tiny triangles cost a browser without a GPU far more per frame
+    than two large ones covering the same pixels.
+    """
     built = surface.build()
     if built is None:
         return None
-    return height_field_mesh(built, *surface.extent_m(), surface.resolution)
+    return height_field_mesh(built, *surface.extent_m(), 2 if surface.kind == "plane" else surface.resolution)
 
 
 def trail_segments(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -159,6 +171,15 @@ def trail_segments(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     weight = np.stack([age[:-1], age[1:]], axis=1)[..., None]
     colors = (1.0 - weight) * np.array(BACKGROUND_RGB) + weight * np.array(TRAIL_RGB)
     return segments, np.round(colors).astype(np.uint8)
+
+
+def moved_beyond(sent_m: np.ndarray, now_m: np.ndarray, tolerance_m: float) -> bool:
+    """Whether points ``now_m`` differ from the ``sent_m`` ones (same shape, else: yes) by more
+    than ``tolerance_m`` anywhere: the test for re-sending geometry to the browsers."""
+    sent_m, now_m = np.asarray(sent_m, dtype=float), np.asarray(now_m, dtype=float)
+    if sent_m.shape != now_m.shape:
+        return True
+    return bool(np.max(np.abs(sent_m - now_m), initial=0.0) > tolerance_m)
 
 
 def arrow(origin_m: np.ndarray, vector_m: np.ndarray) -> np.ndarray:
@@ -228,6 +249,9 @@ class ToolScene:
         self._config = config
         self._scene = server.scene
         self._trail = np.zeros((0, 3))
+        self._trail_sent_s = -np.inf  # when the trail geometry was last sent (monotonic clock) [s]
+        self._trail_changed = False  # points added since then
+        self._sent_nozzle = np.zeros((0, 3))  # the centre line of the drawn nozzle [m]
         self._models: dict[int, BeamModel] = {}
         self._shown = {name: True for name, _label, _rgb in DISPLAY_ITEMS}
         self._R_tcp_nozzle = np.eye(3)
@@ -312,6 +336,7 @@ class ToolScene:
         if name not in self._shown:
             raise ValueError(f"display item {name!r}: must be one of {', '.join(self._shown)}")
         self._shown[name] = shown
+        self._trail_changed |= name == "contact" and shown  # re-send the trail once shown again
         static = {"nozzle": (self.deflected,), "ghost": (self.ghost,), "holder": (self.holder,),
                   "surface": (self.surface,) if self.surface is not None else (),
                   "frames": (self.world, self.tcp)}
@@ -334,12 +359,16 @@ class ToolScene:
 
     def clear_trail(self) -> None:
         self._trail = np.zeros((0, 3))
+        self._trail_changed = False
         self.trail.visible = False
 
-    def draw(self, frame: SceneFrame, exaggeration: float) -> None:
+    def draw(self, frame: SceneFrame, exaggeration: float, now_s: float) -> None:
         """Move the frames and reshape the nozzle, trail and arrows for one tick (call in atomic()).
 
-        Non-finite values (an invalid estimate, a broken pose) leave the previous geometry in place.
+        Poses are sent every tick; geometry only when it changed by more than
+        ``GEOMETRY_TOLERANCE_M``, the trail at most at ``TRAIL_RATE_HZ`` (``now_s``: a monotonic
+        clock [s]). Non-finite values (an invalid estimate, a broken pose) leave the previous
+        geometry in place.
         """
         config = self._config
         if np.all(np.isfinite(frame.tcp_position_m)) and np.all(np.isfinite(frame.R_world_tcp)):
@@ -348,7 +377,9 @@ class ToolScene:
         if frame.q is not None and np.all(np.isfinite(frame.q)):
             q = np.asarray(frame.q, dtype=float)
             centerline = nozzle_centerline(self.model(q.shape[-1]), q[0], q[1], config.n_stations, exaggeration)
-            self.deflected.vertices = tube_vertices(centerline, config.nozzle_radius_m).astype(np.float32)
+            if moved_beyond(self._sent_nozzle, centerline, GEOMETRY_TOLERANCE_M):
+                self.deflected.vertices = tube_vertices(centerline, config.nozzle_radius_m).astype(np.float32)
+                self._sent_nozzle = centerline
             self._label_tip(centerline[-1], exaggeration)
         point = frame.contact_point_m
         self.contact.visible = point is not None and self._shown["contact"]
@@ -357,11 +388,15 @@ class ToolScene:
                 handle.visible = False
             return
         self.contact.position = point
-        if frame.in_contact:
-            self._trail = np.concatenate([self._trail, np.asarray(point, float)[None]])[-config.trail_length:]
-        if len(self._trail) >= 2 and self._shown["contact"]:
+        point = np.asarray(point, dtype=float)
+        if frame.in_contact and (not len(self._trail) or moved_beyond(self._trail[-1], point, GEOMETRY_TOLERANCE_M)):
+            self._trail = np.concatenate([self._trail, point[None]])[-config.trail_length:]
+            self._trail_changed = True
+        due = now_s - self._trail_sent_s >= 1.0 / TRAIL_RATE_HZ
+        if self._trail_changed and due and len(self._trail) >= 2 and self._shown["contact"]:
             self.trail.points, self.trail.colors = trail_segments(self._trail)
             self.trail.visible = True
+            self._trail_sent_s, self._trail_changed = now_s, False
         self._aim(self.estimated_normal, point, frame.estimated_normal if self._shown["estimated_normal"] else None)
         self._aim(self.reference_normal, point, frame.reference_normal if self._shown["reference_normal"] else None)
         force = frame.contact_force_N if self._shown["contact_force"] else None

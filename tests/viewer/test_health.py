@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from flexserve.bus.schema import Status
+from flexserve.bus.schema import SimStatus, Status
 from flexserve.viewer.health import StatusWindow, control_words, status_health
 from flexserve.viewer.panels import status_markdown, viewer_health
 
@@ -89,3 +89,30 @@ def test_markdown_has_notes_as_a_list_and_no_nan() -> None:
     text = status_markdown(window)
     assert "- Sample times were corrected 14605 times." in text and "- Tare done." in text
     assert "nan" not in text.lower()
+
+
+SIM_LATE = SimStatus(robot_id="ur5e", stamp_ns=10**18, realtime_ok=False, behind_s=0.0124, max_behind_s=0.03,
+                     late_blocks=3, padded=40, ft_rate_hz=7700.0, scenario="membrane")
+
+
+def test_a_late_simulator_is_named_in_the_banner_in_plain_words() -> None:
+    level, reason = viewer_health(BASE, 0.01, 1.0, SIM_LATE)
+    assert level == "degraded"
+    assert reason == "simulator behind real time by 12 ms (3 late plant blocks, 40 F/T readings repeated in its last report)"
+    caught_up = replace(SIM_LATE, behind_s=-0.001, padded=0)
+    assert viewer_health(BASE, 0.01, 1.0, caught_up)[1] == \
+        "simulator fell behind real time, at worst 30 ms (3 late plant blocks in its last report)"
+    # the daemon's "all good" no longer holds: the simulator's sentence replaces it
+    assert viewer_health(replace(BASE, health="ok", health_reason="All good."), 0.01, 1.0, SIM_LATE) == \
+        ("degraded", reason)
+    # a worse daemon verdict stays, with the simulator's sentence after its own reason
+    level, reason = viewer_health(BASE, 5.0, 1.0, SIM_LATE)
+    assert level == "fault" and reason.startswith("no estimate for 5.0 s; simulator behind real time by 12 ms")
+    frozen = replace(BASE, health="fault", health_reason="The F/T signal is frozen: the sensor repeats the same reading.")
+    assert viewer_health(frozen, 0.01, 1.0, SIM_LATE)[1].startswith(
+        "The F/T signal is frozen: the sensor repeats the same reading; simulator behind real time by 12 ms")
+
+
+def test_no_word_about_the_simulator_when_it_keeps_real_time_or_sends_nothing() -> None:
+    on_time = replace(SIM_LATE, realtime_ok=True, late_blocks=0, padded=0, behind_s=-0.002)
+    assert viewer_health(BASE, 0.01, 1.0, on_time) == viewer_health(BASE, 0.01, 1.0, None) == ("ok", "")

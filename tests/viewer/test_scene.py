@@ -162,10 +162,10 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         rotation = Rotation.from_rotvec([np.pi, 0.1, 0.0]).as_matrix()
         normal, force = np.array([0.0, 0.2, 1.0]), np.array([0.3, 0.0, 2.0])
         points = [np.array([0.01 * i, 0.0, 0.0]) for i in range(4)]
-        for point in points:
+        for k, point in enumerate(points):
             scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q,
                                   contact_point_m=point, in_contact=True, estimated_normal=normal, reference_normal=None,
-                                  contact_force_N=force), exaggeration=2.0)
+                                  contact_force_N=force), exaggeration=2.0, now_s=float(k))
         line = nozzle_centerline(model, q[0], q[1], config.n_stations, exaggeration=2.0)
         np.testing.assert_allclose(scene.deflected.vertices, tube_vertices(line, config.nozzle_radius_m), atol=1e-9)
         np.testing.assert_allclose(scene.tcp.wxyz, wxyz_from_matrix(rotation))
@@ -185,12 +185,12 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         scene.set_shown("estimated_normal", False)
         scene.set_shown("surface", False)
         scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q, contact_point_m=points[0],
-                              in_contact=True, estimated_normal=normal, contact_force_N=force), exaggeration=1.0)
+                              in_contact=True, estimated_normal=normal, contact_force_N=force), exaggeration=1.0, now_s=10.0)
         assert not scene.estimated_normal.visible and not scene.surface.visible and scene.contact_force.visible
         assert not scene.exaggerated_tip.visible  # true scale: nothing to mark
         scene.set_shown("estimated_normal", True)
         scene.draw(SceneFrame(tcp_position_m=np.array([0.0, 0.0, 0.1]), R_world_tcp=rotation, q=q, contact_point_m=points[0],
-                              in_contact=True, estimated_normal=normal, contact_force_N=force), exaggeration=1.0)
+                              in_contact=True, estimated_normal=normal, contact_force_N=force), exaggeration=1.0, now_s=11.0)
         assert scene.estimated_normal.visible
         with pytest.raises(ValueError, match="display item 'spline'"):
             scene.set_shown("spline", True)
@@ -227,10 +227,10 @@ def test_non_finite_input_keeps_the_previous_geometry() -> None:
         model = beam_model_for(LENGTH_M, 2)
         q = np.stack(_static_shape(model, 1.0, 0.0))
         good = SceneFrame(tcp_position_m=np.array([0.1, 0.0, 0.2]), R_world_tcp=np.eye(3), q=q)
-        scene.draw(good, 1.0)
+        scene.draw(good, 1.0, now_s=0.0)
         vertices, position = scene.deflected.vertices.copy(), scene.tcp.position
         bad = SceneFrame(tcp_position_m=np.full(3, np.nan), R_world_tcp=np.eye(3), q=np.full_like(q, np.nan))
-        scene.draw(bad, 1.0)
+        scene.draw(bad, 1.0, now_s=1.0)
         np.testing.assert_array_equal(scene.deflected.vertices, vertices)
         np.testing.assert_array_equal(scene.tcp.position, position)
         assert not scene.contact.visible and not scene.estimated_normal.visible
@@ -249,8 +249,56 @@ def test_only_contact_points_join_the_trail() -> None:
         scene = ToolScene(server, SceneConfig(), ToolMount(), SurfaceConfig())
         for i, in_contact in enumerate([True, True, False, True]):
             scene.draw(SceneFrame(tcp_position_m=np.zeros(3), R_world_tcp=np.eye(3), contact_point_m=np.array([i, 0.0, 0.0]),
-                                  in_contact=in_contact), 1.0)
+                                  in_contact=in_contact), 1.0, now_s=float(i))
         np.testing.assert_array_equal(scene.trail.points[:, :, 0], [[0, 1], [1, 3]])
         np.testing.assert_array_equal(scene.contact.position, [3.0, 0.0, 0.0])
     finally:
         server.stop()
+
+
+def test_geometry_is_resent_only_when_it_moved_and_the_trail_at_its_own_rate() -> None:
+    import viser
+
+    from flexserve.viewer.config import SceneConfig, SurfaceConfig
+    from flexserve.viewer.scene import GEOMETRY_TOLERANCE_M, TRAIL_RATE_HZ, SceneFrame, ToolScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = ToolScene(server, SceneConfig(), ToolMount(), SurfaceConfig())
+        model = beam_model_for(LENGTH_M, 2)
+        q = np.stack(_static_shape(model, 1.0, 0.0))
+        period = 1.0 / TRAIL_RATE_HZ
+
+        def draw(x_m: float, now_s: float, q: np.ndarray = q) -> None:
+            scene.draw(SceneFrame(tcp_position_m=np.zeros(3), R_world_tcp=np.eye(3), q=q,
+                                  contact_point_m=np.array([x_m, 0.0, 0.0]), in_contact=True), 1.0, now_s=now_s)
+
+        draw(0.0, 0.0)
+        draw(0.001, 0.1 * period)  # the first segment: sent at once
+        assert scene.trail.points.shape[0] == 1
+        sent = scene.deflected.vertices.copy()
+        scene.deflected.vertices = np.zeros_like(sent)  # a marker: is the nozzle re-sent?
+        draw(0.002, 0.2 * period, q * (1.0 + 1e-3 * GEOMETRY_TOLERANCE_M / np.abs(q).max()))  # far below the tolerance
+        assert scene.trail.points.shape[0] == 1  # a new point, but the trail is not due yet
+        assert not np.any(scene.deflected.vertices)  # sub-tolerance change: nothing re-sent
+        draw(0.002 + 0.1 * GEOMETRY_TOLERANCE_M, 1.3 * period, 2.0 * q)  # the same contact point, a new shape
+        assert scene.trail.points.shape[0] == 2  # due: the point of the last tick, not a duplicate
+        np.testing.assert_array_equal(scene.deflected.vertices.shape, sent.shape)
+        assert np.any(scene.deflected.vertices)
+    finally:
+        server.stop()
+
+
+def test_scene_frame_takes_a_decoded_robot_states_read_only_pose():
+    """The viewer draws the TCP from a decoded RobotState batch, whose arrays are read-only views."""
+    from flexserve.bus.schema import RobotState, decode, encode
+    from flexserve.viewer.app import scene_frame
+
+    pose = np.array([[0.45, 0.0, 0.2, np.pi, 0.0, 0.0], [0.46, 0.01, 0.2, 0.0, np.pi / 2, 0.0]])
+    state = decode(encode(RobotState(robot_id="ur5e", stamp_ns=1, controller_timestamp_s=[0.0, 0.002], host_receive_ns=[1, 2],
+                                     sample_stamp_ns=[1, 2], tcp_pose_base=pose, tcp_speed_base=np.zeros((2, 6)),
+                                     robot_mode=[7, 7], safety_mode=[1, 1], runtime_state=[2, 2])))
+    assert not state.tcp_pose_base.flags.writeable
+    frame = scene_frame(None, state.tcp_pose_base[-1], None)
+    np.testing.assert_allclose(frame.tcp_position_m, pose[-1, :3])
+    np.testing.assert_allclose(frame.R_world_tcp, Rotation.from_rotvec(pose[-1, 3:]).as_matrix(), atol=1e-12)
