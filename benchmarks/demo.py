@@ -69,6 +69,12 @@ def process_tree(root: int) -> dict[int, str]:
     return out
 
 
+def watched(demo_pid: int) -> dict[int, str]:
+    """The demo's processes and the browser's (playwright's Chromium is a child of this process)."""
+    mine = {pid: name for pid, name in process_tree(os.getpid()).items() if "chrom" in name}
+    return {**process_tree(demo_pid), **mine}
+
+
 def cpu_s(pid: int) -> float:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -123,7 +129,7 @@ def main() -> None:
             time.sleep(5.0)  # the page loads and draws; the tare is done
             for subscription in (estimates, wrench, statuses, sim):
                 subscription.drain()
-            tree = process_tree(demo.pid)
+            tree = watched(demo.pid)
             start_cpu = {pid: cpu_s(pid) for pid in tree}
             start = time.monotonic()
             n_estimates = n_samples = 0
@@ -140,7 +146,7 @@ def main() -> None:
                 status_list += statuses.drain()
                 sim_list += sim.drain()
             elapsed = time.monotonic() - start
-            tree.update(process_tree(demo.pid))
+            tree.update(watched(demo.pid))
             used = {pid: cpu_s(pid) - start_cpu.get(pid, 0.0) for pid in tree}
             context.close()
         load = os.getloadavg()[0]
