@@ -579,7 +579,8 @@ class ConfigSnapshot(Message):
 class SimStatus(Message):
     """The simulator's own health at ~1 Hz: whether its plant keeps real time.
 
-    realtime_ok            no late plant block and no padded F/T sample in the last period
+    realtime_ok            no padded F/T sample in the last period and at most ~10 ms behind now (late
+                           blocks within the plant's lead only delay some datagrams)
     behind_s               how far the plant is behind real time now [s] (<= 0: ahead)
     max_behind_s           the worst lag since start [s]
     late_blocks, padded    in the last period: plant blocks finished after their first sample was

@@ -35,6 +35,15 @@ from flexserve.sim.scenarios import SCENARIOS
 DEFAULT_HTTP_PORT = 8081
 STATUS_PERIOD_S = 1.0  # how often SimStatus is sent (with --zenoh-config)
 TERMINAL_PERIOD_S = 2.0  # how often the terminal may say that the simulator is behind real time
+#: Lag the served streams absorb: the plant runs ``lead_blocks`` ahead, so a late block only delays
+#: some datagrams (jitter the daemon's clock fit removes); a padded reading or more lag than this
+#: is behind real time as a user sees it.
+LAG_TOLERANCE_S = 0.010
+
+
+def kept_real_time(before: RigStats, after: RigStats) -> bool:
+    """No F/T reading padded in the period and at most LAG_TOLERANCE_S behind real time now."""
+    return after.padded == before.padded and after.behind_s <= LAG_TOLERANCE_S
 DEFAULT_ROBOT_ID = "ur5e"
 
 
@@ -163,9 +172,9 @@ def config_from_args(args: argparse.Namespace) -> RigConfig:
 
 def behind_line(before: RigStats, after: RigStats, period_s: float) -> str | None:
     """The terminal line for one status period, or None if the plant kept real time in it."""
-    late, padded = after.late_blocks - before.late_blocks, after.padded - before.padded
-    if not (late or padded):
+    if kept_real_time(before, after):
         return None
+    late, padded = after.late_blocks - before.late_blocks, after.padded - before.padded
     return (
         f"flexserve sim: behind real time: {late} late plant blocks, {padded} padded F/T samples in the last "
         f"{period_s:g} s; now {1e3 * max(after.behind_s, 0.0):.1f} ms behind, at worst {1e3 * after.max_behind_s:.1f} ms"
@@ -174,12 +183,12 @@ def behind_line(before: RigStats, after: RigStats, period_s: float) -> str | Non
 
 def sim_status(before: RigStats, after: RigStats, period_s: float, robot_id: str, scenario: str) -> SimStatus:
     """The SimStatus message of one status period (``period_s`` measured, > 0), from the same
-    counters as :func:`behind_line`: real time is kept when no block was late and nothing padded."""
+    counters as :func:`behind_line` (:func:`kept_real_time`)."""
     late, padded = after.late_blocks - before.late_blocks, after.padded - before.padded
     return SimStatus(
         robot_id=robot_id,
         stamp_ns=time.time_ns(),
-        realtime_ok=not (late or padded),
+        realtime_ok=kept_real_time(before, after),
         behind_s=after.behind_s,
         max_behind_s=after.max_behind_s,
         late_blocks=late,

@@ -259,4 +259,5 @@ def test_a_plant_behind_real_time_says_by_how_much() -> None:
     assert after.max_behind_s > BLOCK_S and after.behind_s > BLOCK_S  # ~2 block periods lost per block
     line = behind_line(before, after, 0.3)
     assert line is not None and "behind real time" in line and f"{after.late_blocks - before.late_blocks} late" in line
-    assert behind_line(after, after, 0.3) is None  # nothing new: no line
+    assert behind_line(after, after, 0.3) is not None  # still far behind: said again
+    assert behind_line(after, replace(after, behind_s=0.0), 0.3) is None  # caught up, nothing padded: no line

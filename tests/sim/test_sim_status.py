@@ -14,7 +14,7 @@ import pytest
 
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import SimStatus
-from flexserve.sim.cli import sim_status
+from flexserve.sim.cli import LAG_TOLERANCE_S, sim_status
 from flexserve.sim.rig import RigStats
 from flexserve.testing import free_port
 
@@ -29,7 +29,7 @@ def _sim_command(*extra: str) -> list[str]:
 
 
 @pytest.mark.unit
-def test_sim_status_is_late_exactly_when_a_block_was_late_or_a_reading_padded() -> None:
+def test_sim_status_is_late_exactly_when_a_reading_was_padded_or_the_plant_lags_beyond_the_tolerance() -> None:
     after = replace(CALM, delivered=7812, plant_time_s=1.0)
     calm = sim_status(CALM, after, 1.0, ROBOT, "membrane")
     assert calm.realtime_ok and calm.late_blocks == 0 and calm.padded == 0
@@ -39,6 +39,10 @@ def test_sim_status_is_late_exactly_when_a_block_was_late_or_a_reading_padded() 
     assert not late.realtime_ok and (late.late_blocks, late.padded) == (3, 40)
     assert late.behind_s == pytest.approx(0.012) and late.max_behind_s == pytest.approx(0.02)
     assert late.ft_rate_hz == pytest.approx(7812.0 / 2.0)  # per second of the measured period
+    absorbed = sim_status(CALM, replace(after, late_blocks=3, behind_s=0.002), 1.0, ROBOT, "membrane")
+    assert absorbed.realtime_ok and absorbed.late_blocks == 3  # late blocks the lead absorbed: counted, not behind
+    lagging = sim_status(CALM, replace(after, behind_s=LAG_TOLERANCE_S + 0.001), 1.0, ROBOT, "membrane")
+    assert not lagging.realtime_ok
 
 
 @pytest.mark.live
@@ -60,7 +64,7 @@ def test_sim_with_a_bus_publishes_sim_status_to_a_plain_subscriber(tmp_path: Pat
                 sim.wait()
     assert first is not None, f"no SimStatus within 15 s; the simulator said:\n{out}"
     assert first.robot_id == ROBOT and first.scenario == "free"
-    assert first.realtime_ok == (first.late_blocks == 0 and first.padded == 0)
+    assert first.realtime_ok == (first.padded == 0 and first.behind_s <= LAG_TOLERANCE_S)
     assert math.isfinite(first.behind_s) and first.max_behind_s >= 0.0 and first.ft_rate_hz > 0.0
     assert f"flexserve/{ROBOT}/sim/status" in out and sim.returncode == 0
 
