@@ -1,6 +1,6 @@
 """The closed loop over the wire: simulated rig (this process) ⇄ ``flexserve run`` with control enabled.
 
-The rig's ``twist`` scenario (the Axia80 at 7812 Hz, see LIVE_FT_RATE_HZ) holds the nozzle 2 mm above the membrane path's start and executes the
+The rig's ``twist`` scenario (the Axia80 at 1953 Hz, see LIVE_FT_RATE_HZ) holds the nozzle 2 mm above the membrane path's start and executes the
 RTDE input registers the daemon writes (like the UR running deploy/urscript/flexserve_speedl.script);
 the daemon reads the simulated Axia80 over RDT/UDP and the robot over RTDE/TCP, estimates, and
 commands. Judged against the plant's truth: the tool touches down, then presses 2 N along the true
@@ -33,11 +33,12 @@ ROBOT = "ur5e"
 FORCE_SETPOINT_N = 2.0
 JUDGED_FROM_M = 0.012  # past the crease 5 mm from the start
 JUDGED_S = 1.5
-# The Axia80 at its full 7812 Hz. The rig's plant (a thread of this process) and the daemon must keep
-# real time for the loop to work: on an idle 2-core machine they do (7 of 7 runs); beside two
-# busy-loop processes the plant falls behind at any rate (also at 1953 Hz), the loop then sees
-# stale or padded data and stops, and the test fails: what it checks needs a machine in real time.
-LIVE_FT_RATE_HZ = 7812.0
+# The Axia80 at 1953 Hz, one of its rates: the rig's plant and the daemon then need half the CPU of
+# the demo's 3906 Hz, so a slow or shared CI machine still runs the loop in real time (at 3906 Hz the
+# plant fell behind on this 2-core machine when its CPU was slower; at 7812 Hz it passed 8 of 12 idle
+# runs). Estimates stay at 500 Hz. Beside two busy-loop processes the in-process plant falls behind
+# at any rate and the test fails: what it checks needs a machine that keeps real time.
+LIVE_FT_RATE_HZ = 1953.0
 
 
 def true_normal_force(truth: PlantBlock) -> np.ndarray:
@@ -93,7 +94,7 @@ def test_presses_and_follows_the_membrane_then_stops_when_the_daemon_dies(tmp_pa
         # the simulated sensor repeats its last reading where the plant fell > 50 ms behind real
         # time (a busy machine): a few per cent at most, or the loop was not judged in real time
         assert stats.watchdog_trips == 0 and stats.padded < 0.05 * stats.delivered, context
-        # records at the full rate, estimates 2 ms apart (500 Hz)
+        # the sensor's ft_sequence ticks at 7812 Hz, its records come at 1953 Hz: estimates 2 ms apart
         stamps = np.concatenate([e.sample_stamp_ns for e in estimates.drain()])
         assert np.mean(np.diff(stamps)) == pytest.approx(2e6, rel=0.01), context
         assert not any("RDT output rate" in note for note in last.notes), context
