@@ -456,7 +456,8 @@ class Status(Message):
     sensor_status_last / _or: the last status word and the OR of all words since the last Status.
     Rejected input, counted since start: ``rdt_bogus`` (far-off rdt_sequence values not confirmed by
     the next record), ``rdt_implausible`` (readings beyond the plausible range), ``rdt_ft_stalls``
-    (ft_sequence not advancing), ``rtde_rejected`` (packages with non-finite or absurd values).
+    (ft_sequence not advancing), ``rtde_rejected`` (packages with non-finite or absurd values);
+    ``loop_errors``, unexpected exceptions in the daemon's loop (each noted; the loop goes on).
 
     Estimator health: ``tare_force_noise_std_N`` / ``tare_torque_noise_std_Nm``, the largest per-axis
     1-sigma noise the last tare measured (it weights the estimators); ``tool_residual_ratio``, the
@@ -503,6 +504,7 @@ class Status(Message):
     rdt_implausible: int = 0
     rdt_ft_stalls: int = 0
     rtde_rejected: int = 0
+    loop_errors: int = 0
     tare_force_noise_std_N: float = math.nan
     tare_torque_noise_std_Nm: float = math.nan
     tool_residual_ratio: float = math.nan
@@ -518,6 +520,7 @@ class Status(Message):
 STATUS_FLAGS: dict[str, tuple[str, str]] = {
     "ft_not_started": ("fault", "The F/T sensor could not be started."),
     "reader_dead": ("fault", "A device reader thread has stopped."),
+    "loop_error": ("fault", "The daemon's loop raised an error (see the notes); it keeps running."),
     "ft_stale": ("fault", "No F/T data is arriving."),
     "ft_rate_zero": ("fault", "The F/T sensor is connected but no usable samples arrive."),
     "ft_frozen": ("fault", "The F/T signal is frozen: the sensor repeats the same reading."),

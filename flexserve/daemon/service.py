@@ -56,6 +56,7 @@ SENSOR_RETRY_S = 1.0
 NOTE_LIFETIME_S = 10.0  # how long an event stays in the status notes
 RATE_WINDOW_S = 1.0  # rates on the status key are counted over this long (a status period is bursty)
 LATENCY_WINDOW = 2500  # blocks whose latency the p50/p99 on the status key are taken over (~5 s)
+LOOP_ERROR_PAUSE_S = 0.01  # after an unexpected error in the loop: a short pause, then the next iteration
 FROZEN_MIN_SAMPLES = 50  # this many bit-identical readings in a row (6 ms at 7812 Hz) = a frozen signal
 # Status bits that mean the sensor reports a fault (not saturation, which is its own flag).
 SENSOR_ERROR_BITS = int(RdtStatus.ANY_ERROR | RdtStatus.BROKEN_GAGE | RdtStatus.CALIBRATION_CHECKSUM
@@ -84,6 +85,7 @@ class PeriodStats:
         self.status_and = ~0
         self.saturated = False
         self.frozen = False  # FROZEN_MIN_SAMPLES identical readings in a row were seen
+        self.loop_errors = 0
 
 
 class RateWindow:
@@ -124,6 +126,8 @@ class Daemon:
         self.period = PeriodStats()
         self.rates = {name: RateWindow() for name in ("ft", "robot", "estimates")}
         self.latency_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self.loop_errors = 0  # unexpected exceptions in the loop since start (each counted, noted once per kind)
+        self._last_loop_error = ""
         self.notes: deque[tuple[float, str]] = deque(maxlen=8)  # (monotonic time, text), see _note
         self.ft: NetFTClient | None = None
         self._ft_starting: threading.Thread | None = None  # the sensor's start-up, off the loop
@@ -167,7 +171,11 @@ class Daemon:
             if ready is not None:
                 ready.set()
             while not stop.is_set():
-                self._step()
+                try:
+                    self._step()
+                except Exception as error:  # noqa: BLE001 - counted, flagged and noted; the loop must not die
+                    self._loop_failed(error)
+                    stop.wait(LOOP_ERROR_PAUSE_S)
         finally:
             if self.ros2 is not None:  # ros2
                 self.ros2.close()  # ros2
@@ -178,6 +186,19 @@ class Daemon:
             self.rtde.close()
             if own_bus:
                 bus.close()
+
+    def _loop_failed(self, error: Exception) -> None:
+        self.loop_errors += 1
+        self.period.loop_errors += 1
+        kind = f"{type(error).__name__}: {error}"
+        if kind != self._last_loop_error:  # one note per kind, not one per window; Status.loop_errors counts all
+            self._note(f"loop error #{self.loop_errors}: {kind}")
+            self._last_loop_error = kind
+        try:
+            if time.monotonic() >= self._next_status:
+                self._publish_status()  # the status goes on even while every step fails
+        except Exception:  # noqa: BLE001 - a failing status must not stop the loop either
+            pass
 
     def _declare(self, bus: Bus) -> None:
         rid = self.robot_id
@@ -439,7 +460,7 @@ class Daemon:
             rdt_lost=ft_health.lost if ft_health else 0, rdt_out_of_order=ft_health.out_of_order if ft_health else 0,
             rdt_duplicate=ft_health.duplicate if ft_health else 0, rdt_malformed=ft_health.malformed if ft_health else 0,
             rdt_bogus=ft_health.bogus if ft_health else 0, rdt_implausible=ft_health.implausible if ft_health else 0,
-            rdt_ft_stalls=ft_health.ft_stalls if ft_health else 0, rtde_rejected=rtde.rejected,
+            rdt_ft_stalls=ft_health.ft_stalls if ft_health else 0, rtde_rejected=rtde.rejected, loop_errors=self.loop_errors,
             rdt_clock_resets=self.rdt_clock.resets, rtde_gaps=rtde.timestamp_gaps, rtde_reconnects=rtde.reconnects,
             rtde_clock_resets=self.controller_clock.resets,
             sensor_status_last=ft_health.last_status if ft_health else 0, sensor_status_or=p.status_or,
@@ -472,6 +493,8 @@ class Daemon:
             flags.append("ft_not_started")
         if (ft_health is not None and not ft_health.reader_alive) or rtde.state in ("failed",) or not self.rtde.reader_alive:
             flags.append("reader_dead")
+        if p.loop_errors:
+            flags.append("loop_error")
         if ft_health is not None:
             if not ft_health.connected:
                 flags.append("ft_stale")

@@ -111,6 +111,28 @@ def test_a_frozen_signal_is_a_fault_on_the_status_key(rig):
     assert healthy.ft_rate_hz < 1.05 * 7812  # counted over a window: never above what the sensor produces
 
 
+def test_an_error_in_the_loop_is_counted_flagged_and_the_loop_goes_on(rig):
+    """An unexpected exception in an iteration (here: the estimation step) does not end the daemon."""
+    rig.learn_client()
+    original = rig.daemon.step.process
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected")
+
+    rig.daemon.step.process = broken
+    _stream(rig, 0.6, frozen=False)
+    failing = rig.latest_status()
+    assert "loop_error" in failing.flags and failing.health == "fault" and failing.loop_errors > 0
+    assert any("loop error" in note and "RuntimeError: injected" in note for note in failing.notes)
+    assert sum("RuntimeError: injected" in note for note in failing.notes) == 1  # noted once, counted always
+    assert rig.bus.command(ROBOT, "reset", timeout_s=2.0).ok  # commands still served
+    rig.daemon.step.process = original
+    _stream(rig, 0.6, frozen=False)
+    recovered = rig.latest_status()
+    assert "loop_error" not in recovered.flags and recovered.loop_errors >= failing.loop_errors
+    assert rig.thread.is_alive()
+
+
 def test_connected_at_0_hz_is_impossible(rig):
     """Datagrams keep coming, but none delivers a sample (all far-off duplicates of one bogus jump)."""
     rig.learn_client()
