@@ -72,8 +72,6 @@ def _kernel_stamps(sock: socket.socket) -> bool:
     return True
 
 
-
-
 class NetFTCalibrationError(RuntimeError):
     """cpf/cpt could not be read from the sensor's web server (message names the URLs tried)."""
 
@@ -606,29 +604,23 @@ class NetFTClient:
 
     def _drain(self, sock: socket.socket, intake: RecordIntake, kernel_stamps: bool) -> None:
         """Stage every datagram queued in the kernel (read straight into the stage, no copy)."""
-        cond = self._cond
-        with cond:
-            if kernel_stamps:
-                realtime_minus_monotonic = time.time_ns() - time.monotonic_ns()
-                while True:
-                    try:
+        with self._cond:
+            realtime_minus_monotonic = time.time_ns() - time.monotonic_ns()
+            while True:
+                try:
+                    if kernel_stamps:
                         n, ancillary, _flags, _address = sock.recvmsg_into([intake.free_view()], _TIMESPEC_SPACE)
-                    except BlockingIOError:
-                        break
-                    if ancillary and len(ancillary[0][2]) >= _TIMESPEC.size:
-                        seconds, nanoseconds = _TIMESPEC.unpack_from(ancillary[0][2])
-                        intake.commit(n, seconds * _NS_PER_S + nanoseconds - realtime_minus_monotonic)
                     else:
-                        intake.commit(n, time.monotonic_ns())
-            else:
-                while True:
-                    try:
-                        n = sock.recv_into(intake.free_view())
-                    except BlockingIOError:
-                        break
+                        n, ancillary = sock.recv_into(intake.free_view()), None
+                except BlockingIOError:
+                    break
+                if ancillary and len(ancillary[0][2]) >= _TIMESPEC.size:
+                    seconds, nanoseconds = _TIMESPEC.unpack_from(ancillary[0][2])
+                    intake.commit(n, seconds * _NS_PER_S + nanoseconds - realtime_minus_monotonic)
+                else:
                     intake.commit(n, time.monotonic_ns())
             if intake.pending >= self._wanted:
-                cond.notify()
+                self._cond.notify()
 
     def _read_loop(self) -> None:
         """The reader thread: never dies of an exception (counted, kept in ``last_reader_error``, retried)."""
