@@ -28,7 +28,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Self
+from typing import Self, TypeVar
 
 import numpy as np
 import viser
@@ -95,6 +95,16 @@ class ViewerStats:
     last_error: str = ""
 
 
+M = TypeVar("M", bound=Message)
+
+
+def _fresh(latest: tuple[M, float] | None, now_s: float, max_age_s: float) -> M | None:
+    """The message of a (message, arrival [s]) pair, or None if there is none or it is too old."""
+    if latest is None or now_s - latest[1] > max_age_s:
+        return None
+    return latest[0]
+
+
 class _RobotFeed:
     """The subscriptions and plot histories of the robot being watched."""
 
@@ -107,29 +117,31 @@ class _RobotFeed:
         self._recent_states: deque[RobotState] = deque(maxlen=POSE_RING_MESSAGES)  # batches, newest last
         self.reference = bus.subscribe(robot_id, ReferenceNormal, newest_only=True)
         self.status = bus.subscribe(robot_id, Status, newest_only=True)
+        self.sim = bus.subscribe(robot_id, SimStatus, newest_only=True)
         rows = int(history_s * HISTORY_ROWS_PER_S)
         self.wrench_history = History(rows, len(WRENCH_COLUMNS))
         self.estimate_history = History(rows, len(ESTIMATE_COLUMNS))
         self.error_history = History(rows, 1)
         self.latest_estimate: Estimate | None = None
-        self.latest_pose: np.ndarray | None = None  # (6,) the newest TCP pose, UR rotation-vector form
         self.latest_reference: tuple[ReferenceNormal, float] | None = None  # with arrival [s]
+        self.latest_sim: tuple[SimStatus, float] | None = None  # with arrival [s]
         self.latest_status: Status | None = None
         self.new_statuses: list[Status] = []
         self._last_rdt: int | None = None
 
     @property
     def subscriptions(self) -> tuple[Subscription, ...]:
-        return (self.estimate, self.wrench, self.robot_state, self.reference, self.status)
+        return (self.estimate, self.wrench, self.robot_state, self.reference, self.status, self.sim)
 
     def drain(self, now_s: float) -> int:
         """Take everything queued; returns the wrench samples found missing (RDT sequence gaps)."""
         for state in self.robot_state.drain():
             if state.n_samples:
-                self.latest_pose = state.tcp_pose_base[-1]
                 self._recent_states.append(state)
         for reference in self.reference.drain():
             self.latest_reference = (reference, now_s)
+        for sim in self.sim.drain():
+            self.latest_sim = (sim, now_s)
         self.new_statuses = self.status.drain()
         if self.new_statuses:
             self.latest_status = self.new_statuses[-1]
@@ -161,8 +173,10 @@ class _RobotFeed:
         """The TCP pose (6,) nearest in time to ``stamp_ns`` (the newest if None): the pose the
         estimate's contact point belongs to, so that the drawn tip and the contact marker agree
         even while the robot moves (the newest pose is one estimate latency ahead)."""
-        if stamp_ns is None or not self._recent_states:
-            return self.latest_pose
+        if not self._recent_states:
+            return None
+        if stamp_ns is None:
+            return self._recent_states[-1].tcp_pose_base[-1]
         stamps = np.concatenate([state.sample_stamp_ns for state in self._recent_states])
         poses = np.concatenate([state.tcp_pose_base for state in self._recent_states])
         return poses[int(np.argmin(np.abs(stamps - stamp_ns)))]
@@ -176,9 +190,12 @@ class _RobotFeed:
         return bool(np.isfinite(estimate.normal_world).any())
 
     def reference_normal(self, now_s: float) -> np.ndarray | None:
-        if self.latest_reference is None or now_s - self.latest_reference[1] > REFERENCE_MAX_AGE_S:
-            return None
-        return self.latest_reference[0].normal_world
+        reference = _fresh(self.latest_reference, now_s, REFERENCE_MAX_AGE_S)
+        return None if reference is None else reference.normal_world
+
+    def simulator(self, now_s: float) -> SimStatus | None:
+        """The simulator's newest SimStatus, or None when none arrived in ``SIM_STATUS_MAX_AGE_S``."""
+        return _fresh(self.latest_sim, now_s, SIM_STATUS_MAX_AGE_S)
 
     def malformed(self) -> int:
         return sum(s.malformed for s in self.subscriptions)
@@ -241,8 +258,6 @@ class ViewerApp:
         self._trail_clear = threading.Event()
         self.server: viser.ViserServer | None = None
         self._feed: _RobotFeed | None = None
-        self._sim_status: Subscription | None = None
-        self._latest_sim: tuple[SimStatus, float] | None = None  # with arrival [s]
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> Self:
@@ -255,7 +270,6 @@ class ViewerApp:
                 command=self._command, select_robot=self._select_robot, clear_trail=self._trail_clear.set,
                 show=self._show))
             self._feed = _RobotFeed(self._bus, config.robot_id, config.plot_history_s)
-            self._watch_simulator(config.robot_id)
         except BaseException:
             self.stop()
             raise
@@ -274,9 +288,6 @@ class ViewerApp:
         if self._feed is not None:
             self._feed.close()
             self._feed = None
-        if self._sim_status is not None:
-            self._sim_status.close()
-            self._sim_status = None
         if self._owns_bus:
             self._bus.close()
         if self.server is not None:
@@ -400,24 +411,7 @@ class ViewerApp:
             return
         self._feed.close()
         self._feed = _RobotFeed(self._bus, robot_id, self.config.plot_history_s)
-        self._watch_simulator(robot_id)
         self.scene.clear_trail()
-
-    def _watch_simulator(self, robot_id: str) -> None:
-        """Subscribe to the SimStatus of ``robot_id`` instead of the previous robot's."""
-        if self._sim_status is not None:
-            self._sim_status.close()
-        self._sim_status = self._bus.subscribe(robot_id, SimStatus, newest_only=True)
-        self._latest_sim = None
-
-    def _simulator(self, now_s: float) -> SimStatus | None:
-        """The simulator's newest SimStatus, or None when none arrived in ``SIM_STATUS_MAX_AGE_S``."""
-        if self._sim_status is not None:
-            for sim in self._sim_status.drain():
-                self._latest_sim = (sim, now_s)
-        if self._latest_sim is None or now_s - self._latest_sim[1] > SIM_STATUS_MAX_AGE_S:
-            return None
-        return self._latest_sim[0]
 
     def _tick(self, plot: bool) -> None:
         self._apply_pending()
@@ -452,7 +446,7 @@ class ViewerApp:
         for status in feed.new_statuses:
             panels.add_status(status)
         panels.show_status()
-        panels.show_health(*viewer_health(feed.latest_status, age_s, STALE_AFTER_S, self._simulator(now_s)))
+        panels.show_health(*viewer_health(feed.latest_status, age_s, STALE_AFTER_S, feed.simulator(now_s)))
         if panels.pause.value:
             return
         reference = feed.reference_normal(now_s)
