@@ -63,8 +63,8 @@ Little-endian throughout::
                          contact_velocity_world, normal_world, bool[n] in_contact, bool[n] valid
                          (bool = one byte, 0 or 1)
 
-WrenchBatch: size = D + 76 n bytes (1 248 B for n = 16 and robot id "ur5e"). The arrays are 8-byte
-aligned where their element size is 8 (RobotState: D + 132 n bytes), so C, Rust or numpy readers can view them in place
+WrenchBatch: size = D + 76 n bytes (1 248 B for n = 16 and robot id "ur5e"); RobotState: D + 132 n
+bytes. The arrays are 8-byte aligned where their element size is 8, so C, Rust or numpy readers can view them in place
 (``np.frombuffer(buf, "<i8", n, D)`` ...). A newer minor version may append arrays after the last
 one and header fields before D: readers use D and ignore trailing bytes.
 

@@ -291,9 +291,8 @@ class Daemon:
 
     def _step(self) -> None:
         """One loop iteration: wait for an estimation window of F/T samples, take the robot states
-        that came meanwhile, estimate, then publish everything in one burst (the bus's cost is per
-        wake-up of its transmit thread far more than per message): the estimate first, the raw
-        streams after it."""
+        that came meanwhile (one RobotState message for all of them: every put costs the bus about
+        the same), estimate, then publish: the estimate first, the raw streams after it."""
         self._handle_commands()
         block = self._read_sensor()
         robot = self._read_robot()
