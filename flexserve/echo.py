@@ -31,7 +31,7 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("key", help="key after flexserve/<robot>/ (status, estimate, wrench/raw, ...) or a full "
                                     "key expression starting with 'flexserve/'")
-    parser.add_argument("--robot", default="ur5e", help="robot id for a short key (default: %(default)s)")
+    parser.add_argument("--robot", default=keys.DEFAULT_ROBOT_ID, help="robot id for a short key (default: %(default)s)")
     parser.add_argument("--connect", default=DEFAULT_CONNECT, help="Zenoh endpoint of the daemon (default: %(default)s)")
     parser.add_argument("--count", type=int, default=None, help="stop after this many messages")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")

@@ -37,6 +37,7 @@ import re
 from dataclasses import dataclass
 
 ROOT = "flexserve"
+DEFAULT_ROBOT_ID = "ur5e"  # the robot id when none is configured (daemon, viewer, simulator)
 ROBOT_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 
 WRENCH_RAW = "wrench/raw"

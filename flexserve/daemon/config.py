@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from flexserve.bus.keys import validate_robot_id
+from flexserve.bus.keys import DEFAULT_ROBOT_ID, validate_robot_id
 from flexserve.config_loader import ConfigError, from_mapping, shipped_file
 from flexserve.bus.client import zenoh_config
 from flexserve.daemon.control_link import ControlLink, ControlSection
@@ -35,7 +35,7 @@ DEFAULT_CONFIG = shipped_file("flexserve.toml")
 
 @dataclass(frozen=True)
 class RobotSection:
-    id: str = "ur5e"  # key chunk of every Zenoh key: flexserve/<id>/...
+    id: str = DEFAULT_ROBOT_ID  # key chunk of every Zenoh key: flexserve/<id>/...
 
     def __post_init__(self) -> None:
         validate_robot_id(self.id)

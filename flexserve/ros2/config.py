@@ -38,8 +38,8 @@ class Ros2Config:
     ``wrench_full_rate`` publishes every raw F/T sample on ``~/wrench/sensor`` instead of the
     estimation-rate window means (costs ~15 times as many messages). ``estimate_rate_hz`` bounds the
     estimate topics (tip wrench, contact point, normals, ``/tf``): the newest estimate when one is due
-    (each message costs the daemon about as much as its whole estimation; 500 Hz is every estimate,
-    for a ROS 2 controller that needs them). ``visual_rate_hz`` bounds the
+    (each message costs the daemon a Zenoh put; 500 Hz is every estimate, for a ROS 2 controller
+    that needs them). ``visual_rate_hz`` bounds the
     RViz markers (nozzle line strip, normal arrows); ``nozzle_points`` is the line strip's resolution.
     """
 

@@ -25,7 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
-from flexserve.bus.keys import validate_robot_id
+from flexserve.bus.keys import DEFAULT_ROBOT_ID, validate_robot_id
 from flexserve.bus.schema import SimStatus
 from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults
 from flexserve.sim.rig import NOISE_LEVELS, RigConfig, RigStats, SimulatedRig
@@ -44,7 +44,6 @@ LAG_TOLERANCE_S = 0.010
 def kept_real_time(before: RigStats, after: RigStats) -> bool:
     """No F/T reading padded in the period and at most LAG_TOLERANCE_S behind real time now."""
     return after.padded == before.padded and after.behind_s <= LAG_TOLERANCE_S
-DEFAULT_ROBOT_ID = "ur5e"
 
 
 def _port(text: str) -> int:

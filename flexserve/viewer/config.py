@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from flexserve.bus.keys import validate_robot_id
+from flexserve.bus.keys import DEFAULT_ROBOT_ID, validate_robot_id
 from flexserve.config_loader import ConfigError, from_mapping, shipped_file
 from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, PlaneSurface, Surface
 from flexserve.model import ToolMount
@@ -125,7 +125,7 @@ class ViewerConfig:
 
     host: str = "127.0.0.1"
     port: int = 8080
-    robot_id: str = "ur5e"
+    robot_id: str = DEFAULT_ROBOT_ID
     update_rate_hz: float = 30.0
     plot_window_s: float = 10.0
     plot_history_s: float = 60.0
