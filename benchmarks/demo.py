@@ -36,6 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
 
 from browser_support import launch_chromium  # noqa: E402
+from proc import cpu_s, descendants  # noqa: E402
 
 from flexserve.bus.client import Bus  # noqa: E402
 from flexserve.bus.schema import Estimate, SimStatus, Status, WrenchBatch  # noqa: E402
@@ -43,45 +44,20 @@ from flexserve.echo import DEFAULT_CONNECT  # noqa: E402
 
 ROBOT = "ur5e"
 URL = re.compile(r"(http://127\.0\.0\.1:\d+/\?token=\S+)")
-TICKS_PER_S = os.sysconf("SC_CLK_TCK")
-
-
-def process_tree(root: int) -> dict[int, str]:
-    """pid -> command name of ``root`` and all its descendants."""
-    children: dict[int, list[int]] = {}
-    names: dict[int, str] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        ppid = int(stat[stat.rindex(")") + 2:].split()[1])
-        children.setdefault(ppid, []).append(int(entry.name))
-        names[int(entry.name)] = cmdline
-    out, todo = {}, [root]
-    while todo:
-        pid = todo.pop()
-        out[pid] = names.get(pid, "?")
-        todo += children.get(pid, [])
-    return out
 
 
 def watched(demo_pid: int) -> dict[int, str]:
     """The demo's processes and the browser's (playwright's Chromium is a child of this process)."""
-    mine = {pid: name for pid, name in process_tree(os.getpid()).items() if "chrom" in name}
-    return {**process_tree(demo_pid), **mine}
+    mine = {pid: name for pid, name in descendants(os.getpid()).items() if "chrom" in name}
+    return {**descendants(demo_pid), **mine}
 
 
-def cpu_s(pid: int) -> float:
+def cpu_or_zero(pid: int) -> float:
+    """CPU seconds of a process, 0 for one that has exited (browser helpers come and go)."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
+        return cpu_s(pid)
     except OSError:
         return 0.0
-    fields = stat[stat.rindex(")") + 2:].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS_PER_S
 
 
 def role(cmdline: str) -> str:
@@ -130,7 +106,7 @@ def main() -> None:
             for subscription in (estimates, wrench, statuses, sim):
                 subscription.drain()
             tree = watched(demo.pid)
-            start_cpu = {pid: cpu_s(pid) for pid in tree}
+            start_cpu = {pid: cpu_or_zero(pid) for pid in tree}
             start = time.monotonic()
             n_estimates = n_samples = 0
             ages_ms: list[float] = []
@@ -147,7 +123,7 @@ def main() -> None:
                 sim_list += sim.drain()
             elapsed = time.monotonic() - start
             tree.update(watched(demo.pid))
-            used = {pid: cpu_s(pid) - start_cpu.get(pid, 0.0) for pid in tree}
+            used = {pid: cpu_or_zero(pid) - start_cpu.get(pid, 0.0) for pid in tree}
             context.close()
         load = os.getloadavg()[0]
     finally:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
 import socket
 import statistics
 import subprocess
@@ -25,6 +24,7 @@ import numpy as np
 
 from flexserve.devices.netft import NetFTClient, NetFTClientConfig, RecordIntake
 from flexserve.devices.rdt import Calibration, RdtCommand, encode_records, pack_request
+from proc import cpu_s
 
 DEVICE = r"""
 import sys
@@ -37,13 +37,6 @@ with SimulatedAxia80(source, SimulatedAxia80Config(port=0, rate_hz=rate)) as dev
     s = dev.stats()
     print(s.records_sent, s.datagrams_sent, flush=True)
 """
-
-
-def process_cpu_s(pid: int) -> float:
-    """utime + stime of a process from /proc (Linux)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def run_thread_client(port: int, http_port: int, seconds: float, block_ms: float) -> dict:
@@ -150,9 +143,9 @@ def main() -> None:
                               stdout=subprocess.PIPE, text=True)
     try:
         port, http_port = (int(v) for v in device.stdout.readline().split())
-        dev_cpu0, dev_wall0 = process_cpu_s(device.pid), time.monotonic()
+        dev_cpu0, dev_wall0 = cpu_s(device.pid), time.monotonic()
         r = run_thread_client(port, http_port, args.seconds, args.block_ms)
-        dev_cpu = (process_cpu_s(device.pid) - dev_cpu0) / (time.monotonic() - dev_wall0)
+        dev_cpu = (cpu_s(device.pid) - dev_cpu0) / (time.monotonic() - dev_wall0)
         expected = args.rate * r["wall_s"]
         print(f"thread client, {r['wall_s']:.1f} s at {args.rate:g} Hz (SO_RCVBUF {r['rcvbuf']} B):")
         print(f"  received {r['records']} records = {r['records'] / r['wall_s']:.1f} rec/s "

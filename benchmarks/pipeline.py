@@ -28,11 +28,7 @@ import numpy as np
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import Estimate, Status, WrenchBatch
 from flexserve.testing import write_loopback_daemon_config
-
-
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+from proc import cpu_s
 
 
 def rss_mb(pid: int) -> float:
@@ -69,7 +65,7 @@ def main() -> None:
         time.sleep(1.0)  # past the tare
         estimates.drain(), wrench.drain(), status.drain()
         rss_start, t_start = rss_mb(daemon.pid), time.monotonic()
-        cpu_start, sim_cpu_start = cpu_seconds(daemon.pid), cpu_seconds(sim.pid)
+        cpu_start, sim_cpu_start = cpu_s(daemon.pid), cpu_s(sim.pid)
         latency, n_estimates, ft_sequences, rss = [], 0, [], []
         arrival_to_here, arrival_ns = [], {}  # ft_sequence -> host arrival of its datagram
         pending: list[tuple[int, int]] = []  # (newest ft_sequence of an estimate, time it arrived here)
@@ -95,8 +91,8 @@ def main() -> None:
             if int(time.monotonic() - t_start) > len(rss):
                 rss.append(rss_mb(daemon.pid))
         elapsed = time.monotonic() - t_start
-        cpu = (cpu_seconds(daemon.pid) - cpu_start) / elapsed
-        sim_cpu = (cpu_seconds(sim.pid) - sim_cpu_start) / elapsed
+        cpu = (cpu_s(daemon.pid) - cpu_start) / elapsed
+        sim_cpu = (cpu_s(sim.pid) - sim_cpu_start) / elapsed
         statuses = status.drain()
     finally:
         bus.close()

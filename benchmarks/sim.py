@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 
+from proc import cpu_s, thread_cpu_s
+
 RDT_RECORD = struct.Struct(">IIIiiiiii")  # rdt_sequence, ft_sequence, status, Fx..Tz counts
 RDT_START_STREAM = struct.pack(">HHI", 0x1234, 0x0002, 0)
 RDT_STOP = struct.pack(">HHI", 0x1234, 0x0000, 0)
@@ -43,19 +45,6 @@ def free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
-
-
-def process_cpu_s(pid: int, tid: int | None = None) -> float:
-    """utime + stime of a live process (or one of its threads) from /proc (Linux) [s]."""
-    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
-    with open(path) as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def thread_cpu_s(pid: int) -> dict[int, float]:
-    """CPU time of each thread of a live process by thread id [s]."""
-    return {int(tid): process_cpu_s(pid, int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
 
 
 class RdtReader:
@@ -164,11 +153,11 @@ def main() -> None:
     rdt.thread.start()
     rtde.thread.start()
     time.sleep(args.warm_up)
-    cpu0, threads0, wall0 = process_cpu_s(child.pid), thread_cpu_s(child.pid), time.monotonic()
+    cpu0, threads0, wall0 = cpu_s(child.pid), thread_cpu_s(child.pid), time.monotonic()
     rdt.recording = rtde.recording = True
     time.sleep(args.seconds)
     rdt.recording = rtde.recording = False
-    cpu1, threads1, wall1 = process_cpu_s(child.pid), thread_cpu_s(child.pid), time.monotonic()
+    cpu1, threads1, wall1 = cpu_s(child.pid), thread_cpu_s(child.pid), time.monotonic()
     for reader in (rdt, rtde):
         reader.stop.set()
         reader.thread.join(timeout=2.0)
