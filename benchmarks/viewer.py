@@ -48,6 +48,7 @@ from PIL import Image
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
 
 from browser_support import CHROMIUM, free_port, launch_chromium, read_field
+from proc import cpu_s, descendants
 from synthetic_daemon import SyntheticDaemon, SyntheticRates
 
 from flexserve.viewer.app import ViewerApp
@@ -75,28 +76,18 @@ _OBSERVE_JS = """() => {
 def _process_cpu_s() -> dict[int, tuple[str, float]]:
     """(name, user + system CPU seconds) of every process descending from this one (Linux /proc);
     a Chromium child is named by its ``--type`` (renderer, gpu-process, utility, ...)."""
-    table: dict[int, tuple[int, str, float]] = {}
-    tick = os.sysconf("SC_CLK_TCK")
-    for stat in Path("/proc").glob("[0-9]*/stat"):
+    own = {}
+    for pid, cmdline in descendants(os.getpid()).items():
         try:
-            text = stat.read_text()
-        except OSError:
+            cpu = cpu_s(pid)
+        except OSError:  # gone meanwhile
             continue
-        name, fields = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :].split()
-        if "chrom" in name:
-            try:  # zygote children rewrite their command line into one space-separated string
-                kind = re.search(rb"--type=([a-z-]+)", (stat.parent / "cmdline").read_bytes())
-            except OSError:
-                kind = None
-            name = f"chromium {kind.group(1).decode() if kind else 'browser'}"
-        table[int(stat.parent.name)] = (int(fields[1]), name, (int(fields[11]) + int(fields[12])) / tick)
-    own, frontier = {}, [os.getpid()]
-    while frontier:
-        parent = frontier.pop()
-        for pid, (ppid, name, cpu) in table.items():
-            if ppid == parent and pid not in own:
-                own[pid] = (name, cpu)
-                frontier.append(pid)
+        name = Path(cmdline.split(" ", 1)[0]).name
+        if "chrom" in name:  # zygote children rewrite their command line into one space-separated string
+            kind = re.search(r"--type=([a-z-]+)", cmdline)
+            name = f"chromium {kind.group(1) if kind else 'browser'}"
+        if pid != os.getpid():
+            own[pid] = (name, cpu)
     return own
 
 
