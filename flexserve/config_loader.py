@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import importlib.resources
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -131,3 +132,14 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], section: str, base: T | 
         raise
     except (ValueError, TypeError) as error:
         raise ConfigError(f"{section}: {error}") from error
+
+
+def require_positive_fields(config: Any) -> None:
+    """Every field of the dataclass ``config`` must be a finite number > 0 (not a bool); else a
+    ValueError naming ``Class.field`` and the value. For configurations made only of rates, gains,
+    times and limits (call it from their ``__post_init__``)."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{type(config).__name__}.{f.name} = {value!r}: must be a finite number > 0")
+

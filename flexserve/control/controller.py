@@ -29,12 +29,13 @@ UR ``speedl`` convention (linear velocity [m/s], angular velocity [rad/s]):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flexserve.config_loader import require_positive_fields
 from flexserve.control.reference import PathPoint, PathReference
 
 __all__ = [
@@ -100,10 +101,7 @@ class ControllerConfig:
     rate_hz: float = 500.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
-                raise ValueError(f"ControllerConfig.{f.name} = {value!r}: must be a finite number > 0")
+        require_positive_fields(self)
         if not self.axial_limit_fraction < 1.0:
             raise ValueError(f"ControllerConfig.axial_limit_fraction = {self.axial_limit_fraction!r}: must be < 1 (below buckling)")
         if not self.max_tilt_deg < 90.0:

@@ -17,11 +17,12 @@ never imports it.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
+from flexserve.config_loader import require_positive_fields
 from flexserve.control.registers import RegisterLayout, decode_registers
 
 __all__ = ["ExecutorConfig", "ExecutorOutput", "ExecutorState", "RegisterExecutor"]
@@ -48,10 +49,7 @@ class ExecutorConfig:
     rate_hz: float = 500.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
-                raise ValueError(f"ExecutorConfig.{f.name} = {value!r}: must be a finite number > 0")
+        require_positive_fields(self)
         if not isinstance(self.watchdog_cycles, int):
             raise TypeError(f"ExecutorConfig.watchdog_cycles = {self.watchdog_cycles!r}: must be an integer")
 
