@@ -1,10 +1,12 @@
 """Benchmark: flexserve's NetFT client reading the simulated Axia80 at 7812 Hz.
 
 The simulated sensor runs in a child process so that this process's CPU time is the client's alone.
-Prints: sustained receive rate, loss, CPU of the client process and of its reader thread (as a fraction
-of one core), mean reader cost per datagram, the median cost of RecordIntake.accept for one datagram
-and of turning a 5 ms block into arrays, and - for the thread-vs-asyncio choice - the same intake
-driven by an asyncio DatagramProtocol over the same stream.
+The client is read as the daemon reads it: ``read_block(timeout, min_records)`` once per block of
+``--block-ms``, which drains the socket in this thread (the client has no reader thread).
+Prints: sustained receive rate, loss, CPU of the client process (as a fraction of one core) and per
+datagram, the median cost of RecordIntake.accept for one datagram and of turning a block into
+arrays, and - for comparison - the same intake driven by an asyncio DatagramProtocol (one callback
+per datagram) over the same stream.
 
     python benchmarks/devices_netft.py [--seconds 10] [--rate 7812] [--block-ms 5] [--no-asyncio]
 """
@@ -39,23 +41,18 @@ with SimulatedAxia80(source, SimulatedAxia80Config(port=0, rate_hz=rate)) as dev
 """
 
 
-def run_thread_client(port: int, http_port: int, seconds: float, block_ms: float) -> dict:
+def run_client(port: int, http_port: int, seconds: float, rate: float, block_ms: float) -> dict:
     config = NetFTClientConfig(host="127.0.0.1", port=port, http_port=http_port)
     block_sizes: list[int] = []
-    take_costs: list[float] = []
+    per_block = max(1, int(rate * block_ms / 1000))
     with NetFTClient(config) as client:
         client.read_block(timeout_s=2.0)  # stream is up
-        reader_clock = time.pthread_getcpuclockid(client._thread.ident)
-        reader0, cpu0, wall0 = time.clock_gettime(reader_clock), time.process_time(), time.monotonic()
+        cpu0, wall0 = time.process_time(), time.monotonic()
         h0 = client.health()
         while time.monotonic() - wall0 < seconds:
-            time.sleep(block_ms / 1000)
-            t = time.perf_counter()
-            block = client.read_block()
-            take_costs.append(time.perf_counter() - t)
-            block_sizes.append(len(block))
+            block_sizes.append(len(client.read_block(0.1, min_records=per_block)))
         wall = time.monotonic() - wall0
-        reader, cpu = time.clock_gettime(reader_clock) - reader0, time.process_time() - cpu0
+        cpu = time.process_time() - cpu0
         h1 = client.health()
     datagrams = h1.datagrams - h0.datagrams
     return {
@@ -66,10 +63,8 @@ def run_thread_client(port: int, http_port: int, seconds: float, block_ms: float
         "overflow": h1.overflow - h0.overflow,
         "malformed": h1.malformed - h0.malformed,
         "process_cpu": cpu / wall,
-        "reader_cpu": reader / wall,
-        "reader_us_per_datagram": reader / max(1, datagrams) * 1e6,
+        "us_per_datagram": cpu / max(1, datagrams) * 1e6,
         "median_block": statistics.median(block_sizes),
-        "median_take_us": statistics.median(take_costs) * 1e6,
         "rcvbuf": h1.receive_buffer_bytes,
     }
 
@@ -85,7 +80,7 @@ class _Protocol(asyncio.DatagramProtocol):
 async def _asyncio_client(port: int, seconds: float, block_ms: float) -> dict:
     intake = RecordIntake(Calibration.axia80(), 1 << 17)
     loop = asyncio.get_running_loop()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # same SO_RCVBUF as the thread client
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # same SO_RCVBUF as the client
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, NetFTClientConfig().receive_buffer_bytes)
     sock.bind(("127.0.0.1", 0))
     sock.connect(("127.0.0.1", port))
@@ -144,17 +139,16 @@ def main() -> None:
     try:
         port, http_port = (int(v) for v in device.stdout.readline().split())
         dev_cpu0, dev_wall0 = cpu_s(device.pid), time.monotonic()
-        r = run_thread_client(port, http_port, args.seconds, args.block_ms)
+        r = run_client(port, http_port, args.seconds, args.rate, args.block_ms)
         dev_cpu = (cpu_s(device.pid) - dev_cpu0) / (time.monotonic() - dev_wall0)
         expected = args.rate * r["wall_s"]
-        print(f"thread client, {r['wall_s']:.1f} s at {args.rate:g} Hz (SO_RCVBUF {r['rcvbuf']} B):")
+        print(f"client, {r['wall_s']:.1f} s at {args.rate:g} Hz (SO_RCVBUF {r['rcvbuf']} B):")
         print(f"  received {r['records']} records = {r['records'] / r['wall_s']:.1f} rec/s "
               f"({100 * r['records'] / expected:.2f} % of rate x time)")
         print(f"  lost {r['lost']}, overflow {r['overflow']}, malformed {r['malformed']}")
-        print(f"  CPU: client process {100 * r['process_cpu']:.1f} % of a core, reader thread "
-              f"{100 * r['reader_cpu']:.1f} %; reader {r['reader_us_per_datagram']:.1f} us per datagram (mean)")
-        print(f"  blocks: median {r['median_block']:g} records per {args.block_ms:g} ms, "
-              f"read_block median {r['median_take_us']:.1f} us")
+        print(f"  CPU: client process {100 * r['process_cpu']:.1f} % of a core, "
+              f"{r['us_per_datagram']:.1f} us per datagram (mean)")
+        print(f"  blocks: median {r['median_block']:g} records per read_block (asked for {args.block_ms:g} ms)")
         print(f"  simulated device process: {100 * dev_cpu:.1f} % of a core")
         if not args.no_asyncio:
             a = asyncio.run(_asyncio_client(port, args.seconds, args.block_ms))

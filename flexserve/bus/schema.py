@@ -519,7 +519,7 @@ class Status(Message):
 # the estimates unusable, "degraded" ones make them less trustworthy.
 STATUS_FLAGS: dict[str, tuple[str, str]] = {
     "ft_not_started": ("fault", "The F/T sensor could not be started."),
-    "reader_dead": ("fault", "A device reader thread has stopped."),
+    "reader_dead": ("fault", "The robot (RTDE) reader thread has stopped."),
     "loop_error": ("fault", "The daemon's loop raised an error (see the notes); it keeps running."),
     "ft_stale": ("fault", "No F/T data is arriving."),
     "ft_rate_zero": ("fault", "The F/T sensor is connected but no usable samples arrive."),

@@ -490,7 +490,7 @@ class Daemon:
         flags = []
         if self.ft is None:
             flags.append("ft_not_started")
-        if (ft_health is not None and not ft_health.reader_alive) or rtde.state in ("failed",) or not self.rtde.reader_alive:
+        if rtde.state in ("failed",) or not self.rtde.reader_alive:  # the F/T client has no thread to die
             flags.append("reader_dead")
         if p.loop_errors:
             flags.append("loop_error")

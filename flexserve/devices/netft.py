@@ -1,14 +1,15 @@
 """NetFT RDT client for the daemon: streams an ATI Axia80 and hands out timestamped blocks of wrenches.
 
-One dedicated reader thread per sensor (see ``benchmarks/devices_netft.py`` for the measurement
-against an asyncio datagram protocol): it waits in ``poll``, lets up to ``drain_period_s`` of
-datagrams queue in the kernel, then drains them all without blocking, each stamped with its kernel
-arrival time (Linux ``SO_TIMESTAMPNS``), and stages their records in a bounded buffer. Waking about
-once per millisecond instead of once per datagram is what keeps the client cheap in Python: each
-wake-up is a GIL hand-over. The daemon takes everything staged as one :class:`WrenchBlock` with :meth:`NetFTClient.read_block`
-(2-10 ms of samples per call is the intended use). Nothing is dropped silently: malformed datagrams,
-lost / late / duplicate records and records that did not fit the buffer are counted in
-:class:`NetFTHealth`. A bad datagram never raises out of the reader.
+No reader thread: :meth:`NetFTClient.read_block` reads the socket in the caller's thread. While the
+stream runs it sleeps for as long as the records it waits for take to arrive (they queue in the
+kernel's socket buffer meanwhile), then drains every queued datagram without blocking, each stamped
+with its kernel arrival time (Linux ``SO_TIMESTAMPNS``), into a preallocated stage, and accounts for
+the whole stage at once with numpy. So a consumer that asks for one estimation window wakes about
+once per window, and no thread hands the GIL back and forth per datagram (``benchmarks/peers.py``
+measures the client beside the ``NetFT`` package). The daemon takes everything that has arrived as
+one :class:`WrenchBlock` (2-10 ms of samples per call is the intended use). Nothing is dropped
+silently: malformed datagrams, lost / late / duplicate records and records that did not fit the
+stage are counted in :class:`NetFTHealth`. A bad datagram never raises out of the client.
 
 Protocol details (docs/protocols.md §1): cpf/cpt come from ``GET /netftapi2.xml`` (fallback
 ``/netftcalapi.xml``); the stream is started with 0x0002 count 0, re-started after silence with
@@ -59,6 +60,8 @@ _MAX_DATAGRAM = 65536  # larger than any UDP payload: a datagram is never trunca
 _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 _TIMESPEC_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+_STREAMING_NS = 20_000_000  # a datagram this recent: the stream is running, sleep for the missing records
+_SILENT_POLL_S = 0.05  # a silent stream: poll this long at most between silence checks
 
 
 def _kernel_stamps(sock: socket.socket) -> bool:
@@ -93,7 +96,6 @@ class NetFTClientConfig:
     max_backoff_s: float = 2.0  # re-send interval doubles from silence_timeout_s up to this
     max_pending_records: int = 65536  # staged records waiting for read_block (8 s at 7812 Hz)
     receive_buffer_bytes: int = 4 << 20  # SO_RCVBUF request (the kernel may cap it at rmem_max)
-    drain_period_s: float = 0.001  # the reader drains the socket at most this often (datagrams queue in the kernel meanwhile)
     reorder_window: int = 1024  # recently missing rdt_sequence numbers remembered to spot late records
     # A reading beyond these is not a measurement (the Axia80 saturates at ~1.05x its 500 N / 900 N /
     # 20 N m range and flags it): such records are counted as implausible and dropped.
@@ -110,8 +112,6 @@ class NetFTClientConfig:
             raise ValueError(f"NetFTClientConfig.start_command: {self.start_command!r} is not a start command")
         if not (math.isfinite(self.internal_rate_hz) and self.internal_rate_hz > 0):
             raise ValueError(f"NetFTClientConfig.internal_rate_hz: {self.internal_rate_hz!r} must be a finite rate > 0 Hz")
-        if not (isinstance(self.drain_period_s, (int, float)) and 0 <= self.drain_period_s <= 0.01):
-            raise ValueError(f"NetFTClientConfig.drain_period_s: {self.drain_period_s!r} must be in [0, 0.01] s")
         for name in ("http_timeout_s", "silence_timeout_s", "max_backoff_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"NetFTClientConfig.{name}: must be > 0 s")
@@ -194,9 +194,9 @@ class NetFTHealth:
     start_commands_sent: int
     send_errors: int
     receive_errors: int  # socket errors on read (e.g. ICMP port unreachable while the sensor is down)
-    reader_errors: int  # unexpected exceptions in the reader thread (it carries on after each)
-    last_reader_error: str
-    reader_alive: bool  # the reader thread is running
+    drain_errors: int  # unexpected exceptions while reading the socket (counted; the next read carries on)
+    last_drain_error: str
+    is_open: bool  # started and not closed
     pending: int  # records staged now
     receive_buffer_bytes: int  # SO_RCVBUF the kernel granted
     settings: NetFTSettings
@@ -205,13 +205,13 @@ class NetFTHealth:
 class RecordIntake:
     """Stages datagrams as they arrive and accounts for them block by block (not thread-safe).
 
-    Two halves, so that the reader thread does as little as possible while it holds the GIL:
+    Two halves, so that the per-datagram work is as small as possible:
 
-    * :meth:`free_view` / :meth:`commit` (the reader thread, under the client's lock): the socket reads
+    * :meth:`free_view` / :meth:`commit` (per datagram, under the client's lock): the socket reads
       straight into a preallocated buffer; commit keeps a well-sized datagram's length and arrival
       time, and counts a malformed one (not 36 k bytes, 1 <= k <= 40) or one that does not fit.
       :meth:`accept` does both for a datagram already in memory.
-    * :meth:`take` (the consumer, under the same lock): swaps the buffer for its twin and accounts
+    * :meth:`take` (per block): swaps the buffer for its twin and accounts
       for everything staged at once with numpy: sequence accounting (gaps, late, duplicates, bogus
       records, resynchronisation: :class:`~flexserve.devices.rdt.RdtSequenceTracker`), ft_sequence
       stalls, status bits, implausible values, counts -> SI.
@@ -261,7 +261,7 @@ class RecordIntake:
         Records staged before this call are accounted before it takes effect."""
         self._new_stream_mark = (self._generation, self._datagrams_staged, grace_ns)
 
-    # --- the reader thread's half -------------------------------------------------------------
+    # --- per datagram --------------------------------------------------------------------------
     def free_view(self) -> memoryview:
         """Where the next datagram goes (room for the largest UDP payload)."""
         return self._view[self._bytes : self._bytes + _MAX_DATAGRAM]
@@ -422,18 +422,23 @@ def fetch_settings(host: str, http_port: int, timeout_s: float) -> NetFTSettings
 
 @dataclass
 class _LinkCounters:
-    """Reader-thread bookkeeping that is not about record content."""
+    """Read-path bookkeeping that is not about record content."""
 
     start_commands_sent: int = 0
     send_errors: int = 0
     receive_errors: int = 0
-    reader_errors: int = 0
-    last_reader_error: str = ""
+    drain_errors: int = 0
+    last_drain_error: str = ""
     rate_marks: collections.deque = field(default_factory=lambda: collections.deque(maxlen=11))
 
 
 class NetFTClient:
-    """Streams one Axia80 in a reader thread; ``read_block`` hands out what has arrived.
+    """Streams one Axia80; ``read_block`` drains the socket in the caller's thread and hands out a block.
+
+    There is no reader thread: the kernel's socket buffer holds what arrives between two calls (the
+    client asks for ``receive_buffer_bytes``), and each call reads it all without blocking. Call
+    :meth:`read_block` (or :meth:`health`) at least every ``silence_timeout_s``: the silence check and
+    the start re-sends run in those calls. Thread-safe: one lock guards the socket and the stage.
 
     >>> with NetFTClient(NetFTClientConfig(host="127.0.0.1", http_port=8080)) as ft:  # doctest: +SKIP
     ...     block = ft.read_block(timeout_s=0.01)
@@ -441,20 +446,23 @@ class NetFTClient:
 
     def __init__(self, config: NetFTClientConfig | None = None) -> None:
         self.config = config if config is not None else NetFTClientConfig()
-        self._cond = threading.Condition()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
         self._sock: socket.socket | None = None
+        self._poller: select.poll | None = None
+        self._kernel_stamps = False
         self._intake: RecordIntake | None = None
         self._settings: NetFTSettings | None = None
         self._link = _LinkCounters()
-        self._started_ns = 0
-        self._wanted = math.inf  # records a waiting read_block needs before the reader wakes it
+        self._silence_ns = int(self.config.silence_timeout_s * _NS_PER_S)
+        self._backoff_ns = self._silence_ns
+        self._next_start_ns = 0
+        self._next_mark_ns = 0
 
     # ------------------------------------------------------------------------------- lifecycle
     def start(self) -> "NetFTClient":
-        """Read the calibration, open the socket, send the start command, start the reader thread."""
-        if self._thread is not None:
+        """Read the calibration, open the socket and send the start command."""
+        if self._sock is not None or self._closed.is_set():
             raise RuntimeError("NetFTClient already started")
         cfg = self.config
         self._settings = (
@@ -477,25 +485,24 @@ class NetFTClient:
                 f"{cfg.host}:{cfg.port}: {exc.strerror or exc} (a sensor off loopback needs bind_host "
                 f"'0.0.0.0' or the interface address)",
             ) from exc
+        sock.setblocking(False)
+        self._kernel_stamps = _kernel_stamps(sock)
+        self._poller = select.poll()
+        self._poller.register(sock, select.POLLIN)
         self._sock = sock
-        self._started_ns = time.monotonic_ns()
+        self._next_start_ns = time.monotonic_ns() + self._silence_ns
         self._send_start()
-        self._thread = threading.Thread(target=self._read_loop, name=f"netft-reader-{cfg.host}", daemon=True)
-        self._thread.start()
         return self
 
     def close(self) -> None:
-        """Send stop (0x0000), end the reader thread, close the socket. Idempotent."""
-        if self._sock is None:
-            return
-        self._send(RdtCommand.STOP)
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        with self._cond:
-            self._cond.notify_all()
-        self._sock.close()
-        self._sock = None
+        """Send stop (0x0000) and close the socket; a waiting ``read_block`` returns. Idempotent."""
+        self._closed.set()
+        with self._lock:
+            if self._sock is None:
+                return
+            self._send(RdtCommand.STOP)
+            self._sock.close()
+            self._sock = None
 
     def __enter__(self) -> "NetFTClient":
         return self.start()
@@ -512,31 +519,48 @@ class NetFTClient:
         return self._settings
 
     def read_block(self, timeout_s: float | None = 0.0, min_records: int = 1) -> WrenchBlock:
-        """All records staged so far as one block; waits up to ``timeout_s`` for ``min_records`` of them.
+        """Everything that has arrived as one block; waits up to ``timeout_s`` for ``min_records`` of it.
 
         Returns what has arrived (maybe an empty block) on timeout or after close. ``timeout_s=None``
-        waits indefinitely. ``min_records`` lets a consumer wake once per unit of work (the daemon: once
-        per estimation window) instead of once per datagram.
+        waits indefinitely. While records stream in, the wait is a sleep for the time the missing
+        records take to arrive (they queue in the kernel meanwhile), so a consumer that asks for a
+        whole estimation window wakes about once per window, not once per datagram; while the
+        stream is silent it waits in ``poll`` for the next datagram.
         """
         intake = self._require_intake()
-        with self._cond:
-            if intake.pending < min_records and timeout_s != 0.0:
-                self._wanted = min_records  # the reader wakes us when this many records are staged
-                try:
-                    self._cond.wait_for(lambda: intake.pending >= min_records or self._stop.is_set(), timeout=timeout_s)
-                finally:
-                    self._wanted = math.inf
+        deadline_ns = None if timeout_s is None else time.monotonic_ns() + int(timeout_s * _NS_PER_S)
+        record_s = 1.0 / self.config.internal_rate_hz  # the shortest record period: never sleeps past a window's end
+        while True:
+            with self._lock:
+                self._drain_and_check()
+                missing = min_records - intake.pending
+                if missing <= 0 or self._closed.is_set():
+                    break
+                now = time.monotonic_ns()
+                left_s = math.inf if deadline_ns is None else (deadline_ns - now) / _NS_PER_S
+                if left_s <= 0:
+                    break
+                last = intake.last_record_ns
+                streaming = last is not None and now - last < _STREAMING_NS
+            if streaming:
+                time.sleep(min(left_s, missing * record_s))
+            else:
+                self._wait_readable(min(left_s, _SILENT_POLL_S))
+        with self._lock:
             staged = intake.swap()
-        return intake.account(staged)  # outside the lock: the reader keeps reading meanwhile
+        return intake.account(staged)
 
     def set_bias(self) -> None:
         """Send 0x0042: the sensor subtracts its current reading from all later records."""
-        self._send(RdtCommand.SET_SOFTWARE_BIAS)
+        with self._lock:
+            self._send(RdtCommand.SET_SOFTWARE_BIAS)
 
     def health(self) -> NetFTHealth:
+        """Counters and liveness now (reads what has arrived first, so the counts are current)."""
         intake = self._require_intake()
-        now = time.monotonic_ns()
-        with self._cond:
+        with self._lock:
+            self._drain_and_check()
+            now = time.monotonic_ns()
             last = intake.last_record_ns
             age_s = None if last is None else (now - last) / _NS_PER_S
             marks = self._link.rate_marks
@@ -572,9 +596,9 @@ class NetFTClient:
                 start_commands_sent=self._link.start_commands_sent,
                 send_errors=self._link.send_errors,
                 receive_errors=self._link.receive_errors,
-                reader_errors=self._link.reader_errors,
-                last_reader_error=self._link.last_reader_error,
-                reader_alive=self._thread is not None and self._thread.is_alive(),
+                drain_errors=self._link.drain_errors,
+                last_drain_error=self._link.last_drain_error,
+                is_open=self._sock is not None,
                 pending=intake.pending,
                 receive_buffer_bytes=self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) if self._sock else 0,
                 settings=self.settings,
@@ -597,84 +621,63 @@ class NetFTClient:
 
     def _send_start(self) -> None:
         assert self._intake is not None
-        with self._cond:
-            self._intake.expect_new_stream(int(self.config.silence_timeout_s * _NS_PER_S))
+        self._intake.expect_new_stream(self._silence_ns)
         self._send(self.config.start_command)
         self._link.start_commands_sent += 1
 
-    def _drain(self, sock: socket.socket, intake: RecordIntake, kernel_stamps: bool) -> None:
-        """Stage every datagram queued in the kernel (read straight into the stage, no copy)."""
-        with self._cond:
-            realtime_minus_monotonic = time.time_ns() - time.monotonic_ns()
-            while True:
-                try:
-                    if kernel_stamps:
-                        n, ancillary, _flags, _address = sock.recvmsg_into([intake.free_view()], _TIMESPEC_SPACE)
-                    else:
-                        n, ancillary = sock.recv_into(intake.free_view()), None
-                except BlockingIOError:
-                    break
-                if ancillary and len(ancillary[0][2]) >= _TIMESPEC.size:
-                    seconds, nanoseconds = _TIMESPEC.unpack_from(ancillary[0][2])
-                    intake.commit(n, seconds * _NS_PER_S + nanoseconds - realtime_minus_monotonic)
+    def _wait_readable(self, timeout_s: float) -> None:
+        """Block in ``poll`` until a datagram is queued or ``timeout_s`` passes (outside the lock)."""
+        poller = self._poller
+        if poller is not None and not self._closed.is_set():
+            try:
+                poller.poll(max(1, math.ceil(timeout_s * 1000)))
+            except (OSError, ValueError):  # the socket closed meanwhile
+                pass
+
+    def _drain_and_check(self) -> None:
+        """Under the lock: stage every queued datagram, then the silence check and the rate mark.
+
+        Never raises: socket errors (ICMP port unreachable while the sensor is down, ...) and any
+        unexpected error are counted; the next call reads on."""
+        sock, intake = self._sock, self._intake
+        if sock is None or intake is None:
+            return
+        try:
+            self._drain(sock, intake)
+        except OSError:
+            self._link.receive_errors += 1
+        except Exception as error:  # noqa: BLE001 - a read path that raises would lose all F/T data
+            self._link.drain_errors += 1
+            self._link.last_drain_error = f"{type(error).__name__}: {error}"
+        now = time.monotonic_ns()
+        last = intake.last_record_ns
+        if last is not None and now - last < self._silence_ns:
+            self._backoff_ns = self._silence_ns
+            self._next_start_ns = last + self._silence_ns
+        elif now >= self._next_start_ns:  # silence: the sensor rebooted or another client took the stream
+            self._send_start()
+            self._next_start_ns = now + self._backoff_ns
+            self._backoff_ns = min(2 * self._backoff_ns, int(self.config.max_backoff_s * _NS_PER_S))
+        if now >= self._next_mark_ns:
+            self._link.rate_marks.append((now, intake.records))
+            self._next_mark_ns = now + _NS_PER_S // 10
+
+    def _drain(self, sock: socket.socket, intake: RecordIntake) -> None:
+        """Stage every datagram queued in the kernel (read straight into the stage, no copy), each
+        stamped with its kernel arrival time (:func:`_kernel_stamps`; ``time.monotonic_ns()`` at the
+        read where the kernel cannot)."""
+        kernel_stamps = self._kernel_stamps
+        realtime_minus_monotonic = time.time_ns() - time.monotonic_ns()
+        while True:
+            try:
+                if kernel_stamps:
+                    n, ancillary, _flags, _address = sock.recvmsg_into([intake.free_view()], _TIMESPEC_SPACE)
                 else:
-                    intake.commit(n, time.monotonic_ns())
-            if intake.pending >= self._wanted:
-                self._cond.notify()
-
-    def _read_loop(self) -> None:
-        """The reader thread: never dies of an exception (counted, kept in ``last_reader_error``, retried)."""
-        while not self._stop.is_set():
-            try:
-                self._read_until_stopped()
-            except Exception as error:  # noqa: BLE001 - a reader that dies silently loses all F/T data
-                self._link.reader_errors += 1
-                self._link.last_reader_error = f"{type(error).__name__}: {error}"
-                self._stop.wait(0.01)
-
-    def _read_until_stopped(self) -> None:
-        """Wait in ``poll`` for the first datagram, let the rest of the consumer's window (at most
-        ``drain_period_s``) queue in the kernel, then drain every queued datagram without blocking,
-        each stamped with its kernel arrival time (:func:`_kernel_stamps`; ``time.monotonic_ns()`` at
-        the read where the kernel cannot). So the thread takes the GIL about once per millisecond, not
-        once per datagram, and the stamps do not depend on when it got the GIL. A waiting consumer is
-        woken once enough records are staged. Silence / restart bookkeeping runs every millisecond or so."""
-        sock, intake, cfg = self._sock, self._intake, self.config
-        assert sock is not None and intake is not None
-        sock.setblocking(False)
-        kernel_stamps = _kernel_stamps(sock)
-        poller = select.poll()
-        poller.register(sock, select.POLLIN)
-        poll_ms = max(1, min(50, int(cfg.silence_timeout_s * 500)))
-        record_s = 1.0 / cfg.internal_rate_hz  # the shortest record period: never sleeps past a window's end
-        silence_ns = int(cfg.silence_timeout_s * _NS_PER_S)
-        backoff_ns = silence_ns
-        next_start_ns = self._started_ns + silence_ns
-        next_mark_ns = next_housekeeping_ns = 0
-        while not self._stop.is_set():
-            try:
-                if poller.poll(poll_ms):
-                    missing = self._wanted - intake.pending  # a racy read is fine: it only sets the pause
-                    pause = cfg.drain_period_s if missing == math.inf else min(cfg.drain_period_s, (missing - 1) * record_s)
-                    if pause > 0:
-                        time.sleep(pause)
-                    self._drain(sock, intake, kernel_stamps)
-            except OSError:  # ICMP port unreachable while the sensor is down, etc.
-                self._link.receive_errors += 1
-                self._stop.wait(0.001)
-            now = time.monotonic_ns()
-            if now < next_housekeeping_ns:
-                continue
-            next_housekeeping_ns = now + _NS_PER_S // 1000
-            last = intake.last_record_ns
-            if last is not None and now - last < silence_ns:
-                backoff_ns = silence_ns
-                next_start_ns = last + silence_ns
-            elif now >= next_start_ns:
-                self._send_start()
-                next_start_ns = now + backoff_ns
-                backoff_ns = min(2 * backoff_ns, int(cfg.max_backoff_s * _NS_PER_S))
-            if now >= next_mark_ns:
-                with self._cond:
-                    self._link.rate_marks.append((now, intake.records))
-                next_mark_ns = now + _NS_PER_S // 10
+                    n, ancillary = sock.recv_into(intake.free_view()), None
+            except BlockingIOError:
+                return
+            if ancillary and len(ancillary[0][2]) >= _TIMESPEC.size:
+                seconds, nanoseconds = _TIMESPEC.unpack_from(ancillary[0][2])
+                intake.commit(n, seconds * _NS_PER_S + nanoseconds - realtime_minus_monotonic)
+            else:
+                intake.commit(n, time.monotonic_ns())

@@ -329,7 +329,7 @@ def test_garbage_datagrams_are_counted_and_the_reader_survives():
             block = ft.read_block(timeout_s=1.0)
             assert wait_for(lambda: ft.health().datagrams == len(GARBAGE) + 1, 1.0)
             health = ft.health()
-            assert ft._thread.is_alive()
+            assert health.is_open and health.drain_errors == 0
     finally:
         fake.close()
     assert health.malformed == len(GARBAGE) and health.delivered == 1
@@ -403,7 +403,7 @@ def test_fuzz_over_the_socket(batch):
                 fake.send(datagram)
             assert wait_for(lambda: ft.health().datagrams == len(batch), 1.0)
             health = ft.health()
-            assert ft._thread.is_alive()
+            assert health.is_open and health.drain_errors == 0
     finally:
         fake.close()
     assert health.malformed == sum(1 for d in batch if len(d) % 36 or not 1 <= len(d) // 36 <= 40)

@@ -216,7 +216,7 @@ def test_over_the_socket_one_bogus_record_does_not_stop_the_stream():
             got = []
             wait_for(lambda: got.append(len(ft.read_block(0.01))) or sum(got) >= 550, 3.0, "550 records")
             health = ft.health()
-            assert ft._thread.is_alive()
+            assert health.is_open and health.drain_errors == 0
     finally:
         fake.close()
     assert sum(got) == 550 and health.bogus == 1 and health.connected and health.lost == 0
