@@ -8,8 +8,8 @@ only, and samples the child's CPU time from ``/proc/<pid>/stat``. Printed:
 * records/s received and the configured rate, rdt_sequence gaps (lost datagrams), the share of
   datagrams that arrived more than 1 ms after the previous one (the sender's bursts are <= 1 ms);
 * RTDE packages/s and timestamp steps other than one 2 ms cycle;
-* CPU of the simulator process as a share of one core over the window (and over its whole life,
-  from ``getrusage`` of the reaped child), and of each of its threads in start order;
+* CPU of the simulator as a share of one core over the window: its process tree (the devices'
+  process and the plant's process below it) and each thread of the devices' process by name;
 * the simulator's own exit summary (padded samples, late blocks, unconverged contact solves).
 
     python benchmarks/sim.py [--scenario membrane] [--seconds 20] [--warm-up 4] [--rate 7812]
@@ -19,17 +19,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import socket
 import struct
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
-from proc import cpu_s, thread_cpu_s
+from proc import cpu_s, descendants, thread_cpu_s
 
 RDT_RECORD = struct.Struct(">IIIiiiiii")  # rdt_sequence, ft_sequence, status, Fx..Tz counts
 RDT_START_STREAM = struct.pack(">HHI", 0x1234, 0x0002, 0)
@@ -127,6 +127,25 @@ class RtdeReader:
                         self.timestamps.append(struct.unpack_from(">d", payload, 1)[0])
 
 
+def _tree_cpu_s(tree: dict[int, str]) -> dict[int, float]:
+    """CPU time of each process of the tree that is still alive [s]."""
+    out = {}
+    for pid in tree:
+        try:
+            out[pid] = cpu_s(pid)
+        except OSError:
+            pass
+    return out
+
+
+def _role(pid: int, root: int) -> str:
+    """devices (the sim command), forkserver (its child) or plant (the forkserver's child)."""
+    if pid == root:
+        return "devices"
+    parent = int(Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[1])
+    return "forkserver" if parent == root else "plant"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="membrane")
@@ -153,17 +172,18 @@ def main() -> None:
     rdt.thread.start()
     rtde.thread.start()
     time.sleep(args.warm_up)
-    cpu0, threads0, wall0 = cpu_s(child.pid), thread_cpu_s(child.pid), time.monotonic()
+    tree = descendants(child.pid)
+    roles = {pid: _role(pid, child.pid) for pid in tree}
+    cpu0, threads0, wall0 = _tree_cpu_s(tree), thread_cpu_s(child.pid), time.monotonic()
     rdt.recording = rtde.recording = True
     time.sleep(args.seconds)
     rdt.recording = rtde.recording = False
-    cpu1, threads1, wall1 = cpu_s(child.pid), thread_cpu_s(child.pid), time.monotonic()
+    cpu1, threads1, wall1 = _tree_cpu_s(tree), thread_cpu_s(child.pid), time.monotonic()
     for reader in (rdt, rtde):
         reader.stop.set()
         reader.thread.join(timeout=2.0)
     lines += child.stdout.readlines()
     child.wait(timeout=10.0)
-    lifetime = resource.getrusage(resource.RUSAGE_CHILDREN)
 
     window = wall1 - wall0
     arrivals = np.asarray(rdt.arrivals, dtype=np.int64)
@@ -176,10 +196,11 @@ def main() -> None:
           f"arrival gaps > 1 ms: {np.mean(gaps > 1.0):.2%} of datagrams, p99 {np.percentile(gaps, 99):.2f} ms, "
           f"max {gaps.max():.1f} ms")  # fmt: skip
     print(f"  RTDE  {len(rtde.timestamps) / window:8.1f} packages/s of 500; {int(np.sum(steps != 1))} steps other than one cycle")
-    print(f"  CPU of the simulator: {(cpu1 - cpu0) / window:.1%} of one core over the window, "
-          f"{(lifetime.ru_utime + lifetime.ru_stime) / (window + args.warm_up + 1.0):.1%} over its life (start-up included)")  # fmt: skip
+    print(f"  CPU of the simulator: {(sum(cpu1.values()) - sum(cpu0.values())) / window:.1%} of one core over the window")
+    print("    " + ", ".join(f"{roles[pid]} {(cpu1.get(pid, 0.0) - cpu0.get(pid, 0.0)) / window:.1%}" for pid in tree))
     shares = [(threads1[tid] - threads0.get(tid, 0.0)) / window for tid in sorted(threads1)]
-    print(f"  by thread, in start order (main, plant, Axia80, [web page,] RTDE): {', '.join(f'{x:.1%}' for x in shares)}")
+    print("    devices' process by thread, in start order (main, plant receiver, Axia80, [web page,] RTDE): "
+          + ", ".join(f"{x:.1%}" for x in shares))
     print("  simulator's output:")
     for line in lines:
         if not line.startswith(("  Axia80", "  UR RTDE", "Ctrl-C")):

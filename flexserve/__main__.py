@@ -4,4 +4,5 @@ import sys
 
 from flexserve.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a multiprocessing child imports the main module
+    sys.exit(main())

@@ -1,10 +1,12 @@
 """The simulated rig: one physics plant in real time feeding the simulated Axia80 and UR controller.
 
-A plant thread produces blocks of ~4 ms of samples (32 at 7812 Hz: the block-implicit contact
-solve costs about half as much per sample as with 2 ms blocks), paced on the monotonic clock by
-absolute sample times (sample k is due at t0 + k / rate, no per-sample sleeps, no drift),
-``lead_blocks`` blocks ahead of real time (two: a block whose contact solve needs several Newton
-steps, at a stick-slip transition, then still comes before its samples are due). How far the plant
+The plant runs in a process of its own (:mod:`flexserve.sim.plant_process`: it would otherwise
+share one GIL with both devices' threads) and produces blocks of ~4 ms of samples (32 at 7812 Hz:
+the block-implicit contact solve costs about half as much per sample as with 2 ms blocks), paced
+on the monotonic clock by absolute sample times (sample k is due at t0 + k / rate, no per-sample
+sleeps, no drift), ``lead_blocks`` blocks ahead of real time (two: a block whose contact solve
+needs several Newton steps, at a stick-slip transition, then still comes before its samples are
+due). How far the plant
 is behind real time, if at all, is in :meth:`SimulatedRig.stats` (``behind_s``, ``max_behind_s``,
 late blocks and padded samples). The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
 next n readings in order from a bounded queue, stream sample k = plant sample k0 + k: a bounded
@@ -36,13 +38,13 @@ from flexserve.sim.netft_server import (
     SimulatedAxia80Config,
 )
 from flexserve.sim.plant import Plant, PlantBlock, PlantConfig
-from flexserve.sim.register_executor import ExecutorConfig, RegisterExecutor
+from flexserve.sim.plant_process import PlantProcess, PlantProgress, PlantSchedule
+from flexserve.sim.register_executor import ExecutorConfig
 from flexserve.sim.rtde_server import (
     RTDEFaults,
     SimulatedURConfig,
     SimulatedURController,
 )
-from flexserve.sim.scenarios import CommandedTwist
 from flexserve.sim.sensor import SensorNoise
 
 log = logging.getLogger(__name__)
@@ -182,7 +184,11 @@ class _SampleQueue:
 
 
 class SimulatedRig:
-    """Plant thread + simulated Axia80 + simulated UR controller. ``with SimulatedRig(config) as rig:``."""
+    """Plant process + simulated Axia80 + simulated UR controller. ``with SimulatedRig(config) as rig:``.
+
+    ``plant`` (or the one made from ``config``) is pickled into the plant process at start: the
+    rig's own copy stays at time 0 (its scenario and configuration are what callers read).
+    """
 
     def __init__(self, config: RigConfig | None = None, plant: Plant | None = None) -> None:
         self.config = config if config is not None else RigConfig()
@@ -202,32 +208,37 @@ class SimulatedRig:
         self._inputs: dict[str, Any] = {}
         self._counts = collections.Counter[str]()
         self._next_index: int | None = None  # plant index of the stream's next sample
-        self._last_reading = (np.zeros(6), np.uint32(0))  # what padding repeats
+        self._last_reading: tuple[np.ndarray, np.uint32] | None = None  # what padding repeats
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._failure: BaseException | None = None
+        self._process: PlantProcess | None = None
+        self._progress = PlantProgress(0.0, 0, 0.0, 0.0, 0, 0, 0)
         self._t0 = 0.0
         self._max_behind_s = 0.0
-        # the controller side of the command path: what flexserve_speedl.script does on a real UR,
-        # one cycle per plant block, with the watchdog scaled to ~0.1 s
-        offset = self.config.twist_register_offset
-        cycle_hz = rate / self._block
-        self.executor = RegisterExecutor(ExecutorConfig(rate_hz=cycle_hz, watchdog_cycles=max(2, round(0.1 * cycle_hz))),
-                                         RegisterLayout(double_offset=offset, int_offset=offset))
         self.ft_server: SimulatedAxia80 | None = None
         self.rtde_server: SimulatedURController | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def start(self, servers: bool = True) -> Self:
-        """Start the plant thread and (unless ``servers`` is False) both simulated devices."""
-        if self._thread is not None:
+        """Start the plant process and (unless ``servers`` is False) both simulated devices.
+
+        Returns once the first block exists, so that the devices have something to serve.
+        """
+        if self._process is not None:
             raise RuntimeError("SimulatedRig already started")
-        self._t0 = time.monotonic()
-        self._produce()  # the first block exists before anyone can ask
-        first = self._history[-1]
-        self._last_reading = (first.wrench_sensor[0].copy(), np.uint32(first.status[0]))
-        self._thread = threading.Thread(target=self._run, name="sim-plant", daemon=True)
-        self._thread.start()
+        # the controller side of the command path: what flexserve_speedl.script does on a real UR,
+        # one cycle per plant block, with the watchdog scaled to ~0.1 s
+        offset = self.config.twist_register_offset
+        cycle_hz = self._rate / self._block
+        self._t0 = time.monotonic()  # until the first block says when plant time 0 was
+        schedule = PlantSchedule(self._block, self.config.lead_blocks, self._rate,
+                                 ExecutorConfig(rate_hz=cycle_hz, watchdog_cycles=max(2, round(0.1 * cycle_hz))),
+                                 RegisterLayout(double_offset=offset, int_offset=offset))
+        self._process = PlantProcess(self.plant, schedule, self._receive_block)
+        with self._cond:
+            written = dict(self._inputs)
+        if written:  # registers written before the start
+            self._process.send_inputs(written)
+        self._process.wait_first_block()
         if servers:
             try:
                 self._start_servers()
@@ -252,7 +263,9 @@ class SimulatedRig:
         ).start()
 
     def close(self) -> None:
-        """Stop the servers (they call into the rig), then the plant thread. Idempotent."""
+        """Stop the servers (they call into the rig), then the plant process. Idempotent.
+
+        RuntimeError (with the plant's traceback) if the plant raised while it ran."""
         for name in ("rtde_server", "ft_server"):
             server = getattr(self, name)
             if server is not None:
@@ -261,12 +274,11 @@ class SimulatedRig:
         self._stop.set()
         with self._cond:
             self._cond.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._failure is not None:
-            failure, self._failure = self._failure, None
-            raise RuntimeError("simulated rig: the plant thread failed") from failure
+        process, self._process = self._process, None
+        if process is not None:
+            process.close()
+            if process.failure is not None:
+                raise RuntimeError(f"simulated rig: the plant failed:\n{process.failure}")
 
     def __enter__(self) -> Self:
         return self.start()
@@ -297,20 +309,20 @@ class SimulatedRig:
 
     def stats(self) -> RigStats:
         with self._cond:
-            c = self._counts
+            c, p = self._counts, self._progress
             return RigStats(
-                produced=self.plant.samples,
+                produced=p.samples,
                 delivered=c["delivered"],
                 dropped=c["dropped"],
                 skipped=c["skipped"],
                 padded=c["padded"],
                 late_blocks=c["late_blocks"],
-                behind_s=self.plant_time_now_s() - self.plant.time_s,
+                behind_s=self.plant_time_now_s() - p.time_s,
                 max_behind_s=self._max_behind_s,
-                axial_clips=self.plant.axial_clip_count,
-                unconverged_blocks=self.plant.unconverged_blocks,
-                watchdog_trips=self.executor.trips,
-                plant_time_s=self.plant.time_s,
+                axial_clips=p.axial_clips,
+                unconverged_blocks=p.unconverged_blocks,
+                watchdog_trips=p.watchdog_trips,
+                plant_time_s=p.time_s,
             )
 
     def truth(self, seconds: float | None = None) -> PlantBlock:
@@ -327,42 +339,20 @@ class SimulatedRig:
         """The plant time that corresponds to the present moment."""
         return time.monotonic() - self._t0
 
-    # -- the plant thread --------------------------------------------------------------------------
-    def _run(self) -> None:
-        lead = (self.config.lead_blocks - 1) * self._block
-        try:
-            while not self._stop.is_set():
-                # block [s+1, s+B] is made when sample s - (lead_blocks - 1) B is due
-                delay = self._t0 + (self.plant.samples - lead) / self._rate - time.monotonic()
-                if delay > 0:
-                    self._stop.wait(delay)
-                    continue
-                self._produce()
-                behind = time.monotonic() - self._t0 - (self.plant.samples - self._block + 1) / self._rate
-                if behind > 0:  # the block's first sample was due before it was ready
-                    with self._cond:
-                        self._counts["late_blocks"] += 1
-                        self._max_behind_s = max(self._max_behind_s, behind)
-        except BaseException as error:  # surfaced by close()
-            log.exception("simulated rig: plant thread failed")
-            self._failure = error
-
-    def _produce(self) -> None:
-        if isinstance(self.plant.scenario, CommandedTwist):
-            self._apply_twist_command(self.plant.scenario)
-        first = self.plant.samples + 1
-        block = self.plant.step(self._block)
+    # -- the plant process's blocks (its receiver thread) -------------------------------------------
+    def _receive_block(self, block: PlantBlock, progress: PlantProgress) -> None:
+        first = progress.samples - len(block) + 1
         with self._cond:
+            if self._last_reading is None:
+                self._last_reading = (block.wrench_sensor[0].copy(), np.uint32(block.status[0]))
+                self._t0 = progress.t0_monotonic_s
             self._counts["dropped"] += self._queue.push(first, block.wrench_sensor, block.status)
             self._history.append(block)
+            self._progress = progress
+            if progress.late_s > 0:
+                self._counts["late_blocks"] += 1
+                self._max_behind_s = max(self._max_behind_s, progress.late_s)
             self._cond.notify_all()
-
-    def _apply_twist_command(self, scenario: CommandedTwist) -> None:
-        """One cycle of the robot's speedl program over the input registers (watchdog included)."""
-        with self._cond:
-            registers = dict(self._inputs)
-        executed = self.executor.tick(registers)
-        scenario.command(executed.twist[:3], executed.twist[3:])
 
     # -- WrenchSource (the NetFT server's thread) ----------------------------------------------------
     def next_wrenches(self, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -433,6 +423,9 @@ class SimulatedRig:
     def apply_inputs(self, values: Mapping[str, Any]) -> None:
         with self._cond:
             self._inputs.update(values)
+        process = self._process
+        if process is not None:
+            process.send_inputs(dict(values))
 
     @property
     def inputs(self) -> dict[str, Any]:
