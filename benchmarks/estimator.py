@@ -113,11 +113,15 @@ def contact_and_normal(mount: ToolMount) -> Callable[[DeflectionEstimate], None]
     """The contact-point + normal step on a block of estimates, if both modules exist."""
     if not (_available("flexserve.estimation.contact") and _available("flexserve.estimation.normal")):
         return None
+    from flexserve.core.pipeline import PipelineConfig
     from flexserve.estimation.contact import contact_kinematics
     from flexserve.estimation.normal import NormalEstimator
+    from flexserve.estimation.rate import FilteredRate
 
     models: dict[int, BeamModel] = {}  # by the estimate's element count
     normal = NormalEstimator(initial_normal=(0.0, 0.0, 1.0))
+    rate = FilteredRate(PipelineConfig().contact_velocity_time_s, 1.0 / ESTIMATION_RATE_HZ)  # eq. 23 as d/dt of eq. 21
+    steps_done = [0]
     pose = np.array([0.4, -0.1, 0.3, np.pi, 0.0, 0.0])
     speed = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
 
@@ -125,8 +129,13 @@ def contact_and_normal(mount: ToolMount) -> Callable[[DeflectionEstimate], None]
         n = estimate.n_samples
         elements = estimate.n_dof // 2
         model = models.setdefault(elements, BeamModel(BeamParameters(n_elements=elements)))
-        kinematics = contact_kinematics(model, mount, np.tile(pose, (n, 1)), np.tile(speed, (n, 1)), estimate)
-        normal.update(kinematics.velocity_mps, kinematics.force_N, np.ones(n, bool), 1.0 / ESTIMATION_RATE_HZ)
+        time_s = (steps_done[0] + np.arange(n)) / ESTIMATION_RATE_HZ
+        steps_done[0] += n
+        moving = np.tile(pose, (n, 1))
+        moving[:, 0] += speed[0] * time_s  # sliding along x at the reported speed
+        kinematics = contact_kinematics(model, mount, moving, np.tile(speed, (n, 1)), estimate)
+        velocity, _ = rate.update(time_s, kinematics.point_m, np.zeros(n, bool))
+        normal.update(velocity, kinematics.force_N, np.ones(n, bool), 1.0 / ESTIMATION_RATE_HZ)
 
     return step
 

@@ -1,7 +1,8 @@
 """Cost of the contact-point + surface-normal stage per 500 Hz estimation step.
 
 Prints the median wall time [us] of one step -- contact kinematics (eq. 21-25 from a UR pose, twist
-and a deflection estimate) followed by the normal estimator (eq. 30-32) -- for a block of one sample
+and a deflection estimate), the contact velocity as the filtered rate of the contact point (eq. 23,
+the pipeline's default) and the normal estimator (eq. 30-32) -- for a block of one sample
 (one call per step) and amortised over blocks of several steps (one call per block).
 
     python benchmarks/normal.py [--steps 5000]
@@ -14,8 +15,10 @@ import time
 
 import numpy as np
 
+from flexserve.core.pipeline import PipelineConfig
 from flexserve.estimation.contact import contact_kinematics
 from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
+from flexserve.estimation.rate import FilteredRate
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
@@ -50,14 +53,18 @@ def median_step_us(block_size: int, steps: int) -> float:
     model, mount = BeamModel(BeamParameters()), ToolMount()
     pose, speed, estimate = synthetic_inputs(model, steps)
     estimator = NormalEstimator(NormalEstimatorConfig(), initial_normal=(0.0, 0.0, 1.0))
+    rate = FilteredRate(PipelineConfig().contact_velocity_time_s, 1.0 / RATE_HZ)
+    times = np.arange(steps) / RATE_HZ
     contact = np.ones(block_size, bool)
+    restart = np.zeros(block_size, bool)
     costs = []
     for start in range(0, steps - block_size + 1, block_size):
         stop = start + block_size
         part = block(estimate, start, stop)  # slicing is the caller's cost, outside the timing
         began = time.perf_counter_ns()
         kinematics = contact_kinematics(model, mount, pose[start:stop], speed[start:stop], part)
-        estimator.update(kinematics.velocity_mps, kinematics.force_N, contact, 1.0 / RATE_HZ)
+        velocity, _ = rate.update(times[start:stop], kinematics.point_m, restart)
+        estimator.update(velocity, kinematics.force_N, contact, 1.0 / RATE_HZ)
         costs.append((time.perf_counter_ns() - began) / block_size)
     return float(np.median(costs)) / 1e3
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from flexserve.core.pipeline import EstimationPipeline, PipelineConfig, RobotBlock, SensorBlock
 from flexserve.estimation.normal import NormalEstimatorConfig
+from flexserve.estimation.quasistatic import FORCE_RATE_TIME_S
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.experiments.normal_paths import (
     MEMBRANE_PATHS,
@@ -114,9 +115,12 @@ class MembraneResult:
 
 
 def membrane_normal_experiment(seed: int = 0, path: str = "line", transient_s: float = 0.5, noise: SensorNoise | None = None,
-                               speed_noise_m_s: float = 0.0, normal: NormalEstimatorConfig | None = None) -> MembraneResult:
-    """Slide across the membrane on the full plant (:mod:`flexserve.experiments.normal_paths`)."""
-    config = PipelineConfig() if normal is None else PipelineConfig(normal=normal)
+                               speed_noise_m_s: float = 0.0, normal: NormalEstimatorConfig | None = None,
+                               config: PipelineConfig | None = None) -> MembraneResult:
+    """Slide across the membrane on the full plant (:mod:`flexserve.experiments.normal_paths`); ``normal``
+    replaces the law's settings in ``config`` (default: the pipeline's defaults)."""
+    config = config if config is not None else PipelineConfig()
+    config = config if normal is None else replace(config, normal=normal)
     run = normal_run(membrane_path(path), config, noise=noise, speed_noise_m_s=speed_noise_m_s, seed=seed)
     judgement = membrane_figures(run, transient_s)
     return MembraneResult(run.time_s[judgement.judged], run.error_deg[judgement.judged], judgement.crease_times_s,
@@ -145,8 +149,11 @@ DYNAMIC_ESTIMATORS = ("kalman", "quasistatic")
 PLANE_TILTS_DEG = (10.0, 30.0, 45.0)
 #: TCP-speed noise of the coarse-data rows [m/s], one draw per robot tick
 SPEED_NOISE_M_S = (0.002, 0.010)
-EXPERIMENTS = (3 + len(DYNAMIC_FREQUENCIES_HZ) + 1 + 3 + 3 + len(MEMBRANE_PATHS) + len(SPEED_NOISE_M_S)
-               + len(PLANE_TILTS_DEG) * len(PLANE_PATHS) + 1)  # progress lines
+#: Buckling rows of the quasi-static estimator: key, elements, time constant of its damping correction
+BUCKLING_QUASI_STATIC = (("quasistatic_1_elements", 1, FORCE_RATE_TIME_S), ("quasistatic_2_elements", 2, FORCE_RATE_TIME_S),
+                         ("quasistatic_4_elements", 4, FORCE_RATE_TIME_S), ("quasistatic_2_elements_static", 2, None))
+EXPERIMENTS = (3 + len(DYNAMIC_FREQUENCIES_HZ) + 1 + len(BUCKLING_QUASI_STATIC) + 1 + 3 + len(MEMBRANE_PATHS)
+               + len(SPEED_NOISE_M_S) + 1 + len(PLANE_TILTS_DEG) * len(PLANE_PATHS) + 1)  # progress lines
 
 
 def dynamic_force_rows(noise: SensorNoise, progress) -> tuple[dict[str, object], dict[str, TipForceResult]]:
@@ -167,14 +174,16 @@ def dynamic_force_rows(noise: SensorNoise, progress) -> tuple[dict[str, object],
 
 
 def buckling_rows(noise: SensorNoise, progress) -> dict[str, object]:
-    """Issue 13 item 2: 1 N, 1 Hz at an axial force of 0.8 of the buckling load: 1- and 2-element models."""
+    """Issue 13 item 2: 1 N, 1 Hz at an axial force of 0.8 of the buckling load: 1-, 2- and 4-element
+    models, and the 2-element static inversion without the damping correction (the bias is the
+    damping's lag, not the discretisation)."""
     p_N = 0.8 * BeamModel(BeamParameters(n_elements=10)).buckling_load_N()
     test = TipForceTest(axial_force_N=p_N, duration_s=2.0)
     rows: dict[str, object] = {"axial_force_N": p_N}
-    for elements in (1, 2):
-        progress(f"axial force 0.8 P_cr, {elements}-element quasi-static model")
-        config = PipelineConfig(quasistatic_elements=elements, max_compression_fraction=0.85)
-        rows[f"quasistatic_{elements}_elements"] = vars(tip_force_experiment(noise, ("quasistatic",), test, config).figures["quasistatic"])
+    for key, elements, rate_time_s in BUCKLING_QUASI_STATIC:
+        progress(f"axial force 0.8 P_cr, {elements}-element quasi-static model" + ("" if rate_time_s else ", static inversion"))
+        config = PipelineConfig(quasistatic_elements=elements, max_compression_fraction=0.85, quasistatic_force_rate_time_s=rate_time_s)
+        rows[key] = vars(tip_force_experiment(noise, ("quasistatic",), test, config).figures["quasistatic"])
     progress("axial force 0.8 P_cr, Kalman smoother")
     config = PipelineConfig(max_compression_fraction=0.85, kalman=replace(PipelineConfig().kalman, max_compression_fraction=0.85))
     rows["kalman"] = vars(tip_force_experiment(noise, ("kalman",), test, config).figures["kalman"])
@@ -234,6 +243,10 @@ def normal_rows(seed: int, progress, line: MembraneResult) -> tuple[dict[str, ob
         progress(f"normal on the membrane, datasheet noise and {mm_s} mm/s TCP-speed noise")
         coarse = membrane_normal_experiment(seed=seed, noise=SensorNoise.datasheet_m20(seed=seed), speed_noise_m_s=speed_noise)
         rows[f"membrane_line_datasheet_noise_speed_noise_{mm_s}mm_s"] = coarse.figures
+    progress("normal on the membrane, the same with eq. 24's reported TCP speed")
+    reported = membrane_normal_experiment(seed=seed, noise=SensorNoise.datasheet_m20(seed=seed), speed_noise_m_s=SPEED_NOISE_M_S[-1],
+                                          config=PipelineConfig(contact_velocity="reported"))
+    rows[f"membrane_line_datasheet_noise_speed_noise_{1e3 * SPEED_NOISE_M_S[-1]:g}mm_s_reported_velocity"] = reported.figures
     planes: dict[str, object] = {}
     plane_runs: dict[str, NormalRun] = {}
     for tilt in PLANE_TILTS_DEG:
@@ -322,7 +335,7 @@ def _table(results: dict[str, TipForceFigures], report: dict) -> str:
                  f"{1e3 * step['quasistatic']['settle_s']:>14.0f} ms")
     buckling = report["buckling"]
     lines += ["", f"Axial force 0.8 P_cr ({buckling['axial_force_N']:.1f} N), 1 N 1 Hz: deflection / force RMS %"]
-    for name in ("quasistatic_1_elements", "quasistatic_2_elements", "kalman"):
+    for name in [key for key, *_ in BUCKLING_QUASI_STATIC] + ["kalman"]:
         f = buckling[name]
         lines.append(f"  {name:<24}{f['deflection_rms_pct']:>8.3g} / {f['force_rms_pct']:.3g}")
     tool = report["tool"]

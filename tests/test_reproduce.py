@@ -75,6 +75,8 @@ def test_json_output_has_the_documented_members(capsys, monkeypatch, membrane):
     assert dynamic["step_2N"]["kalman"]["settle_published_s"] <= 0.05
     buckling = report["buckling"]
     assert buckling["quasistatic_2_elements"]["deflection_rms_pct"] <= 0.5 <= buckling["quasistatic_1_elements"]["deflection_rms_pct"]
+    # issue 13: the force bias at 0.8 P_cr is the damping's lag, which the correction removes (more elements do not)
+    assert buckling["quasistatic_2_elements"]["force_rms_pct"] <= 0.5 <= buckling["quasistatic_2_elements_static"]["force_rms_pct"]
     tool = report["tool"]
     assert tool["long_tool_configured"]["note"] == "" and "does not match" in tool["long_tool_defaults"]["note"]
     np.testing.assert_allclose(tool["tare_noise"]["measured_std"], tool["tare_noise"]["true_std"], rtol=0.1)

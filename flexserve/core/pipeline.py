@@ -4,7 +4,7 @@ One block of F/T samples (with the robot state already interpolated to each samp
 
     tare / holder gravity → sensor-to-root mapping → [full-rate estimators, e.g. the UIO]
     → decimation to the estimation rate → [decimated estimators, e.g. quasi-static WLS]
-    → alignment to the slowest estimator's lag → contact point and velocity (eq. 21–25)
+    → alignment to the slowest estimator's lag → contact point (eq. 21) and its filtered rate (eq. 23)
     → surface normal (eq. 30–32) → validity
 
 and comes out as one :class:`PipelineOutput` at the estimation rate. The daemon feeds it from the
@@ -39,7 +39,8 @@ from flexserve.estimation.decimation import FieldDecimator
 from flexserve.estimation.estimator import Estimator, RootReactionBlock
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
 from flexserve.estimation.normal import NormalEstimator, NormalEstimatorConfig
-from flexserve.estimation.quasistatic import QuasiStaticEstimator, WrenchNoise
+from flexserve.estimation.quasistatic import FORCE_RATE_TIME_S, QuasiStaticEstimator, WrenchNoise
+from flexserve.estimation.rate import FilteredRate
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.tare import tare
 from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
@@ -47,6 +48,8 @@ from flexserve.model import BeamModel, BeamParameters, ToolMount
 
 EstimatorName = Literal["quasistatic", "kalman", "uio"]
 ESTIMATOR_NAMES = ("quasistatic", "kalman", "uio")
+ContactVelocitySource = Literal["differentiated", "reported"]
+CONTACT_VELOCITY_SOURCES = ("differentiated", "reported")
 GRAVITY_WORLD_MPS2 = np.array([0.0, 0.0, -9.80665])
 #: A tare whose spread on an axis is below this is a frozen or clipped signal, not noise [N, N·m].
 MIN_MEASURED_NOISE = 1e-7
@@ -57,9 +60,18 @@ class PipelineConfig:
     """Everything the pipeline needs; defaults = the paper's nozzle on the default mount.
 
     ``quasistatic_elements`` / ``kalman_elements``: each estimator's own beam discretisation (the
-    UIO's is in ``uio``, N = 1 as in the paper). ``noise_from_tare``: a tare's measured noise
+    UIO's is in ``uio``, N = 1 as in the paper). ``quasistatic_force_rate_time_s``: the time constant
+    of the quasi-static estimator's damping correction (None: the static inversion alone,
+    :mod:`flexserve.estimation.quasistatic`). ``noise_from_tare``: a tare's measured noise
     replaces ``noise`` in the weights. ``normal_restart_after_s``: a contact after this long without
     one restarts the normal estimate from minus the tool axis.
+
+    ``contact_velocity``: how ṗ_c (eq. 23) is formed. ``"differentiated"`` (default): the filtered
+    time derivative of the estimated contact point p_c (eq. 21), over ``contact_velocity_time_s``
+    (:mod:`flexserve.estimation.rate`); it contains the deflection rate ė_r, which the
+    quasi-static estimate lacks, and does not use the reported TCP speed. ``"reported"``: eq. 24
+    term by term with the reported TCP speed and the estimator's own ė_r (zero for the
+    quasi-static estimator), as the paper writes it.
     """
 
     beam: BeamParameters = field(default_factory=BeamParameters)
@@ -73,6 +85,7 @@ class PipelineConfig:
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     kalman_elements: int = 2
     quasistatic_elements: int = 2
+    quasistatic_force_rate_time_s: float | None = FORCE_RATE_TIME_S
     normal: NormalEstimatorConfig = field(default_factory=NormalEstimatorConfig)
     consistency: ToolConsistencyConfig = field(default_factory=ToolConsistencyConfig)
     contact_force_threshold_N: float = 0.3
@@ -80,6 +93,8 @@ class PipelineConfig:
     holder_com_sensor_m: tuple[float, float, float] = (0.0, 0.0, 0.02)
     max_compression_fraction: float = 0.9
     normal_restart_after_s: float = 0.2
+    contact_velocity: ContactVelocitySource = "differentiated"
+    contact_velocity_time_s: float = 0.005
 
     def __post_init__(self) -> None:
         if not self.estimators or not set(self.estimators) <= set(ESTIMATOR_NAMES) or len(set(self.estimators)) != len(self.estimators):
@@ -88,7 +103,9 @@ class PipelineConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, int) and 1 <= value <= 20):
                 raise ValueError(f"{name} = {value!r}: must be an integer in [1, 20]")
-        for name in ("sensor_rate_hz", "estimation_rate_hz", "contact_force_threshold_N"):
+        if self.contact_velocity not in CONTACT_VELOCITY_SOURCES:
+            raise ValueError(f"contact_velocity = {self.contact_velocity!r}: one of {', '.join(CONTACT_VELOCITY_SOURCES)}")
+        for name in ("sensor_rate_hz", "estimation_rate_hz", "contact_force_threshold_N", "contact_velocity_time_s"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: must be a finite number > 0")
         if self.estimation_rate_hz > self.sensor_rate_hz:
@@ -220,6 +237,7 @@ class EstimationPipeline:
         self._window_align = _Align(0, lag)
         self._compression_limit_N = config.max_compression_fraction * self.model.buckling_load_N()
         self.normal_estimator = NormalEstimator(config.normal)
+        self._contact_rate = FilteredRate(config.contact_velocity_time_s, 1.0 / config.estimation_rate_hz)
         self.bias = np.zeros(6)
         self._samples_out_of_contact = np.inf
         self._last_quat: np.ndarray | None = None
@@ -228,7 +246,8 @@ class EstimationPipeline:
         c = self.config
         per_estimate = self._window.samples_per_output
         if name == "quasistatic":
-            return QuasiStaticEstimator(self.model, c.mount, noise, per_estimate, c.max_compression_fraction)
+            return QuasiStaticEstimator(self.model, c.mount, noise, per_estimate, c.max_compression_fraction,
+                                        c.quasistatic_force_rate_time_s, c.estimation_rate_hz)
         if name == "kalman":
             model = BeamModel(replace(c.beam, n_elements=c.kalman_elements))
             return KalmanEstimator(model, c.mount, noise, c.estimation_rate_hz, per_estimate, c.kalman)
@@ -240,6 +259,7 @@ class EstimationPipeline:
         and its noise (the spread about it); with ``noise_from_tare`` the estimators' weights follow.
 
         It applies from the next sample on (the estimation window open at that moment mixes both).
+        The readings step by the change of bias, so the quasi-static estimator's force rate restarts.
         """
         rotation = Rotation.from_rotvec(np.asarray(robot.tcp_pose)[:, 3:]).as_matrix()
         measured = tare(np.asarray(sensor.wrench_sensor) - self._holder_wrench(rotation))
@@ -250,10 +270,13 @@ class EstimationPipeline:
             axes = ", ".join(np.array(["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"])[frozen])
             self._tare_note = (f"the tare window did not vary on {axes} (a frozen or clipped signal): "
                                "the configured noise stays in the weights")
-            return
-        self._tare_note = ""
-        if self.config.noise_from_tare:
-            self.set_noise(WrenchNoise.measured(measured.noise_std))
+        else:
+            self._tare_note = ""
+            if self.config.noise_from_tare:
+                self.set_noise(WrenchNoise.measured(measured.noise_std))
+        quasi_static = self._estimators.get("quasistatic")
+        if isinstance(quasi_static, QuasiStaticEstimator):
+            quasi_static.restart_rate()
 
     def set_noise(self, noise: WrenchNoise) -> None:
         """Rebuild the noise-weighted estimators for ``noise``, keeping their per-tick state."""
@@ -370,13 +393,33 @@ class EstimationPipeline:
         valid = ~np.logical_or.reduce(conditions)
         reasons = np.full(k, "") if valid.all() else np.select(
             conditions, ["sensor saturated", "non-finite input", "robot stream stale", "axial force near buckling"], "")
-        normals = self._normals(contact, in_contact & valid)
+        adapt = in_contact & valid
+        if config.contact_velocity == "differentiated":
+            contact, ready = self._differentiated(contact, aligned["time_s"], ~valid)
+            adapt &= ready
+        normals = self._normals(contact, adapt)
         return PipelineOutput(
             time_s=aligned["time_s"], tcp_pose=tcp_pose, estimates=estimates, primary=primary_name,
             tip_nozzle_m=primary_model.tip_position(primary.q[:, 0], primary.q[:, 1]),
             contact=contact, normal_world=normals, in_contact=in_contact, valid=valid,
             invalid_reason=tuple(reasons.tolist()), status=aligned["status"],
         )
+
+    def _differentiated(self, contact: ContactKinematics, time_s: np.ndarray, restart: np.ndarray
+                        ) -> tuple[ContactKinematics, np.ndarray]:
+        """ṗ_c as the filtered rate of p_c (eq. 23 = d/dt of eq. 21), and where it is ready (n,).
+
+        Where the tip sticks (that rate below the normal law's sliding bar) while the tool is dragged
+        (eq. 24 with the reported TCP speed and no deflection rate above it), the dragged direction
+        is kept: the static friction opposes it, so f × ṗ_c stays tangent (eq. 29) and the law
+        keeps adapting. Without it a tip caught in a concave crease under a wrong estimate froze the
+        estimate, and the force controller pressed along it into the crease.
+        """
+        velocity, ready = self._contact_rate.update(time_s, contact.point_m, restart)
+        bar_sq = self.config.normal.min_sliding_speed_mps ** 2
+        dragged = contact.velocity_mps
+        stuck = (np.einsum("ij,ij->i", velocity, velocity) < bar_sq) & (np.einsum("ij,ij->i", dragged, dragged) >= bar_sq)
+        return replace(contact, velocity_mps=np.where(stuck[:, None], dragged, velocity)), ready
 
     def _normals(self, contact: ContactKinematics, adapt: np.ndarray) -> np.ndarray:
         """Run the normal law; restart it from minus the tool axis when a new contact begins (E8).

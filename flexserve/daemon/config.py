@@ -19,7 +19,7 @@ from flexserve.bus.keys import DEFAULT_ROBOT_ID, validate_robot_id
 from flexserve.config_loader import ConfigError, from_mapping, shipped_file
 from flexserve.bus.client import zenoh_config
 from flexserve.daemon.control_link import ControlLink, ControlSection
-from flexserve.core.pipeline import EstimatorName, PipelineConfig
+from flexserve.core.pipeline import ContactVelocitySource, EstimatorName, PipelineConfig
 from flexserve.core.step import StepConfig
 from flexserve.devices.netft import NetFTClientConfig
 from flexserve.devices.rtde import RTDEClientConfig
@@ -47,6 +47,8 @@ ESTIMATION_RANGES: dict[str, tuple[float, float]] = {
     "robot_stale_after_s": (0.002, 1.0),
     "uio_p_grid_step_N": (0.01, 10.0),
     "uio_p_max_N": (0.0, 100.0),
+    "contact_velocity_time_s": (0.0005, 0.1),
+    "quasistatic_force_rate_time_s": (0.0, 1.0),
 }
 
 
@@ -66,6 +68,11 @@ class EstimationSection:
     robot_stale_after_s: float = 0.05  # F/T samples past the newest robot state, or in a gap between two, this long are "stale"
     uio_p_grid_step_N: float = 0.25  # the UIO's design grid; its designs are made at start over [-p, p_max]
     uio_p_max_N: float = 5.0
+    # ṗ_c (eq. 23): the filtered rate of the contact point, or "reported" for eq. 24 as printed
+    contact_velocity: ContactVelocitySource = PipelineConfig.contact_velocity
+    contact_velocity_time_s: float = PipelineConfig.contact_velocity_time_s
+    # the quasi-static estimator's damping correction near buckling; 0 = the static inversion alone
+    quasistatic_force_rate_time_s: float = PipelineConfig.quasistatic_force_rate_time_s
 
     def __post_init__(self) -> None:
         for name, (low, high) in ESTIMATION_RANGES.items():
@@ -131,7 +138,9 @@ class DaemonConfig:
             estimators=e.estimators, noise=WrenchNoise(e.force_noise_std_N, e.torque_noise_std_Nm), normal=self.normal,
             uio=UIOConfig(sample_rate_hz=e.sensor_rate_hz, p_grid_step_N=e.uio_p_grid_step_N, p_max_N=e.uio_p_max_N),
             contact_force_threshold_N=e.contact_force_threshold_N, holder_mass_kg=e.holder_mass_kg,
-            holder_com_sensor_m=e.holder_com_sensor_m,
+            holder_com_sensor_m=e.holder_com_sensor_m, contact_velocity=e.contact_velocity,
+            contact_velocity_time_s=e.contact_velocity_time_s,
+            quasistatic_force_rate_time_s=e.quasistatic_force_rate_time_s or None,
         )
 
     def step_config(self) -> StepConfig:

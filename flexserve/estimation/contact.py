@@ -11,7 +11,10 @@ nozzle frame sits in the TCP frame at r_tcp_nozzle with axes R_tcp_nozzle (:clas
     f_c,world = R_e R_tcp_nozzle (-p, f_y, f_z)                                      (docs/model.md E7)
 
 with R_e = ^W R_TCP mapping TCP coordinates into world (erratum E6). Every function works on a block
-of n samples: arrays (n, 6) for poses and twists, (n, 3) for vectors.
+of n samples: arrays (n, 6) for poses and twists, (n, 3) for vectors. The pipeline's default
+contact velocity is instead the filtered rate of p_c (:mod:`flexserve.estimation.rate`), which holds
+the deflection rate a quasi-static estimate lacks; the term-by-term eq. 23-25 here is its
+``"reported"`` option.
 """
 
 from __future__ import annotations

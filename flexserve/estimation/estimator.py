@@ -2,7 +2,7 @@
 
 An estimator splits, as pinocchio's Model/Data do, into a constant side (its beam model, the sensor
 noise and everything designed from them: weights, gains) and a small per-tick ``state`` (a filter's
-state vector; None for the quasi-static inversion). A new sensor noise (measured by a tare) means a
+state vector; the quasi-static estimator's force-rate filter). A new sensor noise (measured by a tare) means a
 new constant side: the pipeline builds the estimator again and hands it the old one's ``state``.
 The pipeline holds estimators only through this protocol, so it never indexes their columns.
 """

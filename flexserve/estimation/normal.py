@@ -52,8 +52,8 @@ pressing:
 
 A wrong normal under a sliding tip gives a persistent e1 at a steady force; pressing changes the
 force, sliding on a rigid surface does not. The ramp s keeps the schedule off below twice the
-sliding bar: while the robot slows down the deflection relaxes, and pdot_c (the TCP's velocity:
-the quasi-static estimate has no deflection rate) stops being the tip's. Settled (e1 ~ 0), pressed
+sliding bar: while the robot slows down the deflection relaxes, and pdot_c is mostly that relaxation
+(or, formed from the reported TCP speed without a deflection rate, stops being the tip's). Settled (e1 ~ 0), pressed
 (r large) or slow, the law is the paper's with gamma1_0.
 
 Stability: with V = 1 - (n* . n)^2 and the regressors tangent to the surface (eq. 27, 29, x . n* =
@@ -126,8 +126,8 @@ class NormalEstimatorConfig:
     eps_eta_Nmps: eps of the eta weight [N m/s] ("normalised" only).
     min_sliding_speed_mps: below this |pdot_c| (across the estimate) the tool is not sliding and
         adaptation freezes. While the robot slows down the tip's own motion relative to the TCP (the
-        deflection relaxing, which the quasi-static estimate does not see) becomes a large part of
-        pdot_c and the estimate would follow it, so the bar is 3 mm/s.
+        deflection relaxing) becomes a large part of pdot_c and the estimate would follow it, so the
+        bar is 3 mm/s.
     """
 
     gamma1: float = 100.0
@@ -305,7 +305,7 @@ class NormalEstimator:
                 # scheduled gamma1: eq. 27 violated on average while the force is steady (module docstring)
                 error1 += smoothing * (normal @ x1[k] - error1)
                 evidence = min(1.0, (error1 / cfg.prediction_error_ref) ** 2)
-                # and only at twice the sliding bar: slowing down, the deflection relaxes (pdot_c is the TCP's)
+                # and only at twice the sliding bar: slowing down, the deflection relaxes
                 evidence *= min(1.0, math.sqrt(sliding_sq) / cfg.min_sliding_speed_mps - 1.0) ** 2
                 gamma1 = cfg.gamma1 + gamma1_boost * evidence / (1.0 + (force_rate[k] / cfg.force_rate_ref_N_s) ** 2)
                 decay = np.exp(-beta * dt_s)

@@ -19,17 +19,29 @@ K(p)⁻¹ is evaluated for a whole block of different p at once from the general
 (K_geo, K_ben): with K_geo V = K_ben V diag(mu) and Vᵀ K_ben V = I,
 K(p)⁻¹ = V diag(1 / (1 - p mu)) Vᵀ (the largest mu is 1/P_cr).
 
+**First-order (damping) correction.** The beam's damping makes the root reaction trail the tip
+force: expanding eq. 16 at low frequency, q = K⁻¹ e F − K⁻¹ C K⁻¹ e Ḟ + O(s²), so eq. 17 gives
+
+    Q_m = K_m q + C_m q̇ + M_m q̈ = G(p) F + G₁(p) Ḟ + O(s²),   G₁ = C_m K⁻¹ e − K_m K⁻¹ C K⁻¹ e,
+
+and the WLS of the static model returns F_s = F + B(p) Ḟ with B = (Hᵀ W H)⁻¹ Hᵀ W H₁ (a lag of
+B ≈ 2ζ₁/ω₁ per plane). Near buckling ω₁ drops (ω₁² ∝ 1 − p/P_cr) and with mass-proportional
+damping ζ₁ ∝ 1/ω₁, so that lag grows as 1/(1 − p/P_cr): it is what biased the force at 0.8 of the
+buckling load (more elements do not remove it: it is dynamics, not discretisation). The estimator
+therefore subtracts B Ḟ, with Ḟ the filtered rate of F_s (:class:`~flexserve.estimation.rate.FilteredRate`,
+``force_rate_time_s``), and adds the same first-order term to q: q̂ = K⁻¹ e F̂ − K⁻¹ C K⁻¹ e Ḟ.
+The rate filter lags by its time constant, so the correction helps up to a few hertz and
+the Kalman smoother stays the estimator for fast forces. ``force_rate_time_s`` None: the static
+inversion alone.
+
 q̇ is returned as zeros: the estimator assumes equilibrium. A finite difference of its 500 Hz
 estimates would carry a white rate noise of sqrt(2)·500 Hz·c·std F̂: 0.7 mm/s RMS at Axia80 noise
 through the default mount, 8 mm/s at the datasheet noise, against 2.4 mm/s RMS tip rate for a 1 N,
 1 Hz load and ~0 while sliding at constant force. Where the tip rate matters, use the Kalman filter
 (:mod:`flexserve.estimation.kalman`), whose velocity state tracks it to ~12 % RMS at Axia80 noise.
 
-Measured (tests/estimation/test_quasistatic.py: N = 10 plant, N = 1 estimator, 1 N 1 Hz, tare,
-7812 → 500 Hz; RMS error in % of the truth's RMS, tip deflection / tip force, per plane):
-Axia80 noise 0.26 / 0.33 (default mount, 50 mm lever arm), 0.6 / 0.64 (sensor at the nozzle root);
-at p = 5 N the same, and 17.9 / 4.6 if p is ignored; datasheet noise 3.0 / 3.0. Noise-free 0.08 /
-0.21: the ignored inertia and motion-based damping load.
+tests/estimation/test_quasistatic.py checks it on a 10-element plant (1 N, 1 Hz, a tare, 7812 → 500
+Hz) with Axia80-class and datasheet noise, with and without an axial force, and against ignoring p.
 """
 
 from __future__ import annotations
@@ -40,11 +52,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.linalg
 
+from flexserve.estimation.rate import FilteredRate
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.model import BeamModel, ToolMount
 
 if TYPE_CHECKING:
     from flexserve.estimation.estimator import RootReactionBlock
+
+
+#: Time constant of the tip-force rate in the damping correction [s] (module docstring).
+FORCE_RATE_TIME_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -122,11 +139,12 @@ class QuasiStaticEstimator:
     ``samples_per_estimate`` is the number of raw sensor samples averaged into each input (the
     decimation ratio, e.g. 7812/500); it scales only the predicted noise, not the estimate.
     Compressions beyond ``max_compression_fraction`` of the buckling load are clipped to it (the
-    static model has no solution at P_cr). No per-tick state (``state`` is None), no lag.
+    static model has no solution at P_cr). ``force_rate_time_s``: the time constant of the tip-force
+    rate of the damping correction [s] (module docstring), None = none. Its per-tick ``state`` is
+    that rate filter; no lag.
     """
 
     lag_steps = 0
-    state = None
 
     def __init__(
         self,
@@ -135,11 +153,15 @@ class QuasiStaticEstimator:
         noise: WrenchNoise | None = None,
         samples_per_estimate: float = 1.0,
         max_compression_fraction: float = 0.9,
+        force_rate_time_s: float | None = FORCE_RATE_TIME_S,
+        estimation_rate_hz: float = 500.0,
     ) -> None:
         if not 0 < max_compression_fraction < 1:
             raise ValueError(
                 f"QuasiStaticEstimator.max_compression_fraction = {max_compression_fraction!r}: must be in (0, 1)"
             )
+        if force_rate_time_s is not None and not (np.isfinite(force_rate_time_s) and force_rate_time_s > 0):
+            raise ValueError(f"QuasiStaticEstimator.force_rate_time_s = {force_rate_time_s!r}: must be a finite number > 0 [s] or None")
         self.model = model
         self.noise = noise if noise is not None else WrenchNoise()
         self.max_compression_N = max_compression_fraction * model.buckling_load_N()
@@ -150,6 +172,15 @@ class QuasiStaticEstimator:
         self._v_e = v.T @ model.tip_input
         self._root_bending_v = model.root_bending @ v
         self._root_geometric_v = model.root_geometric @ v
+        self._root_damping_v = model.root_damping @ v
+        self._damping_modal = v.T @ model.C @ v  # Vᵀ C V
+        self.state = None if force_rate_time_s is None else FilteredRate(force_rate_time_s, 1.0 / estimation_rate_hz)
+        self._rate_restart_inputs = 0
+
+    def restart_rate(self, after_inputs: int = 1) -> None:
+        """Restart the force rate of the damping correction ``after_inputs`` inputs from now (the inputs
+        stepped, e.g. at a tare, whose open estimation window mixes the old and the new bias)."""
+        self._rate_restart_inputs = after_inputs + 1
 
     def _modal_influence(self, p_N: np.ndarray) -> np.ndarray:
         """Vᵀ K(p)⁻¹ e for each p (n,) → (n, 2N)."""
@@ -166,8 +197,25 @@ class QuasiStaticEstimator:
     def root_gain(self, p_N: np.ndarray) -> np.ndarray:
         """G(p) = K_m(p) K(p)⁻¹ e = -(1, L + p c(p)) per sample, (n, 2) [N/N, N·m/N]."""
         p = np.asarray(p_N, dtype=float)
+        return self._root_of(p, self._modal_influence(p))
+
+    def _root_of(self, p_N: np.ndarray, modal: np.ndarray) -> np.ndarray:
+        """K_m(p) V y for modal coordinates y (n, 2N) → (n, 2): the clamp's elastic reaction."""
+        return modal @ self._root_bending_v.T - p_N[:, None] * (modal @ self._root_geometric_v.T)
+
+    def _rate_modal(self, p_N: np.ndarray, modal: np.ndarray) -> np.ndarray:
+        """Modal coordinates y of K(p)⁻¹ C K(p)⁻¹ e = V y per p (n,), from those of K(p)⁻¹ e (``modal``) → (n, 2N)."""
+        return (modal @ self._damping_modal.T) / (1.0 - p_N[:, None] * self._mu)
+
+    def rate_gain(self, p_N: np.ndarray) -> np.ndarray:
+        """G₁(p) = C_m K⁻¹ e − K_m(p) K⁻¹ C K⁻¹ e: the root reaction per N/s of tip-force rate, (n, 2) [N·s/N, N·m·s/N]."""
+        p = np.asarray(p_N, dtype=float)
         modal = self._modal_influence(p)
-        return modal @ self._root_bending_v.T - p[:, None] * (modal @ self._root_geometric_v.T)
+        return self._rate_gain_of(p, modal, self._rate_modal(p, modal))
+
+    def _rate_gain_of(self, p_N: np.ndarray, modal: np.ndarray, lagged: np.ndarray) -> np.ndarray:
+        """G₁ from the modal coordinates of K⁻¹ e (``modal``) and of K⁻¹ C K⁻¹ e (``lagged``)."""
+        return modal @ self._root_damping_v.T - self._root_of(p_N, lagged)
 
     def _information(self, gain: np.ndarray) -> np.ndarray:
         """Hᵀ W H per sample, (n, 2, 2), for H = diag(g, g)."""
@@ -189,9 +237,25 @@ class QuasiStaticEstimator:
     def estimate(self, block: RootReactionBlock) -> DeflectionEstimate:
         """Per-sample WLS tip force and static deflection of a block (eq. 14, 17 with q̈ = q̇ = 0)."""
         p, _ = clip_compression(block.axial_force_N, self.max_compression_N)
-        force, _ = self.fit(np.asarray(block.root_reaction, dtype=float), p)
-        influence = self.static_influence(p)
-        q = force[:, :, None] * influence[:, None, :]
+        modal = self._modal_influence(p)
+        gain = self._root_of(p, modal)
+        information = self._information(gain)
+        rhs = np.einsum("ni,aibj,nbj->na", gain, self._weight, np.asarray(block.root_reaction, dtype=float))  # Hᵀ W y
+        q_per_force = (modal @ self._v.T)[:, None, :]  # K⁻¹ e
+        if self.state is None:
+            force = np.linalg.solve(information, rhs[..., None])[..., 0]
+            q = force[:, :, None] * q_per_force
+        else:  # first-order damping correction (module docstring), one solve for F_s and B
+            lagged = self._rate_modal(p, modal)
+            cross = np.einsum("ni,aibj,nj->nab", gain, self._weight, self._rate_gain_of(p, modal, lagged))  # Hᵀ W H₁
+            solved = np.linalg.solve(information, np.concatenate([rhs[..., None], cross], axis=2))
+            force = solved[..., 0]  # F_s
+            restart = ~np.asarray(block.usable, dtype=bool)
+            restart[:self._rate_restart_inputs] = True
+            self._rate_restart_inputs = max(0, self._rate_restart_inputs - restart.shape[0])
+            rate, _ = self.state.update(None, force, restart)
+            force = force - np.einsum("nab,nb->na", solved[..., 1:], rate)  # F = F_s - B Ḟ
+            q = force[:, :, None] * q_per_force - rate[:, :, None] * (lagged @ self._v.T)[:, None, :]
         return DeflectionEstimate(
             q=q,
             qdot=np.zeros_like(q),
@@ -200,11 +264,36 @@ class QuasiStaticEstimator:
             axial_force_N=p,
         )
 
+    def _lag(self, p_N: np.ndarray, gain: np.ndarray) -> np.ndarray:
+        """B(p) = (Hᵀ W H)⁻¹ Hᵀ W H₁ per p (n, 2, 2) [s]: the static WLS returns F + B Ḟ (module docstring)."""
+        return np.linalg.solve(self._information(gain), np.einsum("ni,aibj,nj->nab", gain, self._weight, self.rate_gain(p_N)))
+
     def predicted_noise(self, axial_force_N: np.ndarray) -> EstimateNoise:
-        """1-sigma noise of F̂ and ŵ(L) implied by the weights at each p (n,): sqrt(diag (Hᵀ W H)⁻¹)."""
+        """1-sigma noise of F̂ and ŵ(L) implied by the weights at each p (n,), with the damping correction.
+
+        The static WLS has cov F_s = Σ = (Hᵀ W H)⁻¹ per sample. An output X = P F_s,k − M r_k, with the
+        filtered rate r_k = Σ_j h_j F_s,k−j (:meth:`FilteredRate.impulse_weights`), has
+        cov X = (P − h₀ M) Σ (P − h₀ M)ᵀ + (Σ_{j≥1} h_j²) M Σ Mᵀ for white F_s. F̂: P = I, M = B;
+        ŵ(L) = c(p) F̂ − c₁(p) r with c₁ = eᵀ K⁻¹ C K⁻¹ e: P = c(p) I, M = c(p) B + c₁ I.
+        """
         p = np.minimum(np.asarray(axial_force_N, dtype=float), self.max_compression_N)
-        force_std = np.sqrt(np.diagonal(np.linalg.inv(self._information(self.root_gain(p))), axis1=1, axis2=2))
+        gain = self.root_gain(p)
+        sigma = np.linalg.inv(self._information(gain))
+        compliance = self.tip_compliance(p)[:, None, None] * np.eye(2)
+        if self.state is None:
+            force_cov, deflection_cov = sigma, compliance @ sigma @ compliance
+        else:
+            now, tail = self.state.impulse_weights()
+            lag = self._lag(p, gain)
+            lagged_compliance = (self._rate_modal(p, self._modal_influence(p)) @ self._v_e)[:, None, None] * np.eye(2)
+
+            def covariance(direct: np.ndarray, rate: np.ndarray) -> np.ndarray:
+                lead = direct - now * rate
+                return lead @ sigma @ lead.transpose(0, 2, 1) + tail * rate @ sigma @ rate.transpose(0, 2, 1)
+
+            force_cov = covariance(np.broadcast_to(np.eye(2), lag.shape), lag)
+            deflection_cov = covariance(compliance, compliance @ lag + lagged_compliance)
         return EstimateNoise(
-            tip_force_std_N=force_std,
-            tip_deflection_std_m=force_std * np.abs(self.tip_compliance(p))[:, None],
+            tip_force_std_N=np.sqrt(np.diagonal(force_cov, axis1=1, axis2=2)),
+            tip_deflection_std_m=np.sqrt(np.diagonal(deflection_cov, axis1=1, axis2=2)),
         )

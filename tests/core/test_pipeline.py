@@ -113,7 +113,8 @@ def test_holder_gravity_is_compensated_across_orientations():
 
 
 @pytest.mark.parametrize("key, value", [("estimators", ()), ("estimators", ("lms",)), ("sensor_rate_hz", -1.0),
-                                        ("estimation_rate_hz", 1e5), ("holder_mass_kg", -0.1)])
+                                        ("estimation_rate_hz", 1e5), ("holder_mass_kg", -0.1),
+                                        ("contact_velocity_time_s", 0.0)])
 def test_config_errors_name_the_key(key, value):
     with pytest.raises(ValueError, match=key):
         PipelineConfig(**{key: value})
@@ -190,3 +191,61 @@ def test_a_tool_that_does_not_match_its_configuration_is_reported(plant_length_m
     assert bool(health.note) == mismatch and (health.tool_residual_ratio > 10) == mismatch
     if mismatch:
         assert "30.0 mm" in health.note and "length_m = 15.0 mm" in health.note
+
+
+def _sliding_tip_force_run(config, speed_noise_m_s=0.0):
+    """The 1 N, 1 Hz tip-force run (noise-free plant readings) with the TCP sliding along x at 10 mm/s,
+    its reported speed carrying white noise: the pipeline's output and the run."""
+    run = run_tip_force_test(TipForceTest(noise=SensorNoise.noise_free(), duration_s=1.5))
+    n = run.time_s.shape[0]
+    pose = np.tile([0.4, 0.1, 0.3, np.pi, 0.0, 0.0], (n, 1))
+    pose[:, 0] += 0.01 * run.time_s
+    speed = np.zeros((n, 6))
+    speed[:, 0] = 0.01
+    speed[:, :3] += speed_noise_m_s * np.random.default_rng(5).standard_normal((n, 3))
+    pipeline = EstimationPipeline(config)
+    outputs = [pipeline.process(SensorBlock(run.time_s[s:s + 64], run.wrench_sensor[s:s + 64], np.zeros(len(run.time_s[s:s + 64]), np.uint32),
+                                            np.zeros(len(run.time_s[s:s + 64]), bool)),
+                                RobotBlock(pose[s:s + 64], speed[s:s + 64], np.zeros(len(pose[s:s + 64]), bool)))
+               for s in range(0, n, 64)]
+    time_s = np.concatenate([o.time_s for o in outputs])
+    velocity = np.concatenate([o.contact.velocity_mps for o in outputs])
+    return run, time_s, velocity
+
+
+def test_the_contact_velocity_is_the_rate_of_the_contact_point_with_the_deflection_rate():
+    """Default: ṗ_c is the filtered rate of p_c (eq. 23 = d/dt eq. 21): the TCP's 10 mm/s plus the tip's
+    deflection rate (the quasi-static estimate has none of its own), whatever noise the reported speed has."""
+    run, time_s, velocity = _sliding_tip_force_run(PipelineConfig(), speed_noise_m_s=0.01)
+    at_rest = (time_s > 0.01) & (time_s < run.force_start_s)
+    np.testing.assert_allclose(velocity[at_rest], np.tile([0.01, 0.0, 0.0], (int(at_rest.sum()), 1)), atol=1e-6)
+    judged = time_s > run.force_start_s + 0.2
+    true_rate = np.gradient(run.tip_deflection_m[:, 0], run.time_s)
+    lag_s = PipelineConfig().contact_velocity_time_s  # a first-order filter lags by about its time constant
+    expected = np.interp(time_s[judged] - lag_s, run.time_s, true_rate)
+    relative = velocity[judged] - [0.01, 0.0, 0.0]
+    measured = relative[:, np.argmax(np.abs(relative).max(axis=0))]  # the tip's y deflection, along one world axis
+    assert relative_rms_error_pct(np.abs(measured), np.abs(expected)) < 5.0
+
+
+def test_the_papers_eq_24_with_the_reported_speed_is_a_switch():
+    run, time_s, velocity = _sliding_tip_force_run(PipelineConfig(contact_velocity="reported"), speed_noise_m_s=0.0)
+    np.testing.assert_allclose(velocity, np.tile([0.01, 0.0, 0.0], (len(time_s), 1)), atol=1e-12)  # no ė_r, no rotation
+    with pytest.raises(ValueError, match="contact_velocity"):
+        PipelineConfig(contact_velocity="pose")
+
+
+def test_the_damping_correction_removes_the_force_lag_near_buckling():
+    """At 0.8 of the buckling load the damped beam's root reaction trails the tip force by ~1 ms (a
+    0.86 % force error at 1 Hz from the static inversion, with 2 or 4 elements alike); the quasi-static
+    estimator's first-order correction takes it out."""
+    from flexserve.model import BeamModel, BeamParameters
+    from flexserve.reproduce import tip_force_experiment
+
+    test = TipForceTest(axial_force_N=0.8 * BeamModel(BeamParameters(n_elements=10)).buckling_load_N(), duration_s=1.5)
+    figures = {rate: tip_force_experiment(SensorNoise(seed=4), ("quasistatic",), test,
+                                          PipelineConfig(max_compression_fraction=0.85, quasistatic_force_rate_time_s=rate)
+                                          ).figures["quasistatic"] for rate in (None, PipelineConfig().quasistatic_force_rate_time_s)}
+    static, corrected = figures.values()
+    assert corrected.force_rms_pct <= 0.5 < static.force_rms_pct
+    assert corrected.deflection_rms_pct <= static.deflection_rms_pct

@@ -6,7 +6,7 @@ import pytest
 from test_quasistatic import AXIA80, DATASHEET_M20, NEGLIGIBLE, inputs, run_chain
 
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
-from flexserve.estimation.quasistatic import WrenchNoise
+from flexserve.estimation.quasistatic import QuasiStaticEstimator, WrenchNoise
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 
 pytestmark = pytest.mark.unit
@@ -34,14 +34,21 @@ def test_axia80_noise_meets_the_targets(compression_N):
     assert np.all(result["tip_rate_pct"] <= 25.0)
 
 
-def test_noise_free_error_is_far_below_the_quasi_static_model_error():
-    """The filter models inertia and damping, which the quasi-static inversion ignores."""
+def _static_inversion(mount: ToolMount, noise: WrenchNoise, samples_per_estimate: float) -> QuasiStaticEstimator:
+    return QuasiStaticEstimator(BeamModel(BeamParameters()), mount, noise, samples_per_estimate, force_rate_time_s=None)
+
+
+def test_noise_free_error_is_far_below_the_static_model_error():
+    """The filter models inertia and damping, which the static inversion ignores (the quasi-static
+    estimator's default damping correction takes the first-order part of it: it lands in between)."""
     result = run_chain(NEGLIGIBLE, 5.0, make_estimator=kalman)
-    quasi_static = run_chain(NEGLIGIBLE, 5.0)
-    print(f"\nnoise-free p = 5 N: Kalman {result}\nquasi-static {quasi_static}")
+    static = run_chain(NEGLIGIBLE, 5.0, make_estimator=_static_inversion)
+    corrected = run_chain(NEGLIGIBLE, 5.0)
+    print(f"\nnoise-free p = 5 N: Kalman {result}\nstatic {static}\nquasi-static, corrected {corrected}")
     assert np.all(result["deflection_pct"] <= 0.02)
     assert np.all(result["force_pct"] <= 0.1)
-    assert np.all(result["force_pct"] < quasi_static["force_pct"] / 2)
+    assert np.all(result["force_pct"] < static["force_pct"] / 2)
+    assert np.all(corrected["force_pct"] < static["force_pct"] / 2)
     assert np.all(result["tip_rate_pct"] <= 4.0)
 
 

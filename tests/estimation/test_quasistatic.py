@@ -155,7 +155,8 @@ def test_noise_free_static_loads_are_recovered_by_a_coarser_model():
     q_m = np.einsum("nij,nkj->nki", np.array([fine.root_stiffness(pi) for pi in p]), q)
     force_s, torque_s = TILTED_MOUNT.root_to_wrench(q_m, p)
     q_m_read, p_read = TILTED_MOUNT.wrench_to_root(force_s, torque_s)
-    estimate = QuasiStaticEstimator(BeamModel(BeamParameters()), TILTED_MOUNT).estimate(inputs(q_m_read, p_read))
+    static = QuasiStaticEstimator(BeamModel(BeamParameters()), TILTED_MOUNT, force_rate_time_s=None)  # loads, not a time series
+    estimate = static.estimate(inputs(q_m_read, p_read))
     np.testing.assert_allclose(estimate.axial_force_N, p, rtol=1e-12, atol=1e-12)
     # Force and deflection are exact up to the N = 1 beam-column error (< 2e-3 at p = 0.35 P_cr).
     np.testing.assert_allclose(estimate.tip_force_N, forces, rtol=2e-3, atol=1e-12)

@@ -15,16 +15,17 @@ pytestmark = pytest.mark.unit
 def test_a_circle_on_a_30_deg_plane_converges_within_0_3_s() -> None:
     f = plane_figures(normal_run(plane_path(30.0, "circle"), seed=2))
     assert all(np.isfinite(v) for v in f.values())
-    assert f["initial_deg"] > 25.0  # starts from the tool axis
+    assert f["initial_deg"] > 20.0  # starts near the tool axis (the tip's settling on contact already moves it a little)
     assert f["converged_s"] < 0.3 and f["final_deg"] < 2.0
 
 
-def test_a_zig_zag_on_a_45_deg_plane_reaches_2_deg_within_0_3_s() -> None:
-    """At each 90 deg corner the tip sticks while the TCP turns: the error leaves 2 deg for a few tens of ms."""
+def test_a_zig_zag_on_a_45_deg_plane_is_below_2_deg_within_0_3_s_and_held() -> None:
+    """At each 90 deg corner the tip sticks while the TCP turns; the contact velocity, the rate of the
+    contact point, says so (the TCP's velocity alone threw the error to 8-10 deg at each corner)."""
     f = plane_figures(normal_run(plane_path(45.0, "zigzag"), seed=2))
     assert all(np.isfinite(v) for v in f.values())
-    assert f["reached_s"] < 0.3 and f["final_deg"] < 2.0
-    assert f["max_deg_after_reached"] < 12.0 and f["above_after_reached_s"] < 0.4  # three corners
+    assert f["converged_s"] < 0.3 and f["final_deg"] < 2.0
+    assert f["above_after_reached_s"] == 0.0  # held through the three corners
 
 
 def test_an_arc_over_the_membrane() -> None:
