@@ -5,7 +5,7 @@ rates (estimates 100 blocks/s x 5 samples, robot state 500 Hz, raw wrench 7812 H
 blocks, status 5 Hz); the viewer runs in this process; one (``--browsers``) Debian Chromium process (playwright)
 open the page (the operator URL, as a user does). The first browser's page is timed from ``goto`` to
 its first drawn 3D frame (a screenshot with scene pixels in the canvas) and to its first live
-readout. Inside each page a MutationObserver on the "Sample time" readout records the browser
+readout; it is opened once the viewer has live data, as ``flexserve demo`` hands out its URL. Inside each page a MutationObserver on the "Sample time" readout records the browser
 clock (epoch ms) at every change together with the shown sample time, which the synthetic daemon
 stamps at publish; so per browser:
 
@@ -21,11 +21,21 @@ rate, and the cost of one frame is what to cut. Without a GPU the software compo
 frame of the canvas back, so the main thread's task time beyond its script is mostly waiting for
 the GPU process to finish drawing that frame.
 
+The first 3D frame is the first screenshot with scene pixels (not background) where the canvas
+is the topmost element: the GUI panels floating over the canvas never count as scene.
+
+``--render-costs`` bisects the scene instead (no figures above): it draws the page's frame again
+and again, each display item shown and hidden in turn, and prints what each item
+costs per drawn frame: the GPU process's CPU time (software WebGL runs there) and the wall time of
+a draw that waits for its pixels. The draws are timed inside the page through three.js's developer
+tools hook (``__THREE_DEVTOOLS__``), the same renderer the page uses.
+
 Targets: first frame within 5 s; >= 20 updates/s with the 3D canvas in one software-WebGL browser
 (>= 30 with the canvas hidden), lag p99 <= 100 ms. Needs /usr/bin/chromium and playwright.
 
     .venv/bin/python benchmarks/viewer.py [--seconds 10] [--rate 30] [--browsers 1] [--environment-map]
-                                          [--fixed-dpr 0.5] [--hide-canvas]
+                                          [--fixed-dpr 0.5] [--hide-canvas] [--hidden surface,ghost]
+                                          [--render-costs]
 """
 
 from __future__ import annotations
@@ -52,7 +62,7 @@ from proc import cpu_s, descendants
 from synthetic_daemon import SyntheticDaemon, SyntheticRates
 
 from flexserve.viewer.app import ViewerApp
-from flexserve.viewer.config import SceneConfig, ViewerConfig
+from flexserve.viewer.config import DISPLAY_ITEM_NAMES, SceneConfig, ViewerConfig
 
 ROBOT = "ur5e"
 DAEMON_RATES = SyntheticRates(estimate_hz=100.0, samples_per_estimate=5, robot_hz=500.0, wrench_hz=7812.5 / 16,
@@ -127,17 +137,112 @@ def _figures(updates: list[list], seconds: float) -> tuple[float, np.ndarray]:
     return len(changes) / seconds, lag
 
 
-def _first_frame_s(page, opened_s: float, width: int) -> float | None:
-    """Seconds from ``goto`` until a screenshot shows scene pixels (not background) left of the GUI panel."""
+#: CSS pixels (x, y) of a grid over the 3D canvas where the canvas itself is the topmost element
+_CANVAS_PIXELS_JS = """() => {
+  const canvas = document.querySelector('canvas[data-engine]');
+  const box = canvas.getBoundingClientRect(), points = [];
+  for (let y = box.top + 16; y < box.bottom; y += 32)
+    for (let x = box.left + 16; x < box.right; x += 32)
+      if (document.elementFromPoint(x, y) === canvas) points.push([Math.floor(x), Math.floor(y)]);
+  return points;
+}"""
+
+
+def _wait_viewer_live(viewer: ViewerApp, started_s: float) -> float:
+    """Seconds from ``started_s`` until the viewer shows a first estimate. The pages are opened only
+    then, as ``flexserve demo`` prints its URL only then: the first frame is the page's own time,
+    not the synthetic daemon process's start-up."""
+    deadline = started_s + 30.0
+    while viewer.panels.sample_time.handle.value == "—":
+        if time.monotonic() > deadline:
+            raise TimeoutError("no live data at the viewer within 30 s of the synthetic daemon's start")
+        time.sleep(0.05)
+    return time.monotonic() - started_s
+
+
+def _first_frame_s(page, opened_s: float) -> float | None:
+    """Seconds from ``goto`` until a screenshot shows scene pixels (not background) on more than 1 %
+    of the canvas left uncovered by the GUI (panels and notices floating over it do not count)."""
     page.wait_for_selector("canvas[data-engine]")
     deadline = opened_s + 30.0
     while time.monotonic() < deadline:
+        points = np.array(page.evaluate(_CANVAS_PIXELS_JS), dtype=int).reshape(-1, 2)
         image = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
-        canvas = image[170:, : width - 420]
-        if np.any(np.abs(canvas - 255) > 30, axis=-1).mean() > 0.01:
+        shown = image[np.clip(points[:, 1], 0, image.shape[0] - 1), np.clip(points[:, 0], 0, image.shape[1] - 1)]
+        if len(shown) and np.any(np.abs(shown - 255) > 30, axis=-1).mean() > 0.01:
             return time.monotonic() - opened_s
         time.sleep(0.1)
     return None
+
+
+#: installed before the page's scripts: three.js announces each renderer to this hook; the wrapper
+#: remembers the scene and camera of the page's own draws
+_RENDERER_HOOK_JS = """
+window.__THREE_DEVTOOLS__ = new EventTarget();
+window.__flexserveRenderer = null;
+window.__THREE_DEVTOOLS__.addEventListener('observe', (event) => {
+  const renderer = event.detail;
+  if (!renderer || !renderer.isWebGLRenderer || window.__flexserveRenderer) return;
+  window.__flexserveRenderer = renderer;
+  const render = renderer.render.bind(renderer);
+  renderer.render = (scene, camera) => { renderer.__scene = scene; renderer.__camera = camera; render(scene, camera); };
+});
+"""
+#: draws the page's scene n times, each waiting for its pixels (a 1-pixel read); the fastest draw
+#: [ms], the draw calls and the drawing buffer's size
+_TIMED_DRAWS_JS = """(n) => {
+  const renderer = window.__flexserveRenderer, gl = renderer.getContext(), pixel = new Uint8Array(4);
+  let fastest = Infinity;
+  for (let i = 0; i < n; i++) {
+    const start = performance.now();
+    renderer.render(renderer.__scene, renderer.__camera);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
+    fastest = Math.min(fastest, performance.now() - start);
+  }
+  return [fastest, renderer.info.render.calls, gl.drawingBufferWidth, gl.drawingBufferHeight];
+}"""
+#: draws per timing and hide/show rounds per item in --render-costs
+COST_DRAWS, COST_ROUNDS = 10, 2
+#: canvas pixels per CSS pixel in --render-costs unless --fixed-dpr says otherwise: where Viser's
+#: adaptive resolution settles in a software-WebGL browser, held fixed so that A and B draw alike
+RENDER_COSTS_DPR = 0.75
+
+
+def _gpu_process_cpu_s() -> float:
+    return sum(cpu for name, cpu in _process_cpu_s().values() if name == "chromium gpu-process")
+
+
+def _timed_draws(page) -> tuple[float, float, int, str]:
+    """(GPU-process CPU per draw [ms], fastest draw [ms], draw calls, drawing buffer size)."""
+    cpu0 = _gpu_process_cpu_s()
+    fastest_ms, calls, width, height = page.evaluate(_TIMED_DRAWS_JS, COST_DRAWS)
+    return 1e3 * (_gpu_process_cpu_s() - cpu0) / COST_DRAWS, fastest_ms, calls, f"{width}x{height}"
+
+
+def _render_costs(viewer: ViewerApp, page) -> None:
+    """Per display item: what hiding it saves per drawn frame (median over rounds). The page stays
+    live (its items are drawn by the ticks); a timed batch of draws blocks the page's main thread,
+    so no frame of its own falls inside it."""
+    for name in DISPLAY_ITEM_NAMES:  # everything shown: each item's cost is then what hiding it saves
+        viewer.show(name, True)
+    time.sleep(1.0)
+    _timed_draws(page)  # warm-up: an item hidden at start compiles its shader at its first draw
+    cpu_ms, wall_ms, calls, size = _timed_draws(page)
+    print(f"whole scene: GPU process {cpu_ms:.1f} ms CPU per draw, fastest draw {wall_ms:.1f} ms, {calls} draw calls, "
+          f"drawing buffer {size} px; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    for name in DISPLAY_ITEM_NAMES:
+        saved_cpu, saved_wall = [], []
+        for _round in range(COST_ROUNDS):  # shown and hidden in turn: a load that drifts cancels out
+            shown = _timed_draws(page)
+            viewer.show(name, False)
+            time.sleep(0.3)  # the next ticks apply it
+            hidden = _timed_draws(page)
+            viewer.show(name, True)
+            time.sleep(0.3)
+            saved_cpu.append(shown[0] - hidden[0])
+            saved_wall.append(shown[1] - hidden[1])
+        print(f"{name:>17}: {np.median(saved_cpu):5.1f} ms GPU-process CPU, {np.median(saved_wall):5.1f} ms fastest draw, "
+              f"{shown[2] - hidden[2]} draw calls per frame")
 
 
 def main() -> int:
@@ -152,33 +257,44 @@ def main() -> int:
                         help="open the page with Viser's ?fixedDpr= (canvas pixels per CSS pixel; default: adaptive)")
     parser.add_argument("--hide-canvas", action="store_true",
                         help="hide the 3D canvas (no WebGL rendering): delivery to the GUI without software rendering")
+    parser.add_argument("--hidden", default=None, help="comma-separated display items off at start, instead of the "
+                        f"default's {','.join(SceneConfig().hidden_items)} ('' = all shown); any of {','.join(DISPLAY_ITEM_NAMES)}")
+    parser.add_argument("--render-costs", action="store_true",
+                        help="instead of the figures: each display item's cost per drawn frame (paused page)")
     args = parser.parse_args()
+    hidden = SceneConfig().hidden_items if args.hidden is None else tuple(n for n in args.hidden.split(",") if n)
+    if args.render_costs and args.fixed_dpr is None:  # Viser's adaptive DPR would change the canvas mid-bisect
+        args.fixed_dpr = RENDER_COSTS_DPR
     if not CHROMIUM.exists():
         print(f"{CHROMIUM} not found: apt-get install chromium chromium-driver", file=sys.stderr)
         return 2
     from playwright.sync_api import sync_playwright
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    started_s = time.monotonic()
     stop = multiprocessing.get_context("spawn").Event()
     daemon = multiprocessing.get_context("spawn").Process(target=_run_daemon, args=(endpoint, stop), daemon=True)
     daemon.start()
     first_frame_s: float | None = None
     config = ViewerConfig(port=0, robot_id=ROBOT, update_rate_hz=args.rate, zenoh_connect=(endpoint,),
-                          scene=SceneConfig(environment_map=args.environment_map))
+                          scene=SceneConfig(environment_map=args.environment_map, hidden_items=hidden))
     try:
         with ViewerApp(config) as viewer, sync_playwright() as playwright, tempfile.TemporaryDirectory() as profiles:
             contexts, pages = [], []
+            viewer_live_s = _wait_viewer_live(viewer, started_s)
             try:
                 for index in range(args.browsers):
                     context = launch_chromium(playwright, Path(profiles) / f"b{index}", args.width, args.height)
                     contexts.append(context)
                     page = context.pages[0] if context.pages else context.new_page()
                     page.set_default_timeout(30_000)
+                    if args.render_costs:
+                        page.add_init_script(_RENDERER_HOOK_JS)
                     opened = time.monotonic()
                     suffix = "" if args.fixed_dpr is None else f"&fixedDpr={args.fixed_dpr:g}"
                     page.goto(viewer.operator_url + suffix)
                     if index == 0 and not args.hide_canvas:
-                        first_frame_s = _first_frame_s(page, opened, args.width)
+                        first_frame_s = _first_frame_s(page, opened)
                     if args.hide_canvas:  # hide react-three-fiber's canvas root: out of view, Viser stops rendering
                         page.wait_for_selector("canvas[data-engine]")  # three.js's WebGL canvas
                         page.evaluate("() => { document.querySelector('canvas[data-engine]').parentElement"
@@ -191,6 +307,9 @@ def main() -> int:
                     time.sleep(0.1)
                 first_live_s = time.monotonic() - opened
                 time.sleep(2.0)  # warm-up: scene built, plots filled
+                if args.render_costs:
+                    _render_costs(viewer, pages[0])
+                    return 0
                 for page in pages:
                     assert page.evaluate(_OBSERVE_JS), "Sample time readout not found"
                 cdp = contexts[0].new_cdp_session(pages[0])
@@ -236,11 +355,13 @@ def main() -> int:
           f"(viewer + playwright client), {clients} browser clients, {args.width}x{args.height} px"
           f"{', 3D canvas hidden' if args.hide_canvas else ''}"
           f"{', environment map' if args.environment_map else ''}"
+          f", hidden at start: {','.join(hidden) or 'none'}"
           f"{f', fixedDpr {args.fixed_dpr:g}' if args.fixed_dpr is not None else ''}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ok = True
     if not args.hide_canvas:
         shown = "not within 30 s" if first_frame_s is None else f"{first_frame_s:.1f} s"
-        print(f"first 3D frame after {shown} (target <= 5 s), first live readout after {first_live_s:.1f} s")
+        print(f"first 3D frame after {shown} (target <= 5 s), first live readout after {first_live_s:.1f} s; "
+              f"the page was opened once the viewer had live data, {viewer_live_s:.1f} s after the synthetic daemon's start")
         ok &= first_frame_s is not None and first_frame_s <= 5.0
     target_rate = (30.0 if args.hide_canvas else 20.0) * min(1.0, args.rate / 30.0)
     for index, updates in enumerate(results):

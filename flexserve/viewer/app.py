@@ -268,7 +268,7 @@ class ViewerApp:
             self.scene = ToolScene(self.server, config.scene, config.mount, config.surface)
             self.panels = Panels(self.server, config, PanelActions(
                 command=self._command, select_robot=self._select_robot, clear_trail=self._trail_clear.set,
-                show=self._show))
+                show=self.show))
             self._feed = _RobotFeed(self._bus, config.robot_id, config.plot_history_s)
         except BaseException:
             self.stop()
@@ -330,7 +330,9 @@ class ViewerApp:
         with self._lock:
             self._pending_robot = robot_id
 
-    def _show(self, item: str, shown: bool) -> None:
+    def show(self, item: str, shown: bool) -> None:
+        """Show or hide a display item (flexserve.viewer.config.DISPLAY_ITEM_NAMES); applied by the
+        loop thread at its next tick, as a click on the item's toggle is."""
         with self._lock:
             self._pending_display[item] = shown
 
@@ -454,7 +456,7 @@ class ViewerApp:
         frame = scene_frame(estimate, pose, reference)
         self.scene.draw(frame, float(panels.exaggeration.value), time.monotonic())
         if panels.follow.value:
-            self.scene.follow(server.get_clients(), frame)
+            self.scene.follow(server.get_clients, frame)
         panels.show_readouts(None if estimate is None else Readouts.from_estimate(estimate, reference))
         if plot:
             panels.show_plots(feed.wrench_history, feed.estimate_history, feed.error_history, now_s)

@@ -19,6 +19,10 @@ from flexserve.model import ToolMount
 
 #: The shipped defaults, next to the package in the source tree.
 DEFAULT_CONFIG_PATH = shipped_file("viewer.toml")
+#: the items of the 3D view's display list (legend and toggles; labels and colours in
+#: flexserve.viewer.scene), in legend order
+DISPLAY_ITEM_NAMES = ("nozzle", "ghost", "holder", "contact", "estimated_normal", "reference_normal", "contact_force",
+                      "surface", "frames")
 
 
 def _positive(owner: str, name: str, value: float) -> None:
@@ -40,6 +44,10 @@ class SceneConfig:
     environment_map: image-based lighting; off by default: the page's first frame then needs no
         environment image, and a browser without a GPU (software WebGL) renders about twice as fast,
         with plainer shading.
+    hidden_items: display items (DISPLAY_ITEM_NAMES) off when the page opens; the legend says so and
+        one click shows them. By default the two items a browser without a GPU pays most for per
+        frame and the issue's display list does not require: the reference surface (in the follow
+        view it fills most of the canvas) and the world and TCP frames.
     """
 
     exaggeration: float = 1.0
@@ -53,8 +61,13 @@ class SceneConfig:
     follow_camera: bool = True
     camera_distance_m: float = 0.06
     environment_map: bool = False
+    hidden_items: tuple[str, ...] = ("surface", "frames")
 
     def __post_init__(self) -> None:
+        unknown = sorted(set(self.hidden_items) - set(DISPLAY_ITEM_NAMES))
+        if unknown:
+            raise ConfigError(f"scene.hidden_items = {list(self.hidden_items)!r}: unknown item(s) "
+                              f"{', '.join(unknown)}; allowed: {', '.join(DISPLAY_ITEM_NAMES)}")
         for name in ("max_exaggeration", "nozzle_length_m", "nozzle_radius_m", "normal_arrow_m",
                      "force_arrow_m_per_N", "camera_distance_m"):
             _positive("scene", name, getattr(self, name))

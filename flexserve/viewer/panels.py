@@ -150,12 +150,14 @@ def status_markdown(window: StatusWindow) -> str:
     return "\n".join(lines)
 
 
-def legend_html() -> str:
-    """Every drawn item with its colour swatch (the toggles below use the same names)."""
+def legend_html(hidden_items: tuple[str, ...]) -> str:
+    """Every drawn item with its colour swatch (the toggles below use the same names); the items
+    in ``hidden_items`` are marked as off at start, to be ticked below."""
     rows = "".join(
         f'<div><span style="display:inline-block;width:12px;height:12px;margin-right:6px;'
-        f'background:rgb{rgb};border:1px solid #555"></span>{label}</div>'
-        for _name, label, rgb in DISPLAY_ITEMS)
+        f'background:rgb{rgb};border:1px solid #555"></span>{label}'
+        f'{" — <i>off at start: tick it below</i>" if name in hidden_items else ""}</div>'
+        for name, label, rgb in DISPLAY_ITEMS)
     return f'<div style="font-size:0.85em;line-height:1.5em">{rows}</div>'
 
 
@@ -246,10 +248,11 @@ class Panels:
         self.apply_gains.on_click(lambda event: self._command(event, "gains", {
             "gamma1": float(self.gamma1.value), "gamma2": float(self.gamma2.value), "beta": float(self.beta.value)}))
         with gui.add_folder("Display"):
-            gui.add_html(legend_html())
+            hidden = config.scene.hidden_items
+            gui.add_html(legend_html(hidden))
             self.display = {}
             for name, label, _rgb in DISPLAY_ITEMS:
-                box = gui.add_checkbox(label, True)
+                box = gui.add_checkbox(label, name not in hidden)
                 box.on_update(lambda _event, name=name, box=box: actions.show(name, bool(box.value)))
                 self.display[name] = box
         with gui.add_folder("View"):

@@ -10,10 +10,20 @@ Scene tree: ``/world`` (axes) -> ``/world/tcp`` (the TCP/flange frame, moved liv
 holding the ghost (undeformed) and the deflected nozzle, both tubes in nozzle coordinates. The
 contact trail and the arrows live in world coordinates. Colours follow the paper's Fig. 8:
 estimated normal red, reference normal blue.
+
+Cost per frame in a browser without a GPU (software WebGL, where the page applies the viewer's
+updates once per drawn frame, so the frame time bounds the update rate): it grows with the pixels a
+node fills and with the instances of an instanced node, far less with its triangles. So the trail
+is a point cloud (one plain draw) rather than line segments (one instance per segment, drawn twice
+for their antialiased edge), the holder a tube mesh sharing the nozzle's material, the straight
+ghost two rings, and the reference surface, which fills most of the canvas in the follow view, and
+the frames are off at start (:attr:`SceneConfig.hidden_items`). ``benchmarks/viewer.py --render-costs`` measures
+each item.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from flexserve.estimation.surfaces import Surface
 from flexserve.model import BeamModel, BeamParameters, ToolMount
-from flexserve.viewer.config import SceneConfig, SurfaceConfig
+from flexserve.viewer.config import DISPLAY_ITEM_NAMES, SceneConfig, SurfaceConfig
 
 ESTIMATED_NORMAL_RGB = (220, 30, 30)
 REFERENCE_NORMAL_RGB = (30, 80, 230)
@@ -34,18 +44,20 @@ TRAIL_RGB = (200, 30, 160)
 BACKGROUND_RGB = (255, 255, 255)
 SURFACE_RGB = (170, 200, 225)
 TUBE_SIDES = 12
+#: label in the legend and on its toggle, and colour, of every name in DISPLAY_ITEM_NAMES
+_LEGEND = {
+    "nozzle": ("Nozzle, deflected (orange)", NOZZLE_RGB),
+    "ghost": ("Nozzle, undeformed (grey, faint)", GHOST_RGB),
+    "holder": ("Holder TCP → nozzle root (dark grey)", HOLDER_RGB),
+    "contact": ("Contact point and trail (magenta)", TRAIL_RGB),
+    "estimated_normal": ("Estimated normal (red)", ESTIMATED_NORMAL_RGB),
+    "reference_normal": ("Reference normal (blue)", REFERENCE_NORMAL_RGB),
+    "contact_force": ("Contact force on the tool (green)", FORCE_RGB),
+    "surface": ("Reference surface (light blue)", SURFACE_RGB),
+    "frames": ("Frames: world, TCP (x red, y green, z blue)", (200, 60, 60)),
+}
 #: the display list: (name, label in the legend and its toggle, colour), one entry per drawn item
-DISPLAY_ITEMS = (
-    ("nozzle", "Nozzle, deflected (orange)", NOZZLE_RGB),
-    ("ghost", "Nozzle, undeformed (grey, faint)", GHOST_RGB),
-    ("holder", "Holder TCP → nozzle root (dark grey)", HOLDER_RGB),
-    ("contact", "Contact point and trail (magenta)", TRAIL_RGB),
-    ("estimated_normal", "Estimated normal (red)", ESTIMATED_NORMAL_RGB),
-    ("reference_normal", "Reference normal (blue)", REFERENCE_NORMAL_RGB),
-    ("contact_force", "Contact force on the tool (green)", FORCE_RGB),
-    ("surface", "Reference surface (light blue)", SURFACE_RGB),
-    ("frames", "Frames: world, TCP (x red, y green, z blue)", (200, 60, 60)),
-)
+DISPLAY_ITEMS = tuple((name, *_LEGEND[name]) for name in DISPLAY_ITEM_NAMES)
 #: length of the drawn reference normal relative to the estimated one (see ToolScene)
 REFERENCE_ARROW_SCALE = 1.3
 #: ambient light intensity when the environment map is off (three.js units)
@@ -61,9 +73,16 @@ SURFACE_DRAW_OFFSET_M = 2e-4
 #: follow camera's distance, so nothing visible is lost, while a still tool costs no geometry update
 #: (each one makes a software-WebGL browser rebuild and re-upload the buffers) [m]
 GEOMETRY_TOLERANCE_M = 5e-6
-#: the contact trail (up to ``trail_length`` segments) is re-sent at most this often [Hz]: it grows
+#: the contact trail (up to ``trail_length`` points) is re-sent at most this often [Hz]: it grows
 #: by a fraction of a millimetre per tick, and its geometry is the largest one updated while running
 TRAIL_RATE_HZ = 10.0
+#: diameter of a trail point relative to the nozzle radius: dots a tick apart read as a line
+TRAIL_POINT_SIZE_PER_RADIUS = 0.75
+#: radius of the holder's tube relative to the nozzle length (thicker than the nozzle, thinner
+#: than the arrow heads)
+HOLDER_RADIUS_PER_LENGTH = 1.0 / 30.0
+#: icosphere subdivisions of the contact marker (2: 320 triangles, round at any zoom it is seen at)
+CONTACT_MARKER_SUBDIVISIONS = 2
 
 # 3-point Gauss-Legendre rule on [-1, 1]: exact for polynomials up to degree 5, here w'(x)^2 (degree 4
 # on each cubic Hermite element), so u(x) below is exact, not a numerical approximation.
@@ -112,12 +131,16 @@ def nozzle_centerline(
 def tube_vertices(centerline: np.ndarray, radius_m: float, n_sides: int = TUBE_SIDES) -> np.ndarray:
     """Rings of ``n_sides`` vertices around each centre-line point, perpendicular to the tangent.
 
-    Returns (n_stations * n_sides, 3). The ring axes are the nozzle z axis made orthogonal to the
-    local tangent and their cross product, so the tube keeps its radius when it bends.
+    Returns (n_stations * n_sides, 3). The ring axes are a reference axis made orthogonal to the
+    local tangent and their cross product, so the tube keeps its radius when it bends; the reference
+    is the frame's z axis, or its x axis for a tube running mostly along z (the holder).
     """
     tangent = np.gradient(centerline, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    along = centerline[-1] - centerline[0]
     ez = np.array([0.0, 0.0, 1.0])
+    if abs(along @ ez) > np.cos(np.deg2rad(30.0)) * np.linalg.norm(along):
+        ez = np.array([1.0, 0.0, 0.0])
     first = ez - (tangent @ ez)[:, None] * tangent
     first /= np.linalg.norm(first, axis=1, keepdims=True)
     second = np.cross(tangent, first)
@@ -162,15 +185,18 @@ def surface_mesh(surface: SurfaceConfig) -> tuple[np.ndarray, np.ndarray] | None
     return height_field_mesh(built, *surface.extent_m(), 2 if surface.kind == "plane" else surface.resolution)
 
 
-def trail_segments(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Line segments (n - 1, 2, 3) through the trail (oldest first) and per-point colours fading
-    from the background (oldest) to :data:`TRAIL_RGB` (newest), shape (n - 1, 2, 3) uint8."""
-    points_m = np.asarray(points_m, dtype=float)
-    segments = np.stack([points_m[:-1], points_m[1:]], axis=1)
-    age = np.linspace(0.0, 1.0, len(points_m))
-    weight = np.stack([age[:-1], age[1:]], axis=1)[..., None]
+def trail_colors(n_points: int) -> np.ndarray:
+    """Colours (n_points, 3) uint8 of a trail held oldest first: fading from the background
+    (oldest) to :data:`TRAIL_RGB` (newest)."""
+    weight = np.linspace(0.0, 1.0, n_points)[:, None]
     colors = (1.0 - weight) * np.array(BACKGROUND_RGB) + weight * np.array(TRAIL_RGB)
-    return segments, np.round(colors).astype(np.uint8)
+    return np.round(colors).astype(np.uint8)
+
+
+def straight_tube(start_m: np.ndarray, end_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A straight tube (vertices, faces) from ``start_m`` to ``end_m``: two rings suffice."""
+    line = np.stack([np.asarray(start_m, dtype=float), np.asarray(end_m, dtype=float)])
+    return tube_vertices(line, radius_m), tube_faces(2)
 
 
 def moved_beyond(sent_m: np.ndarray, now_m: np.ndarray, tolerance_m: float) -> bool:
@@ -253,7 +279,7 @@ class ToolScene:
         self._trail_changed = False  # points added since then
         self._sent_nozzle = np.zeros((0, 3))  # the centre line of the drawn nozzle [m]
         self._models: dict[int, BeamModel] = {}
-        self._shown = {name: True for name, _label, _rgb in DISPLAY_ITEMS}
+        self._shown = {name: name not in config.hidden_items for name in DISPLAY_ITEM_NAMES}
         self._R_tcp_nozzle = np.eye(3)
         scene = server.scene
         scene.set_up_direction("+z")
@@ -264,29 +290,32 @@ class ToolScene:
             # ambient light keeps every item's colour recognisable against the legend (no extra pass)
             scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_INTENSITY)
         length = config.nozzle_length_m
-        self.world = scene.add_frame("/world", axes_length=3 * length, axes_radius=length / 120)
-        self.tcp = scene.add_frame("/world/tcp", axes_length=2 * length, axes_radius=length / 60)
+        frames = self._shown["frames"]
+        self.world = scene.add_frame("/world", show_axes=frames, axes_length=3 * length, axes_radius=length / 120)
+        self.tcp = scene.add_frame("/world/tcp", show_axes=frames, axes_length=2 * length, axes_radius=length / 60)
         self.nozzle = scene.add_frame("/world/tcp/nozzle", show_axes=False)
         # the rigid holder (TCP -> sensor -> nozzle root), so the nozzle visibly hangs on the flange
-        self.holder = scene.add_line_segments("/world/tcp/holder", np.zeros((1, 2, 3)), HOLDER_RGB, thickness=length / 15)
+        self.holder = scene.add_mesh_simple("/world/tcp/holder", *straight_tube(np.zeros(3), np.eye(3)[0], 1.0),
+                                            color=HOLDER_RGB, cast_shadow=False, visible=self._shown["holder"])
         self.set_mount(mount)
-        ghost_model = beam_model_for(length, 2)
-        rest = np.zeros(ghost_model.n_dof)
-        self._faces = tube_faces(config.n_stations)
-        ghost_vertices = tube_vertices(nozzle_centerline(ghost_model, rest, rest, config.n_stations), config.nozzle_radius_m)
-        self.ghost = scene.add_mesh_simple(
-            "/world/tcp/nozzle/ghost", ghost_vertices, self._faces, color=GHOST_RGB, opacity=0.25, cast_shadow=False
-        )
+        # the undeformed nozzle is straight: two rings (the deflected one needs every station)
+        ghost = straight_tube(np.zeros(3), np.array([length, 0.0, 0.0]), config.nozzle_radius_m)
+        self.ghost = scene.add_mesh_simple("/world/tcp/nozzle/ghost", *ghost, color=GHOST_RGB, opacity=0.25,
+                                           cast_shadow=False, visible=self._shown["ghost"])
+        rest = np.zeros(2)
+        straight = nozzle_centerline(beam_model_for(length, 2), rest, rest, config.n_stations)
         self.deflected = scene.add_mesh_simple(
-            "/world/tcp/nozzle/deflected", ghost_vertices.copy(), self._faces, color=NOZZLE_RGB, cast_shadow=False
-        )
+            "/world/tcp/nozzle/deflected", tube_vertices(straight, config.nozzle_radius_m),
+            tube_faces(config.n_stations), color=NOZZLE_RGB, cast_shadow=False, visible=self._shown["nozzle"])
         # with exaggeration != 1 the drawn tip is not where the tool is: it is labelled as drawn
         self.exaggerated_tip = scene.add_label("/world/tcp/nozzle/exaggerated_tip", "", visible=False,
                                                font_screen_scale=0.8, anchor="center-left")
-        self.contact = scene.add_icosphere("/world/contact", radius=config.nozzle_radius_m * 1.5, color=TRAIL_RGB, visible=False)
-        self.trail = scene.add_line_segments(
-            "/world/trail", np.zeros((1, 2, 3)), np.zeros((1, 2, 3), np.uint8), thickness=length / 60, visible=False
-        )
+        self.contact = scene.add_icosphere("/world/contact", radius=config.nozzle_radius_m * 1.5, color=TRAIL_RGB,
+                                           subdivisions=CONTACT_MARKER_SUBDIVISIONS, cast_shadow=False, visible=False)
+        self.trail = scene.add_point_cloud(  # float32: float16 positions are ~1 mm coarse a metre out
+            "/world/trail", np.zeros((1, 3)), trail_colors(1),
+            point_size=TRAIL_POINT_SIZE_PER_RADIUS * config.nozzle_radius_m, point_shape="circle",
+            point_shading="flat", precision="float32", visible=False)
         # Arrows are unit arrows along their node's z, aimed by the node pose and sized by its scale, so
         # that each tick changes poses only (geometry updates reach the browser later than poses).
         unit = arrow(np.zeros(3), np.array([0.0, 0.0, 1.0]))
@@ -313,7 +342,8 @@ class ToolScene:
         self.nozzle.position = mount.r_tcp_nozzle_m
         self.nozzle.wxyz = wxyz_from_matrix(mount.R_tcp_nozzle)
         self._R_tcp_nozzle = np.asarray(mount.R_tcp_nozzle, dtype=float)
-        self.holder.points = np.stack([np.zeros(3), mount.r_tcp_nozzle_m])[None].astype(np.float32)
+        radius = HOLDER_RADIUS_PER_LENGTH * self._config.nozzle_length_m
+        self.holder.vertices = straight_tube(np.zeros(3), mount.r_tcp_nozzle_m, radius)[0].astype(np.float32)
 
     def show_surface(self, mesh: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Draw this surface mesh (vertices, faces) instead of the current one (None: no surface).
@@ -394,7 +424,7 @@ class ToolScene:
             self._trail_changed = True
         due = now_s - self._trail_sent_s >= 1.0 / TRAIL_RATE_HZ
         if self._trail_changed and due and len(self._trail) >= 2 and self._shown["contact"]:
-            self.trail.points, self.trail.colors = trail_segments(self._trail)
+            self.trail.points, self.trail.colors = self._trail.astype(np.float32), trail_colors(len(self._trail))
             self.trail.visible = True
             self._trail_sent_s, self._trail_changed = now_s, False
         self._aim(self.estimated_normal, point, frame.estimated_normal if self._shown["estimated_normal"] else None)
@@ -426,19 +456,24 @@ class ToolScene:
         handle.visible = True
         return True
 
-    def follow(self, clients: dict[int, viser.ClientHandle], frame: SceneFrame) -> None:
+    def follow(self, clients: Callable[[], dict[int, viser.ClientHandle]], frame: SceneFrame) -> None:
         """Follow-the-tool camera: each client's camera looks at the contact point (else the TCP)
         from ``camera_distance_m``, along the viewing direction the user orbits to.
 
-        The distance is re-imposed every tick rather than kept from the client's reported camera: the
-        browser echoes its camera with a delay, and an echo of the old pose would undo the move.
+        ``clients`` returns the connected clients (``ViserServer.get_clients``); it is asked again
+        before each client is moved, so a browser that closed meanwhile is skipped rather than sent
+        a message it will never read. The distance is re-imposed every tick rather than kept from the
+        client's reported camera: the browser echoes its camera with a delay, and an echo of the old
+        pose would undo the move.
         """
         target = frame.contact_point_m if frame.contact_point_m is not None else frame.tcp_position_m
         target = np.asarray(target, dtype=float)
         if not np.all(np.isfinite(target)):
             return
         tool_axis = frame.R_world_tcp @ self._R_tcp_nozzle @ np.array([-1.0, 0.0, 0.0])  # tip -> root, world
-        for client in clients.values():
+        for client_id, client in clients().items():
+            if client_id not in clients():  # disconnected since the first look
+                continue
             camera = client.camera
             offset = np.asarray(camera.position) - np.asarray(camera.look_at)
             norm = np.linalg.norm(offset)

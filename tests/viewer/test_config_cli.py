@@ -61,6 +61,7 @@ def test_surface_and_overrides_are_read(tmp_path: Path) -> None:
         ("[viewer]\nzenoh_connect = 'tcp/127.0.0.1:7447'", r"viewer\.zenoh_connect = "),
         ("[viewer.scene]\nexagerration = 2", r"viewer\.scene: unknown key\(s\) exagerration"),
         ("[viewer.scene]\nexaggeration = 80.0", r"scene\.exaggeration = 80\.0"),
+        ("[viewer.scene]\nhidden_items = ['surfaces']", r"scene\.hidden_items = \['surfaces'\]: unknown item\(s\) surfaces; allowed: nozzle,"),
         ("[viewer.surface]\nkind = 'sphere'", r"viewer\.surface\.kind = 'sphere'"),
         ("[viewer.surface]\nkind = 'plane'\nplane_normal = [0.0, 0.0, -1.0]", r"surface\.plane_normal"),
         ("[viewer.surface.membrane]\nscale_xy_m = 0.0", r"viewer\.surface\.membrane: .*scale_xy_m"),
@@ -73,6 +74,17 @@ def test_surface_and_overrides_are_read(tmp_path: Path) -> None:
 def test_config_errors_name_the_key(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_viewer_config(_write(tmp_path, text))
+
+
+@pytest.mark.unit
+def test_items_hidden_at_start_are_marked_in_the_legend(tmp_path: Path) -> None:
+    from flexserve.viewer.panels import legend_html
+
+    config = load_viewer_config(_write(tmp_path, "[viewer.scene]\nhidden_items = ['ghost', 'frames']"))
+    assert config.scene.hidden_items == ("ghost", "frames") and SceneConfig().hidden_items == ("surface", "frames")
+    rows = legend_html(config.scene.hidden_items).split("</div><div>")
+    marked = [row for row in rows if "off at start" in row]
+    assert len(marked) == 2 and "undeformed" in marked[0] and "Frames" in marked[1]
 
 
 @pytest.mark.unit

@@ -11,6 +11,7 @@ from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, Plane
 from flexserve.model import ToolMount
 from flexserve.viewer.scene import (
     BACKGROUND_RGB,
+    TUBE_SIDES,
     SURFACE_DRAW_OFFSET_M,
     TRAIL_RGB,
     DISPLAY_ITEMS,
@@ -19,7 +20,8 @@ from flexserve.viewer.scene import (
     beam_model_for,
     height_field_mesh,
     nozzle_centerline,
-    trail_segments,
+    straight_tube,
+    trail_colors,
     tube_faces,
     tube_vertices,
     wxyz_from_matrix,
@@ -122,14 +124,26 @@ def test_height_field_mesh_lies_on_the_surface(surface) -> None:
 
 
 def test_trail_fades_from_background_to_the_trail_colour() -> None:
-    points = np.cumsum(np.ones((6, 3)), axis=0)
-    segments, colors = trail_segments(points)
-    np.testing.assert_array_equal(segments[:, 0], points[:-1])
-    np.testing.assert_array_equal(segments[:, 1], points[1:])
-    np.testing.assert_array_equal(colors[0, 0], BACKGROUND_RGB)
-    np.testing.assert_array_equal(colors[-1, 1], TRAIL_RGB)
-    distance_to_trail = np.abs(colors[:, 0].astype(int) - TRAIL_RGB).sum(axis=1)
-    assert np.all(np.diff(distance_to_trail) < 0)  # newer segments are closer to the trail colour
+    colors = trail_colors(6)
+    assert colors.shape == (6, 3) and colors.dtype == np.uint8
+    np.testing.assert_array_equal(colors[0], BACKGROUND_RGB)
+    np.testing.assert_array_equal(colors[-1], TRAIL_RGB)
+    distance_to_trail = np.abs(colors.astype(int) - TRAIL_RGB).sum(axis=1)
+    assert np.all(np.diff(distance_to_trail) < 0)  # newer points are closer to the trail colour
+
+
+@pytest.mark.parametrize("end", [(0.0, 0.0, 0.05), (0.03, -0.01, 0.0), (0.001, 0.0, -0.04)])
+def test_a_straight_tube_has_its_radius_around_its_axis(end) -> None:
+    """Along z (the holder) as well as across it: every vertex at the radius from the axis, two rings."""
+    start, end = np.array([0.01, 0.02, 0.0]), np.asarray(end)
+    vertices, faces = straight_tube(start, end, 5e-4)
+    assert vertices.shape == (2 * TUBE_SIDES, 3) and faces.shape == (2 * TUBE_SIDES, 3) and faces.max() == len(vertices) - 1
+    axis = (end - start) / np.linalg.norm(end - start)
+    offset = vertices - start
+    radial = offset - (offset @ axis)[:, None] * axis
+    np.testing.assert_allclose(np.linalg.norm(radial, axis=1), 5e-4, rtol=1e-9)
+    np.testing.assert_allclose(offset[:TUBE_SIDES] @ axis, 0.0, atol=1e-15)  # the first ring at the start
+    np.testing.assert_allclose(offset[TUBE_SIDES:] @ axis, np.linalg.norm(end - start), rtol=1e-12)
 
 
 def test_arrow_orientation_takes_z_onto_the_direction() -> None:
@@ -175,9 +189,19 @@ def test_tool_scene_nodes_hold_the_drawn_geometry() -> None:
         aimed = Rotation.from_quat(scene.estimated_normal.wxyz, scalar_first=True).apply([0.0, 0.0, 1.0])
         np.testing.assert_allclose(aimed, normal / np.linalg.norm(normal), atol=1e-12)
         assert scene.contact_force.scale == pytest.approx((1.0, 1.0, 0.01 * np.linalg.norm(force)))
-        # the trail keeps the newest trail_length contact points, oldest first
-        np.testing.assert_allclose(scene.trail.points[:, 0], np.stack(points[-3:-1]), atol=1e-7)
-        np.testing.assert_allclose(scene.trail.points[-1, 1], points[-1], atol=1e-7)
+        # the trail keeps the newest trail_length contact points, oldest first, fading in
+        np.testing.assert_allclose(scene.trail.points, np.stack(points[-3:]), atol=1e-7)
+        np.testing.assert_array_equal(scene.trail.colors, trail_colors(3))
+        # the holder runs from the TCP to the nozzle root, around the mount's offset
+        holder_axis = mount.r_tcp_nozzle_m / np.linalg.norm(mount.r_tcp_nozzle_m)
+        np.testing.assert_allclose(scene.holder.vertices[TUBE_SIDES:] @ holder_axis, np.linalg.norm(mount.r_tcp_nozzle_m),
+                                   rtol=1e-6)
+        # the reference surface and the frames are off at start (SceneConfig.hidden_items), then
+        # shown by their toggles
+        assert not scene.surface.visible and not scene.world.show_axes and not scene.tcp.show_axes
+        scene.set_shown("surface", True)
+        scene.set_shown("frames", True)
+        assert scene.surface.visible and scene.world.show_axes and scene.tcp.show_axes
         # exaggeration 2: the drawn tip is labelled where it is drawn, in nozzle coordinates
         assert scene.exaggerated_tip.visible and "×2" in scene.exaggerated_tip.text
         np.testing.assert_allclose(scene.exaggerated_tip.position, line[-1])
@@ -250,7 +274,7 @@ def test_only_contact_points_join_the_trail() -> None:
         for i, in_contact in enumerate([True, True, False, True]):
             scene.draw(SceneFrame(tcp_position_m=np.zeros(3), R_world_tcp=np.eye(3), contact_point_m=np.array([i, 0.0, 0.0]),
                                   in_contact=in_contact), 1.0, now_s=float(i))
-        np.testing.assert_array_equal(scene.trail.points[:, :, 0], [[0, 1], [1, 3]])
+        np.testing.assert_array_equal(scene.trail.points[:, 0], [0, 1, 3])
         np.testing.assert_array_equal(scene.contact.position, [3.0, 0.0, 0.0])
     finally:
         server.stop()
@@ -274,15 +298,15 @@ def test_geometry_is_resent_only_when_it_moved_and_the_trail_at_its_own_rate() -
                                   contact_point_m=np.array([x_m, 0.0, 0.0]), in_contact=True), 1.0, now_s=now_s)
 
         draw(0.0, 0.0)
-        draw(0.001, 0.1 * period)  # the first segment: sent at once
-        assert scene.trail.points.shape[0] == 1
+        draw(0.001, 0.1 * period)  # the first two points: sent at once
+        assert scene.trail.points.shape[0] == 2
         sent = scene.deflected.vertices.copy()
         scene.deflected.vertices = np.zeros_like(sent)  # a marker: is the nozzle re-sent?
         draw(0.002, 0.2 * period, q * (1.0 + 1e-3 * GEOMETRY_TOLERANCE_M / np.abs(q).max()))  # far below the tolerance
-        assert scene.trail.points.shape[0] == 1  # a new point, but the trail is not due yet
+        assert scene.trail.points.shape[0] == 2  # a new point, but the trail is not due yet
         assert not np.any(scene.deflected.vertices)  # sub-tolerance change: nothing re-sent
         draw(0.002 + 0.1 * GEOMETRY_TOLERANCE_M, 1.3 * period, 2.0 * q)  # the same contact point, a new shape
-        assert scene.trail.points.shape[0] == 2  # due: the point of the last tick, not a duplicate
+        assert scene.trail.points.shape[0] == 3  # due: the point of the last tick, not a duplicate
         np.testing.assert_array_equal(scene.deflected.vertices.shape, sent.shape)
         assert np.any(scene.deflected.vertices)
     finally:
@@ -302,3 +326,41 @@ def test_scene_frame_takes_a_decoded_robot_states_read_only_pose():
     frame = scene_frame(None, state.tcp_pose_base[-1], None)
     np.testing.assert_allclose(frame.tcp_position_m, pose[-1, :3])
     np.testing.assert_allclose(frame.R_world_tcp, Rotation.from_rotvec(pose[-1, 3:]).as_matrix(), atol=1e-12)
+
+
+class _Camera:
+    def __init__(self) -> None:
+        self.position, self.look_at = (0.1, 0.0, 0.1), (0.0, 0.0, 0.0)
+
+
+class _Client:
+    """What ToolScene.follow touches of a viser ClientHandle: its camera and atomic()."""
+
+    def __init__(self) -> None:
+        self.camera = _Camera()
+
+    def atomic(self):
+        import contextlib
+        return contextlib.nullcontext()
+
+
+def test_the_follow_camera_skips_a_client_that_disconnected_meanwhile() -> None:
+    import viser
+
+    from flexserve.viewer.config import SceneConfig, SurfaceConfig
+    from flexserve.viewer.scene import SceneFrame, ToolScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        config = SceneConfig()
+        scene = ToolScene(server, config, ToolMount(), SurfaceConfig())
+        staying, leaving = _Client(), _Client()
+        answers = iter([{1: staying, 2: leaving}] + [{1: staying}] * 3)  # 2 closes after the first look
+        target = np.array([0.01, 0.02, 0.0])
+        scene.follow(lambda: next(answers), SceneFrame(tcp_position_m=np.zeros(3), R_world_tcp=np.eye(3),
+                                                       contact_point_m=target))
+        assert leaving.camera.position == (0.1, 0.0, 0.1)  # untouched: no message for a closed page
+        np.testing.assert_allclose(staying.camera.look_at, target)
+        assert np.linalg.norm(np.asarray(staying.camera.position) - target) == pytest.approx(config.camera_distance_m)
+    finally:
+        server.stop()

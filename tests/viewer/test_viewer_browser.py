@@ -100,8 +100,10 @@ def _scene_pixels(image: np.ndarray) -> dict[str, float]:
         "non_background": float(np.any(np.abs(scene - 255) > 30, axis=-1).mean()),
         "nozzle": int(((r > 150) & (g > 70) & (g < 200) & (b < 90) & (r - g > 40)).sum()),  # (235, 150, 30), shaded
         "estimated_normal": int(((r > 140) & (g < 80) & (b < 80)).sum()),  # (220, 30, 30)
-        "reference_normal": int(((b > 140) & (r < 90) & (g < 130)).sum()),  # (30, 80, 230)
+        "reference_normal": int(((b - r > 70) & (b > 180) & (b - g > 30)).sum()),  # (30, 80, 230), lit paler
         "force": int(((g > 110) & (r < 90) & (b < 110)).sum()),  # (20, 160, 60)
+        # (170, 200, 225) under the lights: a pale blue-grey, blue above red; a fraction of the canvas
+        "surface": float(((b - r > 12) & (b - r < 90) & (g > r) & (r > 110) & (b > 170) & (b < 250)).mean()),
     }
 
 
@@ -258,6 +260,19 @@ def test_the_display_list_names_every_item_and_hides_one(rig) -> None:
     _screenshot(page, "viewer_normal_hidden.png")
     toggle.check()
     wait_until(lambda: viewer.scene.estimated_normal.visible, 3.0, "the estimated normal to come back")
+    # the reference surface and the frames are off at start, and the legend says so; one click shows them
+    surface = page.get_by_label("Reference surface (light blue)")
+    assert not surface.is_checked() and not viewer.scene.surface.visible
+    assert page.get_by_text("off at start: tick it below").count() == 2
+    assert not page.get_by_label("Frames: world, TCP").is_checked() and not viewer.scene.world.show_axes
+    surface.scroll_into_view_if_needed()
+    surface.check()
+    wait_until(lambda: viewer.scene.surface.visible, 3.0, "the surface to be shown")
+    time.sleep(1.0)  # drawn for a few ticks
+    pixels = _scene_pixels(_screenshot(page, "viewer_surface_shown.png"))
+    assert pixels["surface"] > 0.2, f"the surface toggle showed no surface: {pixels}"
+    surface.uncheck()
+    wait_until(lambda: not viewer.scene.surface.visible, 3.0, "the surface to be hidden again")
     # the rig draws with exaggeration 5: the drawn tip says so
     assert viewer.scene.exaggerated_tip.visible and "×5" in viewer.scene.exaggerated_tip.text
 
