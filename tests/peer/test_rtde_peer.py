@@ -187,10 +187,11 @@ def test_flexserve_recipe_at_500_hz_reaches_ur_rtde():
     timestamps = timestamps[timestamps > 0.0]  # 0.0 = before the first package
     assert got["connected"]
     # The server keeps 500 Hz (its own count); ur-rtde's getters are polled by a Python loop in the
-    # child, which on a slow CPU misses a few updates, so the peer is asked for 90 % of them.
+    # child, which misses updates whenever it waits for a CPU (beside two busy loops it saw 81 %),
+    # so the peer is asked for half of them, each a whole number of controller cycles apart.
     diagnosis = f"sent={stats.data_packages_sent} cycles_skipped={stats.cycles_skipped}"
     assert stats.data_packages_sent >= 480 * 3 and stats.cycles_skipped == 0, diagnosis
-    assert 450 * 3 <= len(timestamps) <= 505 * 3, diagnosis
+    assert 250 * 3 <= len(timestamps) <= 505 * 3, diagnosis
     cycles = np.diff(timestamps) / 0.002
     np.testing.assert_allclose(cycles, np.round(cycles), atol=1e-6)  # whole controller cycles
     assert got["pose"] == list(POSE) and got["target"] == list(POSE)
