@@ -61,7 +61,8 @@ def cpu_or_zero(pid: int) -> float:
 
 
 def role(cmdline: str) -> str:
-    for word, name in (("flexserve sim", "simulator"), (" sim ", "simulator"), (" run", "daemon"), (" view", "viewer"),
+    for word, name in (("flexserve sim", "simulator"), (" sim ", "simulator"), ("multiprocessing.forkserver", "simulator's plant"),
+                       (" run", "daemon"), (" view", "viewer"),
                        ("chrom", "browser"), (" demo", "demo (supervisor)")):
         if word in f" {cmdline} ":
             return name

@@ -28,7 +28,7 @@ import numpy as np
 from flexserve.bus.client import Bus
 from flexserve.bus.schema import Estimate, Status, WrenchBatch
 from flexserve.testing import write_loopback_daemon_config
-from proc import cpu_s
+from proc import cpu_s, descendants, tree_cpu_s
 
 
 def rss_mb(pid: int) -> float:
@@ -65,7 +65,8 @@ def main() -> None:
         time.sleep(1.0)  # past the tare
         estimates.drain(), wrench.drain(), status.drain()
         rss_start, t_start = rss_mb(daemon.pid), time.monotonic()
-        cpu_start, sim_cpu_start = cpu_s(daemon.pid), cpu_s(sim.pid)
+        sim_tree = descendants(sim.pid)  # the devices' process and the plant's
+        cpu_start, sim_cpu_start = cpu_s(daemon.pid), sum(tree_cpu_s(sim_tree).values())
         latency, n_estimates, ft_sequences, rss = [], 0, [], []
         arrival_to_here, arrival_ns = [], {}  # ft_sequence -> host arrival of its datagram
         pending: list[tuple[int, int]] = []  # (newest ft_sequence of an estimate, time it arrived here)
@@ -92,7 +93,7 @@ def main() -> None:
                 rss.append(rss_mb(daemon.pid))
         elapsed = time.monotonic() - t_start
         cpu = (cpu_s(daemon.pid) - cpu_start) / elapsed
-        sim_cpu = (cpu_s(sim.pid) - sim_cpu_start) / elapsed
+        sim_cpu = (sum(tree_cpu_s(sim_tree).values()) - sim_cpu_start) / elapsed
         statuses = status.drain()
     finally:
         bus.close()
@@ -108,7 +109,7 @@ def main() -> None:
           f"processes beside it, daemon prefix {args.daemon_prefix!r}, load average {os.getloadavg()[0]:.2f}")
     print(f"raw F/T samples republished by the daemon: {len(seq)} ({len(seq) / elapsed:.0f}/s), ft_sequence gaps {gaps}")
     print(f"estimates delivered here: {n_estimates} ({n_estimates / elapsed:.0f}/s)")
-    print(f"simulator CPU: {100 * sim_cpu:.1f} % of one core")
+    print(f"simulator CPU (its process tree): {100 * sim_cpu:.1f} % of one core")
     print(f"daemon CPU: {100 * cpu:.1f} % of one core; RSS {rss_start:.0f} MB at start, {rss[-1] if rss else float('nan'):.0f} MB at end "
           f"(per second: {', '.join(f'{r:.0f}' for r in rss[:: max(1, len(rss) // 10)])})")
     print(f"latency publish -> subscriber: p50 {1e3 * np.median(lat):.2f} ms, p99 {1e3 * np.percentile(lat, 99):.2f} ms")

@@ -44,3 +44,14 @@ def descendants(root: int) -> dict[int, str]:
         out[pid] = names.get(pid, "?")
         todo += children.get(pid, [])
     return out
+
+
+def tree_cpu_s(pids: dict[int, str] | list[int]) -> dict[int, float]:
+    """utime + stime of each of ``pids`` still alive [s] (e.g. the processes of :func:`descendants`)."""
+    out = {}
+    for pid in pids:
+        try:
+            out[pid] = cpu_s(pid)
+        except OSError:
+            pass
+    return out

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from proc import cpu_s, descendants, thread_cpu_s
+from proc import descendants, thread_cpu_s, tree_cpu_s
 
 RDT_RECORD = struct.Struct(">IIIiiiiii")  # rdt_sequence, ft_sequence, status, Fx..Tz counts
 RDT_START_STREAM = struct.pack(">HHI", 0x1234, 0x0002, 0)
@@ -127,17 +127,6 @@ class RtdeReader:
                         self.timestamps.append(struct.unpack_from(">d", payload, 1)[0])
 
 
-def _tree_cpu_s(tree: dict[int, str]) -> dict[int, float]:
-    """CPU time of each process of the tree that is still alive [s]."""
-    out = {}
-    for pid in tree:
-        try:
-            out[pid] = cpu_s(pid)
-        except OSError:
-            pass
-    return out
-
-
 def _role(pid: int, root: int) -> str:
     """devices (the sim command), forkserver (its child) or plant (the forkserver's child)."""
     if pid == root:
@@ -174,11 +163,11 @@ def main() -> None:
     time.sleep(args.warm_up)
     tree = descendants(child.pid)
     roles = {pid: _role(pid, child.pid) for pid in tree}
-    cpu0, threads0, wall0 = _tree_cpu_s(tree), thread_cpu_s(child.pid), time.monotonic()
+    cpu0, threads0, wall0 = tree_cpu_s(tree), thread_cpu_s(child.pid), time.monotonic()
     rdt.recording = rtde.recording = True
     time.sleep(args.seconds)
     rdt.recording = rtde.recording = False
-    cpu1, threads1, wall1 = _tree_cpu_s(tree), thread_cpu_s(child.pid), time.monotonic()
+    cpu1, threads1, wall1 = tree_cpu_s(tree), thread_cpu_s(child.pid), time.monotonic()
     for reader in (rdt, rtde):
         reader.stop.set()
         reader.thread.join(timeout=2.0)

@@ -41,12 +41,6 @@ from typing import IO
 STARTUP_TIMEOUT_S = 60.0
 VIEWER_STARTUP_S = 2.0
 STOP_TIMEOUT_S = 10.0
-#: The closed loop sets the simulated Axia80 to 3906 Hz, one of its RDT rates. At 7812 Hz the physics
-#: plant, the two simulated devices and the daemon need ~1.7 of two cores: any hiccup makes the
-#: plant fall behind real time, which the loop sees as delay, and it stops on an estimate gap or
-#: presses too hard (measured here: 1 run in 2). At 3906 Hz the plant keeps real time (0 padded
-#: samples in 12 s runs) and the estimates stay at 500 Hz.
-CONTROL_FT_RATE_HZ = 3906.0
 #: lines held back before the first estimate, shown if the start fails
 HELD_LINES = 40
 #: child output dropped while starting and stopping: caused by the start/stop order, not by a fault
@@ -238,9 +232,8 @@ def _supervise(args: argparse.Namespace, config, children: _Children, stop: thre
 
     progress = _Progress(sys.stdout)
     started = time.monotonic()
-    rate = ["--ft-rate", str(CONTROL_FT_RATE_HZ)] if args.control else []
     # closed loop: the default estimator alone, so the daemon keeps up on two shared cores
-    control = ["--enable-control", "--estimators", "quasistatic", *rate] if args.control else []
+    control = ["--enable-control", "--estimators", "quasistatic"] if args.control else []
     progress.show("flexserve demo: starting the daemon and the viewer", 0.0)
     children.start("run", "run", "--config", str(args.config), *control)
     children.start("view", "view", "--robot", config.robot.id, "--port", str(args.port))
@@ -268,7 +261,7 @@ def _supervise(args: argparse.Namespace, config, children: _Children, stop: thre
                 # a moment: start the (simulated) robot once both are up
                 stop.wait(VIEWER_STARTUP_S)
                 children.start("sim", "sim", "--scenario", "twist" if args.control else args.scenario, "--seed",
-                               str(args.seed), *rate, "--ft-port", str(config.ft_sensor.port), "--http-port",
+                               str(args.seed), "--ft-port", str(config.ft_sensor.port), "--http-port",
                                str(config.ft_sensor.http_port), "--rtde-port", str(config.robot_controller.port),
                                "--zenoh-config", str(zenoh_dir / "zenoh-sim.json5"), "--robot-id", config.robot.id)
                 stage = "simulator"

@@ -74,6 +74,8 @@ class RigConfig:
     http_port None: no calibration web page. block_s: plant block length; lead_blocks: how many
     blocks ahead of real time the plant runs (the twist scenario executes a register command that
     much later); queue_s: F/T queue bound; wait_s: longest wait for a late plant.
+    plant_nice_increment: the plant process lowers its nice value by this much where it may (root or
+    CAP_SYS_NICE), so that it keeps real time beside busy neighbours; elsewhere it runs as started.
     twist_register_offset: the ``twist`` scenario executes the command path of
     :mod:`flexserve.control.registers`: (vx, vy, vz, wx, wy, wz) [m/s, rad/s, base frame] in
     input_double_register_{offset..offset+5}, the watchdog counter and the enable flag in
@@ -94,6 +96,7 @@ class RigConfig:
     wait_s: float = 0.05
     history_s: float = 2.0
     twist_register_offset: int = 24
+    plant_nice_increment: int = 10
     axia80_faults: Axia80Faults = field(default_factory=Axia80Faults)
     rtde_faults: RTDEFaults = field(default_factory=RTDEFaults)
     plant: PlantConfig | None = None  # None: PlantConfig() at ft_rate_hz with the named noise
@@ -108,6 +111,8 @@ class RigConfig:
                 raise ValueError(f"RigConfig.{name} = {getattr(self, name)!r}: must be > 0")
         if not (isinstance(self.lead_blocks, int) and 1 <= self.lead_blocks <= 16):
             raise ValueError(f"RigConfig.lead_blocks = {self.lead_blocks!r}: must be an integer 1..16")
+        if not (isinstance(self.plant_nice_increment, int) and 0 <= self.plant_nice_increment <= 19):
+            raise ValueError(f"RigConfig.plant_nice_increment = {self.plant_nice_increment!r}: must be an integer 0..19")
         if not 0 <= self.twist_register_offset <= 42:
             raise ValueError(f"RigConfig.twist_register_offset = {self.twist_register_offset!r}: must be 0..42")
 
@@ -232,7 +237,7 @@ class SimulatedRig:
         self._t0 = time.monotonic()  # until the first block says when plant time 0 was
         schedule = PlantSchedule(self._block, self.config.lead_blocks, self._rate,
                                  ExecutorConfig(rate_hz=cycle_hz, watchdog_cycles=max(2, round(0.1 * cycle_hz))),
-                                 RegisterLayout(double_offset=offset, int_offset=offset))
+                                 RegisterLayout(double_offset=offset, int_offset=offset), self.config.plant_nice_increment)
         self._process = PlantProcess(self.plant, schedule, self._receive_block)
         with self._cond:
             written = dict(self._inputs)

@@ -12,6 +12,7 @@ the register executor's watchdog time. Everything on 127.0.0.1, free ports, boun
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -33,12 +34,19 @@ ROBOT = "ur5e"
 FORCE_SETPOINT_N = 2.0
 JUDGED_FROM_M = 0.012  # past the crease 5 mm from the start
 JUDGED_S = 1.5
-# The Axia80 at 1953 Hz, one of its rates: the rig's plant and the daemon then need half the CPU of
-# the demo's 3906 Hz, so a slow or shared CI machine still runs the loop in real time (at 3906 Hz the
-# plant fell behind on this 2-core machine when its CPU was slower; at 7812 Hz it passed 8 of 12 idle
-# runs). Estimates stay at 500 Hz. Beside two busy-loop processes the in-process plant falls behind
-# at any rate and the test fails: what it checks needs a machine that keeps real time.
-LIVE_FT_RATE_HZ = 1953.0
+# The Axia80 at its full rate. The plant steps in a process of its own (flexserve.sim.plant_process)
+# and, like the daemon here, lowers its nice value where it may, as the daemon's systemd unit gives
+# it a real-time class on a robot PC: then busy neighbours do not put the loop behind real time.
+LIVE_FT_RATE_HZ = 7812.0
+DAEMON_NICE_INCREMENT = 10
+
+
+def _raise_priority() -> None:
+    """In the daemon's child before exec: a lower nice value where allowed (root), else as it is."""
+    try:
+        os.nice(-DAEMON_NICE_INCREMENT)
+    except OSError:
+        pass
 
 
 def true_normal_force(truth: PlantBlock) -> np.ndarray:
@@ -55,7 +63,7 @@ def test_presses_and_follows_the_membrane_then_stops_when_the_daemon_dies(tmp_pa
     loopback = write_loopback_daemon_config(tmp_path, surface="membrane", control=True, sensor_rate_hz=LIVE_FT_RATE_HZ)
     ports = loopback.ports
     daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(loopback.config_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=_raise_priority)
     rig = None
     bus = Bus(loopback.zenoh_client)
     try:
@@ -94,7 +102,7 @@ def test_presses_and_follows_the_membrane_then_stops_when_the_daemon_dies(tmp_pa
         # the simulated sensor repeats its last reading where the plant fell > 50 ms behind real
         # time (a busy machine): a few per cent at most, or the loop was not judged in real time
         assert stats.watchdog_trips == 0 and stats.padded < 0.05 * stats.delivered, context
-        # the sensor's ft_sequence ticks at 7812 Hz, its records come at 1953 Hz: estimates 2 ms apart
+        # estimates 2 ms apart on the sensor's clock
         stamps = np.concatenate([e.sample_stamp_ns for e in estimates.drain()])
         assert np.mean(np.diff(stamps)) == pytest.approx(2e6, rel=0.01), context
         assert not any("RDT output rate" in note for note in last.notes), context
