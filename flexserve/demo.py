@@ -188,10 +188,14 @@ def run(args: argparse.Namespace) -> int:
 
     from flexserve.config_loader import ConfigError
     from flexserve.daemon.config import DEFAULT_CONFIG, load_config
+    from flexserve.priority import lower_nice
     from flexserve.viewer.access import make_token
 
     if stop.is_set():  # Ctrl-C while the modules loaded
         return 130
+    # where allowed, the daemon, viewer and simulator (children inherit it) come before a browser that
+    # renders without a GPU: that one renders fewer frames instead of the simulator falling behind
+    lower_nice()
     if args.config is None:
         args.config = DEFAULT_CONFIG
     try:

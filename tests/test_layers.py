@@ -13,7 +13,7 @@ import pytest
 pytestmark = pytest.mark.unit
 PACKAGE = Path(__file__).resolve().parents[1] / "flexserve"
 LAYERS = {
-    "config_loader": 0, "model": 0, "web_config": 0,
+    "config_loader": 0, "priority": 0, "model": 0, "web_config": 0,
     "estimation": 1,
     "core": 2, "control": 2,
     "devices": 3, "bus": 3,

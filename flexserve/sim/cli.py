@@ -25,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
+from flexserve.priority import lower_nice
 from flexserve.bus.keys import DEFAULT_ROBOT_ID, validate_robot_id
 from flexserve.bus.schema import SimStatus
 from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults
@@ -252,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as error:  # "robot_id = '…': must be …"
         print(f"flexserve sim: --robot-id {args.robot_id!r}: {str(error).split(': ', 1)[-1]}")
         return 2
+    lower_nice()  # where allowed: simulated devices keep real time beside busy neighbours (a browser)
     stop = threading.Event()
 
     def request_stop(signum: int, frame: FrameType | None) -> None:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import multiprocessing.connection
-import os
 import threading
 import time
 import traceback
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from flexserve.control.registers import RegisterLayout
+from flexserve.priority import lower_nice
 from flexserve.sim.plant import Plant, PlantBlock
 from flexserve.sim.register_executor import ExecutorConfig, RegisterExecutor
 from flexserve.sim.scenarios import CommandedTwist
@@ -64,24 +64,13 @@ class PlantSchedule:
     nice_increment: int = 0  # the child lowers its nice value by this much where allowed
 
 
-def _raise_priority(increment: int) -> None:
-    """Lower the child's nice value by ``increment`` where allowed (root or CAP_SYS_NICE), else
-    carry on as it is: a simulated plant that keeps real time beside busy neighbours, without a
-    real-time scheduling class that could starve the host."""
-    if increment > 0:
-        try:
-            os.nice(-increment)
-        except OSError:
-            pass
-
-
 def _run_plant(connection: multiprocessing.connection.Connection, plant: Plant, schedule: PlantSchedule) -> None:
     """The child: step the plant ``lead_blocks`` blocks ahead of real time until told to stop.
 
     Block [s+1, s+B] is made when sample s - (lead_blocks - 1) B is due; the first at once, which
     sets plant time 0 (so the process's start-up does not put the plant behind).
     """
-    _raise_priority(schedule.nice_increment)
+    lower_nice(schedule.nice_increment)  # where allowed: keeps real time beside busy neighbours
     executor = RegisterExecutor(schedule.executor, schedule.layout)
     registers: dict[str, Any] = {}
     lead = (schedule.lead_blocks - 1) * schedule.block_samples

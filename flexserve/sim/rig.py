@@ -31,6 +31,7 @@ from typing import Any, Self
 import numpy as np
 
 from flexserve.control.registers import RegisterLayout
+from flexserve.priority import NICE_INCREMENT
 from flexserve.sim.netft_server import (
     MAX_RDT_RATE_HZ,
     Axia80Faults,
@@ -96,7 +97,7 @@ class RigConfig:
     wait_s: float = 0.05
     history_s: float = 2.0
     twist_register_offset: int = 24
-    plant_nice_increment: int = 10
+    plant_nice_increment: int = NICE_INCREMENT
     axia80_faults: Axia80Faults = field(default_factory=Axia80Faults)
     rtde_faults: RTDEFaults = field(default_factory=RTDEFaults)
     plant: PlantConfig | None = None  # None: PlantConfig() at ft_rate_hz with the named noise
@@ -111,7 +112,7 @@ class RigConfig:
                 raise ValueError(f"RigConfig.{name} = {getattr(self, name)!r}: must be > 0")
         if not (isinstance(self.lead_blocks, int) and 1 <= self.lead_blocks <= 16):
             raise ValueError(f"RigConfig.lead_blocks = {self.lead_blocks!r}: must be an integer 1..16")
-        if not (isinstance(self.plant_nice_increment, int) and 0 <= self.plant_nice_increment <= 19):
+        if isinstance(self.plant_nice_increment, bool) or not (isinstance(self.plant_nice_increment, int) and 0 <= self.plant_nice_increment <= 19):
             raise ValueError(f"RigConfig.plant_nice_increment = {self.plant_nice_increment!r}: must be an integer 0..19")
         if not 0 <= self.twist_register_offset <= 42:
             raise ValueError(f"RigConfig.twist_register_offset = {self.twist_register_offset!r}: must be 0..42")

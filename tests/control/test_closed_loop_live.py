@@ -12,7 +12,6 @@ the register executor's watchdog time. Everything on 127.0.0.1, free ports, boun
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -23,6 +22,7 @@ import numpy as np
 import pytest
 
 from flexserve.bus.client import Bus
+from flexserve.priority import lower_nice
 from flexserve.bus.schema import Estimate, Status
 from flexserve.sim.plant import PlantBlock
 from flexserve.sim.rig import RigConfig, SimulatedRig
@@ -38,15 +38,6 @@ JUDGED_S = 1.5
 # and, like the daemon here, lowers its nice value where it may, as the daemon's systemd unit gives
 # it a real-time class on a robot PC: then busy neighbours do not put the loop behind real time.
 LIVE_FT_RATE_HZ = 7812.0
-DAEMON_NICE_INCREMENT = 10
-
-
-def _raise_priority() -> None:
-    """In the daemon's child before exec: a lower nice value where allowed (root), else as it is."""
-    try:
-        os.nice(-DAEMON_NICE_INCREMENT)
-    except OSError:
-        pass
 
 
 def true_normal_force(truth: PlantBlock) -> np.ndarray:
@@ -63,7 +54,7 @@ def test_presses_and_follows_the_membrane_then_stops_when_the_daemon_dies(tmp_pa
     loopback = write_loopback_daemon_config(tmp_path, surface="membrane", control=True, sensor_rate_hz=LIVE_FT_RATE_HZ)
     ports = loopback.ports
     daemon = subprocess.Popen([sys.executable, "-m", "flexserve", "run", "--config", str(loopback.config_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=_raise_priority)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=lower_nice)
     rig = None
     bus = Bus(loopback.zenoh_client)
     try:
