@@ -342,7 +342,7 @@ class FreeMotion(_Scripted):
 class CommandedTwist:
     """The TCP integrates a commanded base-frame twist, held constant between commands (exact for that).
 
-    Mutable and single-threaded: the owner (the rig's plant thread) calls :meth:`command` between
+    Mutable and single-threaded: the owner (the rig's plant process) calls :meth:`command` between
     blocks and :meth:`motion` with increasing times. Commands are limited to ``max_speed_m_s`` and
     ``max_angular_speed_rad_s`` (norm), non-finite commands are refused with a ValueError.
     """
