@@ -242,7 +242,8 @@ def test_full_buffer_counts_overflow_and_keeps_the_oldest():
         health = ft.health()
     assert len(block) == 50
     np.testing.assert_array_equal(block.rdt_sequence, np.arange(1, 51))
-    assert health.overflow > 100 and health.delivered + health.overflow == health.records
+    # records that came after the read are staged (pending) by health(), which reads the socket first
+    assert health.overflow > 100 and health.delivered + health.overflow + health.pending == health.records
 
 
 def test_read_block_times_out_empty_and_blocks_are_read_only():
