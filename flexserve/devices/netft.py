@@ -138,7 +138,7 @@ class WrenchBlock:
     receive time. Late and duplicate records are counted in :class:`NetFTHealth`, never delivered.
     """
 
-    receive_time_ns: np.ndarray  # (n,) int64, host time.monotonic_ns() when the datagram was read
+    receive_time_ns: np.ndarray  # (n,) int64, host time.monotonic_ns() of the datagram's arrival (the kernel's stamp where it gives one)
     rdt_sequence: np.ndarray  # (n,) uint32, position in the current request, starts at 1
     ft_sequence: np.ndarray  # (n,) uint32, the sensor's internal sample counter (wraps at 2**32)
     status: np.ndarray  # (n,) uint32 status word (flexserve.devices.rdt.RdtStatus bits)
@@ -293,16 +293,13 @@ class RecordIntake:
             self.free_view()[:length] = datagram
         return self.commit(length, receive_time_ns)
 
-    # --- the consumer's half ------------------------------------------------------------------
+    # --- per block ---------------------------------------------------------------------------
     def take(self) -> WrenchBlock:
         """Everything staged, accounted, as one block; the stage starts empty."""
-        return self.account(self.swap())
+        return self._account(self._swap())
 
-    def swap(self) -> tuple[int, int, int, int]:
-        """Hand the staged buffer to the consumer and stage into its twin (O(1); under the lock).
-
-        The result goes to :meth:`account`, which may run outside the lock: only the consumer swaps.
-        """
+    def _swap(self) -> tuple[int, int, int, int]:
+        """Stage into the twin buffer from now on; the staged one's (buffer, bytes, datagrams, generation)."""
         staged = (self._active, self._bytes, self._datagrams_staged, self._generation)
         self._generation += 1
         self._active = 1 - self._active
@@ -310,7 +307,7 @@ class RecordIntake:
         self._bytes = self._datagrams_staged = 0
         return staged
 
-    def account(self, staged: tuple[int, int, int, int]) -> WrenchBlock:
+    def _account(self, staged: tuple[int, int, int, int]) -> WrenchBlock:
         """Sequence, status and plausibility accounting of a swapped-out stage; the records to deliver."""
         active, n_bytes, n_datagrams, generation = staged
         if n_bytes == 0:
@@ -354,7 +351,7 @@ class RecordIntake:
     def _clean_block(self, records: RdtRecords, receive_ns: np.ndarray, wrench: np.ndarray, generation: int) -> WrenchBlock | None:
         """The normal case in a few numpy calls: rdt_sequence consecutive and continuing the stream,
         every reading plausible, ft_sequence advancing, every status word 0. Anything else (None)
-        goes through the full accounting of :meth:`account`, which counts the same way."""
+        goes through the full accounting of :meth:`_account`, which counts the same way."""
         mark = self._new_stream_mark
         if self._last_ft is None or (mark is not None and mark[0] == generation) or records.status.any():
             return None
@@ -547,8 +544,7 @@ class NetFTClient:
             else:
                 self._wait_readable(min(left_s, _SILENT_POLL_S))
         with self._lock:
-            staged = intake.swap()
-        return intake.account(staged)
+            return intake.take()
 
     def set_bias(self) -> None:
         """Send 0x0042: the sensor subtracts its current reading from all later records."""
