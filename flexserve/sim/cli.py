@@ -25,9 +25,9 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
-from flexserve.priority import lower_nice
 from flexserve.bus.keys import DEFAULT_ROBOT_ID, validate_robot_id
 from flexserve.bus.schema import SimStatus
+from flexserve.priority import lower_nice
 from flexserve.sim.netft_server import MAX_RDT_RATE_HZ, Axia80Faults
 from flexserve.sim.rig import NOISE_LEVELS, RigConfig, RigStats, SimulatedRig
 from flexserve.sim.rtde_server import RTDEFaults

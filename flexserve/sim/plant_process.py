@@ -64,6 +64,18 @@ class PlantSchedule:
     nice_increment: int = 0  # the child lowers its nice value by this much where allowed
 
 
+def _apply_messages(connection: multiprocessing.connection.Connection, registers: dict[str, Any], timeout_s: float) -> bool:
+    """Apply every queued input message to ``registers``, waiting up to ``timeout_s`` for the first;
+    False once the parent says stop."""
+    while connection.poll(timeout_s):
+        message = connection.recv()
+        if message[0] == "stop":
+            return False
+        registers.update(message[1])
+        timeout_s = 0.0
+    return True
+
+
 def _run_plant(connection: multiprocessing.connection.Connection, plant: Plant, schedule: PlantSchedule) -> None:
     """The child: step the plant ``lead_blocks`` blocks ahead of real time until told to stop.
 
@@ -74,25 +86,19 @@ def _run_plant(connection: multiprocessing.connection.Connection, plant: Plant, 
     executor = RegisterExecutor(schedule.executor, schedule.layout)
     registers: dict[str, Any] = {}
     lead = (schedule.lead_blocks - 1) * schedule.block_samples
-    first = True
-    t0 = time.monotonic()
+    t0: float | None = None  # when plant time 0 was: set by the first block
     try:
         while True:
-            delay = t0 + (plant.samples - lead) / schedule.rate_hz - time.monotonic()
-            if not first and delay > 0:
-                if connection.poll(delay):
-                    message = connection.recv()
-                    if message[0] == "stop":
+            if t0 is not None:
+                delay = t0 + (plant.samples - lead) / schedule.rate_hz - time.monotonic()
+                if delay > 0:  # not due yet: take inputs meanwhile
+                    if not _apply_messages(connection, registers, delay):
                         return
-                    registers.update(message[1])
-                continue
-            while connection.poll():  # inputs written since the last block
-                message = connection.recv()
-                if message[0] == "stop":
-                    return
-                registers.update(message[1])
-            if first:
-                t0, first = time.monotonic(), False
+                    continue
+            if not _apply_messages(connection, registers, 0.0):  # inputs written since the last block
+                return
+            if t0 is None:
+                t0 = time.monotonic()
             if isinstance(plant.scenario, CommandedTwist):
                 executed = executor.tick(registers)
                 plant.scenario.command(executed.twist[:3], executed.twist[3:])

@@ -6,8 +6,7 @@ the block-implicit contact solve costs about half as much per sample as with 2 m
 on the monotonic clock by absolute sample times (sample k is due at t0 + k / rate, no per-sample
 sleeps, no drift), ``lead_blocks`` blocks ahead of real time (two: a block whose contact solve
 needs several Newton steps, at a stick-slip transition, then still comes before its samples are
-due). How far the plant
-is behind real time, if at all, is in :meth:`SimulatedRig.stats` (``behind_s``, ``max_behind_s``,
+due). How far the plant is behind real time, if at all, is in :meth:`SimulatedRig.stats` (``behind_s``, ``max_behind_s``,
 late blocks and padded samples). The rig is the :class:`~flexserve.sim.netft_server.WrenchSource` of the NetFT server (the
 next n readings in order from a bounded queue, stream sample k = plant sample k0 + k: a bounded
 wait and padding if the plant is behind, overflow dropped, each counted) and the
@@ -217,8 +216,7 @@ class SimulatedRig:
         self._last_reading: tuple[np.ndarray, np.uint32] | None = None  # what padding repeats
         self._stop = threading.Event()
         self._process: PlantProcess | None = None
-        self._progress = PlantProgress(0.0, 0, 0.0, 0.0, 0, 0, 0)
-        self._t0 = 0.0
+        self._progress = PlantProgress(0.0, 0, 0.0, 0.0, 0, 0, 0)  # the plant process's, after its last block
         self._max_behind_s = 0.0
         self.ft_server: SimulatedAxia80 | None = None
         self.rtde_server: SimulatedURController | None = None
@@ -235,7 +233,6 @@ class SimulatedRig:
         # one cycle per plant block, with the watchdog scaled to ~0.1 s
         offset = self.config.twist_register_offset
         cycle_hz = self._rate / self._block
-        self._t0 = time.monotonic()  # until the first block says when plant time 0 was
         schedule = PlantSchedule(self._block, self.config.lead_blocks, self._rate,
                                  ExecutorConfig(rate_hz=cycle_hz, watchdog_cycles=max(2, round(0.1 * cycle_hz))),
                                  RegisterLayout(double_offset=offset, int_offset=offset), self.config.plant_nice_increment)
@@ -343,7 +340,7 @@ class SimulatedRig:
 
     def plant_time_now_s(self) -> float:
         """The plant time that corresponds to the present moment."""
-        return time.monotonic() - self._t0
+        return time.monotonic() - self._progress.t0_monotonic_s
 
     # -- the plant process's blocks (its receiver thread) -------------------------------------------
     def _receive_block(self, block: PlantBlock, progress: PlantProgress) -> None:
@@ -351,7 +348,6 @@ class SimulatedRig:
         with self._cond:
             if self._last_reading is None:
                 self._last_reading = (block.wrench_sensor[0].copy(), np.uint32(block.status[0]))
-                self._t0 = progress.t0_monotonic_s
             self._counts["dropped"] += self._queue.push(first, block.wrench_sensor, block.status)
             self._history.append(block)
             self._progress = progress
