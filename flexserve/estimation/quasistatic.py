@@ -217,9 +217,13 @@ class QuasiStaticEstimator:
         """G₁ from the modal coordinates of K⁻¹ e (``modal``) and of K⁻¹ C K⁻¹ e (``lagged``)."""
         return modal @ self._root_damping_v.T - self._root_of(p_N, lagged)
 
-    def _information(self, gain: np.ndarray) -> np.ndarray:
-        """Hᵀ W H per sample, (n, 2, 2), for H = diag(g, g)."""
-        return np.einsum("ni,aibj,nj->nab", gain, self._weight, gain)
+    def _information(self, gain: np.ndarray, other: np.ndarray | None = None) -> np.ndarray:
+        """Hᵀ W H per sample, (n, 2, 2), for H = diag(g, g); with ``other`` g₁: Hᵀ W H₁."""
+        return np.einsum("ni,aibj,nj->nab", gain, self._weight, gain if other is None else other)
+
+    def _projected(self, gain: np.ndarray, root_reaction: np.ndarray) -> np.ndarray:
+        """Hᵀ W y per sample, (n, 2), for the root reactions y (n, 2, 2)."""
+        return np.einsum("ni,aibj,nbj->na", gain, self._weight, root_reaction)
 
     def fit(self, root_reaction: np.ndarray, p_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """WLS F̂ (k, 2) and its normalised residual rᵀ W r (k,) with r = y - H F̂ (2 degrees of freedom).
@@ -229,7 +233,7 @@ class QuasiStaticEstimator:
         noise: its mean is 2; a wrong length or E·I shows as a larger one (:mod:`flexserve.estimation.consistency`).
         """
         gain = self.root_gain(p_N)
-        rhs = np.einsum("ni,aibj,nbj->na", gain, self._weight, root_reaction)  # Hᵀ W y
+        rhs = self._projected(gain, root_reaction)
         force = np.linalg.solve(self._information(gain), rhs[..., None])[..., 0]
         residual = root_reaction - force[:, :, None] * gain[:, None, :]
         return force, np.einsum("nai,aibj,nbj->n", residual, self._weight, residual)
@@ -240,14 +244,14 @@ class QuasiStaticEstimator:
         modal = self._modal_influence(p)
         gain = self._root_of(p, modal)
         information = self._information(gain)
-        rhs = np.einsum("ni,aibj,nbj->na", gain, self._weight, np.asarray(block.root_reaction, dtype=float))  # Hᵀ W y
+        rhs = self._projected(gain, np.asarray(block.root_reaction, dtype=float))
         q_per_force = (modal @ self._v.T)[:, None, :]  # K⁻¹ e
         if self.state is None:
             force = np.linalg.solve(information, rhs[..., None])[..., 0]
             q = force[:, :, None] * q_per_force
         else:  # first-order damping correction (module docstring), one solve for F_s and B
             lagged = self._rate_modal(p, modal)
-            cross = np.einsum("ni,aibj,nj->nab", gain, self._weight, self._rate_gain_of(p, modal, lagged))  # Hᵀ W H₁
+            cross = self._information(gain, self._rate_gain_of(p, modal, lagged))  # Hᵀ W H₁
             solved = np.linalg.solve(information, np.concatenate([rhs[..., None], cross], axis=2))
             force = solved[..., 0]  # F_s
             restart = ~np.asarray(block.usable, dtype=bool)
@@ -266,7 +270,7 @@ class QuasiStaticEstimator:
 
     def _lag(self, p_N: np.ndarray, gain: np.ndarray) -> np.ndarray:
         """B(p) = (Hᵀ W H)⁻¹ Hᵀ W H₁ per p (n, 2, 2) [s]: the static WLS returns F + B Ḟ (module docstring)."""
-        return np.linalg.solve(self._information(gain), np.einsum("ni,aibj,nj->nab", gain, self._weight, self.rate_gain(p_N)))
+        return np.linalg.solve(self._information(gain), self._information(gain, self.rate_gain(p_N)))
 
     def predicted_noise(self, axial_force_N: np.ndarray) -> EstimateNoise:
         """1-sigma noise of F̂ and ŵ(L) implied by the weights at each p (n,), with the damping correction.
