@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "viewer"))
 
 from browser_support import launch_chromium  # noqa: E402
-from proc import cpu_s, descendants  # noqa: E402
+from proc import descendants, tree_cpu_s  # noqa: E402
 
 from flexserve.bus.client import Bus  # noqa: E402
 from flexserve.bus.schema import Estimate, SimStatus, Status, WrenchBatch  # noqa: E402
@@ -50,14 +50,6 @@ def watched(demo_pid: int) -> dict[int, str]:
     """The demo's processes and the browser's (playwright's Chromium is a child of this process)."""
     mine = {pid: name for pid, name in descendants(os.getpid()).items() if "chrom" in name}
     return {**descendants(demo_pid), **mine}
-
-
-def cpu_or_zero(pid: int) -> float:
-    """CPU seconds of a process, 0 for one that has exited (browser helpers come and go)."""
-    try:
-        return cpu_s(pid)
-    except OSError:
-        return 0.0
 
 
 def role(cmdline: str) -> str:
@@ -107,7 +99,7 @@ def main() -> None:
             for subscription in (estimates, wrench, statuses, sim):
                 subscription.drain()
             tree = watched(demo.pid)
-            start_cpu = {pid: cpu_or_zero(pid) for pid in tree}
+            start_cpu = tree_cpu_s(tree)  # browser helpers come and go: an exited one counts 0
             start = time.monotonic()
             n_estimates = n_samples = 0
             ages_ms: list[float] = []
@@ -124,7 +116,8 @@ def main() -> None:
                 sim_list += sim.drain()
             elapsed = time.monotonic() - start
             tree.update(watched(demo.pid))
-            used = {pid: cpu_or_zero(pid) - start_cpu.get(pid, 0.0) for pid in tree}
+            end_cpu = tree_cpu_s(tree)
+            used = {pid: end_cpu.get(pid, 0.0) - start_cpu.get(pid, 0.0) for pid in tree}
             context.close()
         load = os.getloadavg()[0]
     finally:

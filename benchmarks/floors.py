@@ -139,7 +139,6 @@ def udp(seconds: float) -> dict:
     receiver = _python(UDP_RECEIVER, seconds + 1.0)
     port = int(receiver.stdout.readline())
     sender = _python(UDP_SENDER, port, seconds + 1.0, stdout=None)
-    c_send0, c_recv0, t0 = None, None, None
     time.sleep(0.5)
     c_send0, c_recv0, t0 = cpu_s(sender.pid), cpu_s(receiver.pid), time.monotonic()
     time.sleep(seconds)
