@@ -67,7 +67,7 @@ def run_pipeline_on_tip_force(run: TipForceRun, config: PipelineConfig, pipeline
     """
     n = run.time_s.shape[0]
     pose = np.tile([0.4, 0.1, 0.3, np.pi, 0.0, 0.0], (n, 1))  # tool pointing down, as on the robot
-    robot = RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, dtype=bool))
+    robot = RobotBlock.from_pose(pose, np.zeros((n, 6)), np.zeros(n, dtype=bool))
     sensor = SensorBlock(run.time_s, run.wrench_sensor, np.zeros(n, dtype=np.uint32), np.zeros(n, dtype=bool))
     pipeline = pipeline if pipeline is not None else EstimationPipeline(config)
     pipeline.tare(_rows(sensor, run.rest), _rows(robot, run.rest))

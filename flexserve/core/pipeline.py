@@ -33,6 +33,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flexserve.core.timesync import PoseSamples
 from flexserve.estimation.consistency import ToolConsistency, ToolConsistencyConfig
 from flexserve.estimation.contact import ContactKinematics, contact_kinematics
 from flexserve.estimation.decimation import FieldDecimator
@@ -45,12 +46,14 @@ from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.tare import tare
 from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
 from flexserve.model import BeamModel, BeamParameters, ToolMount
+from flexserve.model.rotations import continuous_quaternions, quat_from_rotvec
 
 EstimatorName = Literal["quasistatic", "kalman", "uio"]
 ESTIMATOR_NAMES = ("quasistatic", "kalman", "uio")
 ContactVelocitySource = Literal["differentiated", "reported"]
 CONTACT_VELOCITY_SOURCES = ("differentiated", "reported")
 GRAVITY_WORLD_MPS2 = np.array([0.0, 0.0, -9.80665])
+_IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])  # quaternion (x, y, z, w)
 #: A tare whose spread on an axis is below this is a frozen or clipped signal, not noise [N, N·m].
 MIN_MEASURED_NOISE = 1e-7
 
@@ -129,16 +132,27 @@ class SensorBlock:
 
 @dataclass(frozen=True)
 class RobotBlock:
-    """The TCP at each F/T sample time: pose (n, 6) and speed (n, 6) as UR reports them, stale (n,) flags."""
+    """The TCP at each F/T sample time, base frame: position (n, 3) [m], orientation as unit
+    quaternions (n, 4) (x, y, z, w), twist (n, 6) as UR reports it (linear [m/s], angular [rad/s])
+    and stale (n,) flags. Quaternions, because the pose interpolation and the window means work on
+    them; :meth:`from_pose` takes UR's (position, rotation vector) poses."""
 
-    tcp_pose: np.ndarray
+    position_m: np.ndarray
+    quaternion: np.ndarray
     tcp_speed: np.ndarray
     stale: np.ndarray
 
     @classmethod
     def from_pose(cls, tcp_pose: np.ndarray, tcp_speed: np.ndarray, stale: np.ndarray) -> RobotBlock:
         """From UR poses (n, 6) (position, rotation vector), twists (n, 6) and stale flags (n,)."""
-        return cls(np.asarray(tcp_pose, float), np.asarray(tcp_speed, float), np.asarray(stale, bool))
+        pose = np.asarray(tcp_pose, float)
+        return cls(pose[:, :3], quat_from_rotvec(pose[:, 3:]), np.asarray(tcp_speed, float), np.asarray(stale, bool))
+
+    @classmethod
+    def from_samples(cls, poses: PoseSamples) -> RobotBlock:
+        """From interpolated robot states; rows the interpolation could not make (not valid) are stale."""
+        return cls(poses.position_base, poses.quaternion_base,
+                   np.hstack([poses.linear_velocity_base, poses.angular_velocity_base]), ~poses.valid)
 
 
 @dataclass(frozen=True)
@@ -207,15 +221,6 @@ class _Align:
         return {name: value[:ready] for name, value in joined.items()}
 
 
-def _continuous_quaternions(quat: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
-    """Flip signs so consecutive quaternions (n, 4) lie in one hemisphere (q and -q are one rotation),
-    continuing from ``previous`` (the last one of the block before): their window means are then the
-    chordal mean rotation once normalised."""
-    reference = np.concatenate([quat[:1] if previous is None else previous[None], quat[:-1]])
-    flips = np.cumprod(np.where(np.einsum("ij,ij->i", quat, reference) < 0, -1.0, 1.0))
-    return quat * flips[:, None]
-
-
 class EstimationPipeline:
     """Stateful wiring of the pure estimators; feed consecutive blocks with :meth:`process`."""
 
@@ -261,8 +266,7 @@ class EstimationPipeline:
         It applies from the next sample on (the estimation window open at that moment mixes both).
         The readings step by the change of bias, so the quasi-static estimator's force rate restarts.
         """
-        rotation = Rotation.from_rotvec(np.asarray(robot.tcp_pose)[:, 3:]).as_matrix()
-        measured = tare(np.asarray(sensor.wrench_sensor) - self._holder_wrench(rotation))
+        measured = tare(np.asarray(sensor.wrench_sensor) - self._holder_wrench(np.asarray(robot.quaternion)))
         self.bias = measured.bias
         self.measured_noise_std = measured.noise_std
         frozen = measured.noise_std < MIN_MEASURED_NOISE
@@ -330,43 +334,43 @@ class EstimationPipeline:
         self.normal_estimator.config = config
 
     # --- the path of one block ------------------------------------------------------------------
-    def _holder_wrench(self, rotation_world_tcp: np.ndarray) -> np.ndarray:
-        """Wrench (n, 6) the holder's weight applies to the sensor, in the sensor frame."""
+    def _holder_wrench(self, quaternion_world_tcp: np.ndarray) -> np.ndarray | float:
+        """Wrench (n, 6) the holder's weight applies to the sensor, in the sensor frame (0.0 without a holder mass)."""
         if self.config.holder_mass_kg == 0.0:
-            return np.zeros((rotation_world_tcp.shape[0], 6))
-        r_world_sensor = rotation_world_tcp @ self.config.mount.R_tcp_sensor
+            return 0.0
+        r_world_sensor = Rotation.from_quat(quaternion_world_tcp).as_matrix() @ self.config.mount.R_tcp_sensor
         force = self.config.holder_mass_kg * np.einsum("nji,j->ni", r_world_sensor, GRAVITY_WORLD_MPS2)
         return np.hstack([force, np.cross(np.asarray(self.config.holder_com_sensor_m), force)])
 
     def process(self, sensor: SensorBlock, robot: RobotBlock) -> PipelineOutput:
         config = self.config
-        pose = np.asarray(robot.tcp_pose, dtype=float)
-        finite_pose = np.isfinite(pose).all(axis=1)
-        rotation = Rotation.from_rotvec(np.where(finite_pose[:, None], pose[:, 3:], 0.0))
-        quat = _continuous_quaternions(rotation.as_quat(), self._last_quat)
+        position = np.asarray(robot.position_m, dtype=float)
+        # a sum of finite numbers is finite: one test per row for both arrays
+        finite_pose = np.isfinite(position.sum(axis=1) + np.sum(robot.quaternion, axis=1))
+        quat = continuous_quaternions(np.where(finite_pose[:, None], robot.quaternion, _IDENTITY), self._last_quat)
         if len(quat):
             self._last_quat = quat[-1]
-        wrench = sensor.wrench_sensor - self.bias - self._holder_wrench(rotation.as_matrix())
-        root_reaction, axial_force = config.mount.wrench_to_root(wrench[:, :3], wrench[:, 3:])
+        wrench = sensor.wrench_sensor - self.bias - self._holder_wrench(quat)
         finite = np.isfinite(wrench).all(axis=1) & finite_pose
+        wrench = np.where(finite[:, None], wrench, 0.0)
         saturated = np.asarray(sensor.saturated, bool)
-        root_reaction = np.where(finite[:, None, None], root_reaction, 0.0)
-        axial_force = np.where(finite, axial_force, 0.0)
-        fields = {"root_reaction": root_reaction, "axial_force_N": axial_force,
-                  "position_m": np.where(finite_pose[:, None], pose[:, :3], 0.0), "quaternion": quat,
+        fields = {"wrench": wrench, "position_m": np.where(finite_pose[:, None], position, 0.0), "quaternion": quat,
                   "tcp_speed": np.asarray(robot.tcp_speed, float), "stale": np.asarray(robot.stale, bool),
                   "non_finite": ~finite, "saturated": saturated}
         window = self._window.process(fields, flags=np.asarray(sensor.status).astype(np.int64), times=sensor.time_s)
         w = window.means
         non_finite, saturated_w = w["non_finite"] > 0, w["saturated"] > 0
         usable = ~(non_finite | saturated_w)
-        inputs = RootReactionBlock(np.where(non_finite[:, None, None], 0.0, w["root_reaction"]),
-                                   np.where(non_finite, 0.0, w["axial_force_N"]), usable)
+        # the mapping to the root is linear: of the window mean, it is the mean of the samples' (eq. 14 inputs)
+        root_reaction_w, axial_force_w = config.mount.wrench_to_root(w["wrench"][:, :3], w["wrench"][:, 3:])
+        inputs = RootReactionBlock(np.where(non_finite[:, None, None], 0.0, root_reaction_w),
+                                   np.where(non_finite, 0.0, axial_force_w), usable)
         self._consistency.update(inputs)
 
         estimates: dict[str, DeflectionEstimate] = {}
         for name, estimator in self._estimators.items():
             if name in self._full_rate:
+                root_reaction, axial_force = config.mount.wrench_to_root(wrench[:, :3], wrench[:, 3:])
                 full = estimator.estimate(RootReactionBlock(root_reaction, axial_force, finite & ~saturated))
                 means = self._full_rate[name].process(full.fields()).means
                 estimate = DeflectionEstimate(**means)
@@ -429,21 +433,23 @@ class EstimationPipeline:
         """
         k = adapt.shape[0]
         restart_samples = self.config.normal_restart_after_s * self.config.estimation_rate_hz
-        # samples out of contact before each sample, continuing the count of the previous block
-        index = np.arange(k)
-        last_contact = np.maximum.accumulate(np.where(adapt, index, -1))
-        previous = np.concatenate([[-1], last_contact[:-1]]) if k else last_contact
-        gap = np.where(previous >= 0, index - previous - 1, self._samples_out_of_contact + index)
-        onsets = np.flatnonzero(adapt & (gap >= restart_samples)).tolist()
-        if k:
-            self._samples_out_of_contact = (k - 1 - last_contact[-1]) if last_contact[-1] >= 0 else self._samples_out_of_contact + k
-        out = np.empty((k, 3))
         dt = 1.0 / self.config.estimation_rate_hz
-        for start, stop in zip([0] + onsets, onsets + [k]):
-            if start in onsets:
-                self.normal_estimator.reset(-contact.nozzle_axis[start])
-            if stop > start:
-                out[start:stop] = self.normal_estimator.update(
-                    contact.velocity_mps[start:stop], contact.force_N[start:stop], adapt[start:stop], dt
-                )
+        out = np.empty((k, 3))
+
+        def run(start: int, stop: int) -> None:
+            out[start:stop] = self.normal_estimator.update(
+                contact.velocity_mps[start:stop], contact.force_N[start:stop], adapt[start:stop], dt
+            )
+
+        gap, start = self._samples_out_of_contact, 0  # samples out of contact before the current one
+        for index, adapting in enumerate(adapt.tolist()):
+            if adapting and gap >= restart_samples:  # a new contact
+                if index > start:
+                    run(start, index)
+                self.normal_estimator.reset(-contact.nozzle_axis[index])
+                start = index
+            gap = 0 if adapting else gap + 1
+        if k > start:
+            run(start, k)
+        self._samples_out_of_contact = gap
         return out

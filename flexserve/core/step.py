@@ -51,7 +51,8 @@ class StepConfig:
 class _Tare:
     remaining_s: float
     wrench: list[np.ndarray] = field(default_factory=list)
-    poses: list[np.ndarray] = field(default_factory=list)
+    positions: list[np.ndarray] = field(default_factory=list)
+    quaternions: list[np.ndarray] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,7 @@ class EstimationStep:
         """
         poses = self.poses.interpolate(sample_ns)
         robot_stale = not bool(poses.valid.all())
-        robot = RobotBlock(poses.tcp_pose_base, np.hstack([poses.linear_velocity_base, poses.angular_velocity_base]), ~poses.valid)
+        robot = RobotBlock.from_samples(poses)
         sensor = SensorBlock(sample_ns * 1e-9, np.asarray(wrench_sensor), np.asarray(status), np.asarray(saturated, bool))
         none = np.zeros(0, np.int64)
         if self._tare is not None:
@@ -141,17 +142,18 @@ class EstimationStep:
         assert tare is not None
         clean = ~sensor.saturated
         tare.wrench.append(sensor.wrench_sensor[clean])
-        tare.poses.append(robot.tcp_pose[clean])
+        tare.positions.append(robot.position_m[clean])
+        tare.quaternions.append(robot.quaternion[clean])
         tare.remaining_s -= len(sensor.time_s) / self.config.pipeline.sensor_rate_hz
         if tare.remaining_s > 0:
             return None
-        wrench, pose = np.concatenate(tare.wrench), np.concatenate(tare.poses)
-        usable = np.isfinite(pose).all(axis=1)
-        wrench, pose = wrench[usable], pose[usable]
+        wrench, position, quaternion = (np.concatenate(rows) for rows in (tare.wrench, tare.positions, tare.quaternions))
+        usable = np.isfinite(position).all(axis=1) & np.isfinite(quaternion).all(axis=1)
+        wrench, position, quaternion = wrench[usable], position[usable], quaternion[usable]
         if len(wrench) < 2:
             self._tare = _Tare(TARE_WINDOW_S)
             return TareOutcome(False, "tare: no usable samples (sensor saturated or robot pose unknown); trying again")
         self._tare = None
         n = len(wrench)
-        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32), np.zeros(n, bool)), RobotBlock(pose, np.zeros((n, 6)), np.zeros(n, bool)))
+        self.pipeline.tare(SensorBlock(np.zeros(n), wrench, np.zeros(n, np.uint32), np.zeros(n, bool)), RobotBlock(position, quaternion, np.zeros((n, 6)), np.zeros(n, bool)))
         return TareOutcome(True, f"tared over {n} samples: bias F = {np.round(self.pipeline.bias[:3], 4).tolist()} N")

@@ -46,7 +46,7 @@ Pose interpolation
 ------------------
 :class:`PoseInterpolator` buffers RTDE TCP poses and twists (at host times from
 :class:`ControllerClock`) and evaluates them at F/T sample times: position and twist linearly,
-rotation by slerp. A query up to ``max_extrapolation_s`` past the newest state (the F/T block is
+rotation by slerp (quaternions kept in one hemisphere, so each pair takes the short arc). A query up to ``max_extrapolation_s`` past the newest state (the F/T block is
 usually a little newer than the last RTDE package) is extrapolated with the reported twist and
 flagged ``extrapolated``; later queries, queries before the buffer and queries across a gap longer
 than ``max_gap_s`` are flagged not ``valid`` (stale robot stream) instead of being guessed. A call
@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flexserve.model.rotations import quat_conjugate, quat_from_rotvec, quat_multiply, quat_rotate, rotvec_from_quat
+from flexserve.model.rotations import continuous_quaternions, quat_from_rotvec, quat_multiply, quat_slerp, rotvec_from_quat
 
 _U32 = 2**32
 
@@ -397,9 +397,8 @@ class PoseInterpolator:
         self._max_gap_ns = max_gap_s * 1e9
         self._max_extrapolation_ns = max_extrapolation_s * 1e9
         self._stamp_ns = np.empty(0, dtype=np.int64)
-        self._position = np.empty((0, 3))
-        self._quaternion = np.empty((0, 4))
-        self._twist = np.empty((0, 6))
+        # per state: position (3) [m], orientation (4, in one hemisphere along the buffer), twist (6)
+        self._states = np.empty((0, 13))
         self.rejected = 0  # states not newer than the newest buffered one
 
     @property
@@ -427,12 +426,11 @@ class PoseInterpolator:
         self.rejected += int(np.count_nonzero(~keep))
         if not keep.any():
             return 0
+        previous = self._states[-1, 3:7] if len(self._stamp_ns) else None
+        quaternion = continuous_quaternions(quat_from_rotvec(pose[keep, 3:]), previous)
+        rows = np.concatenate([pose[keep, :3], quaternion, speed[keep]], axis=1)
         self._stamp_ns = np.concatenate([self._stamp_ns, stamp_ns[keep]])[-self.capacity :]
-        self._position = np.concatenate([self._position, pose[keep, :3]])[-self.capacity :]
-        self._quaternion = np.concatenate([self._quaternion, quat_from_rotvec(pose[keep, 3:])])[
-            -self.capacity :
-        ]
-        self._twist = np.concatenate([self._twist, speed[keep]])[-self.capacity :]
+        self._states = np.concatenate([self._states, rows])[-self.capacity :]
         return int(np.count_nonzero(keep))
 
     def interpolate(self, query_ns: np.ndarray) -> PoseSamples:
@@ -443,30 +441,26 @@ class PoseInterpolator:
             nan3 = np.full((n, 3), np.nan)
             identity = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
             return PoseSamples(nan3, identity, nan3.copy(), nan3.copy(), np.zeros(n, bool), np.zeros(n, bool))
-        t = (self._stamp_ns - self._stamp_ns[0]).astype(np.float64)
-        q = (query_ns - self._stamp_ns[0]).astype(np.float64)
+        stamps, states = self._stamp_ns, self._states
         # bracketing states i, i+1 (clipped; out-of-span rows are handled below)
-        i = np.clip(np.searchsorted(t, q, side="right") - 1, 0, max(m - 2, 0))
+        i = np.searchsorted(stamps, query_ns, side="right") - 1
+        np.clip(i, 0, max(m - 2, 0), out=i)
         j = np.minimum(i + 1, m - 1)
-        dt = t[j] - t[i]
-        frac = np.clip(np.divide(q - t[i], dt, out=np.zeros(n), where=dt > 0), 0.0, 1.0)
-        position = self._position[i] + frac[:, None] * (self._position[j] - self._position[i])
-        twist = self._twist[i] + frac[:, None] * (self._twist[j] - self._twist[i])
-        # slerp R_i exp(frac log(R_i^-1 R_j)), as a body-frame increment on a base state
-        base = i.copy()
-        increment = frac[:, None] * rotvec_from_quat(quat_multiply(quat_conjugate(self._quaternion[i]), self._quaternion[j]))
-        valid = (q >= 0) & (q <= t[-1]) & (dt <= self._max_gap_ns)
+        start, end = states[i], states[j]
+        dt = (stamps[j] - stamps[i]).astype(np.float64)
+        frac = np.clip(np.divide((query_ns - stamps[i]).astype(np.float64), dt, out=np.zeros(n), where=dt > 0), 0.0, 1.0)
+        out = start + frac[:, None] * (end - start)  # position and twist linear
+        out[:, 3:7] = quat_slerp(start[:, 3:7], end[:, 3:7], frac)
+        valid = (query_ns >= stamps[0]) & (query_ns <= stamps[-1]) & (dt <= self._max_gap_ns)
 
-        ahead = q - t[-1]
+        ahead = query_ns - stamps[-1]
         extrapolated = (ahead > 0) & (ahead <= self._max_extrapolation_ns)
-        if extrapolated.any():  # constant twist from the newest state: exp(w h) R = R exp((R^T w) h)
+        if extrapolated.any():  # constant twist from the newest state: exp(w h) R
             h = ahead[extrapolated, None] * 1e-9
-            last_twist = self._twist[-1]
-            omega_body = quat_rotate(quat_conjugate(self._quaternion[-1]), last_twist[3:])
-            position[extrapolated] = self._position[-1] + h * last_twist[:3]
-            base[extrapolated] = m - 1
-            increment[extrapolated] = h * omega_body
-            twist[extrapolated] = last_twist
+            newest = states[-1]
+            predicted = np.repeat(newest[None], h.shape[0], axis=0)
+            predicted[:, :3] += h * newest[7:10]
+            predicted[:, 3:7] = quat_multiply(quat_from_rotvec(h * newest[10:13]), newest[3:7])
+            out[extrapolated] = predicted
             valid |= extrapolated
-        rotation = quat_multiply(self._quaternion[base], quat_from_rotvec(increment))
-        return PoseSamples(position, rotation, twist[:, :3], twist[:, 3:], valid, extrapolated)
+        return PoseSamples(out[:, :3], out[:, 3:7], out[:, 7:10], out[:, 10:], valid, extrapolated)

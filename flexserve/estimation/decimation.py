@@ -16,6 +16,8 @@ further float channel (e.g. the axial force p) goes in as an extra column of ``v
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -100,7 +102,7 @@ class Decimator:
             raise ValueError(f"Decimator.process: '{name}' given in one call but not the next within a window")
         if new is None:
             return None
-        return new if pending is None else np.concatenate([pending, new])
+        return new if pending is None or not window_open else np.concatenate([pending, new])
 
     def process(
         self, values: np.ndarray, flags: np.ndarray | None = None, times: np.ndarray | None = None
@@ -118,20 +120,22 @@ class Decimator:
         pending = self._pending_values
         if pending is not None and pending.shape[1] != values.shape[1]:
             raise ValueError(f"Decimator.process: values has {values.shape[1]} columns, earlier calls {pending.shape[1]}")
-        buffer = values if pending is None else np.concatenate([pending, values])
         flag_buffer = self._join("flags", self._pending_flags, None if flags is None else np.asarray(flags))
         time_buffer = self._join("times", self._pending_times, None if times is None else np.asarray(times))
+        buffer = self._join("values", pending, values)
 
-        # Window j (counted from the open one) ends at floor((phase + j + 1) r) - floor(phase r).
+        # Window j (counted from the open one) ends at floor((phase + j + 1) r) - floor(phase r); a
+        # block closes a few windows, so their ends are Python integers
         total = buffer.shape[0]
         base = (self._phase * self._num) // self._den
-        j = self._phase + np.arange(1, total * self._den // self._num + 2, dtype=np.int64)
-        ends = (j * self._num) // self._den - base
-        ends = ends[ends <= total]
-        k = ends.shape[0]
-        starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
-        counts = ends - starts
-        closed = int(ends[-1]) if k else 0
+        ends, window = [], self._phase + 1
+        while (end := (window * self._num) // self._den - base) <= total:
+            ends.append(end)
+            window += 1
+        k = len(ends)
+        starts = [0, *ends[:-1]]
+        counts = np.subtract(ends, starts)
+        closed = ends[-1] if k else 0
 
         if k:
             means = np.add.reduceat(buffer[:closed], starts, axis=0) / counts[:, None]
@@ -168,7 +172,8 @@ class FieldDecimator:
 
     def __init__(self, input_rate_hz: float, output_rate_hz: float = 500.0) -> None:
         self.decimator = Decimator(input_rate_hz, output_rate_hz)
-        self._layout: tuple[tuple[str, tuple[int, ...], int, int], ...] | None = None
+        self._layout: tuple[tuple[str, tuple[int, ...]], ...] | None = None  # (name, trailing shape) per field
+        self._bounds: list[tuple[int, int]] = []  # each field's columns in the packed array
 
     @property
     def samples_per_output(self) -> float:
@@ -177,26 +182,19 @@ class FieldDecimator:
     def reset(self) -> None:
         self.decimator.reset()
 
-    def _columns(self, fields: dict[str, np.ndarray]) -> tuple[tuple[str, tuple[int, ...], int, int], ...]:
-        layout, start = [], 0
-        for name, array in fields.items():
-            shape = np.shape(array)[1:]
-            width = int(np.prod(shape, dtype=np.int64))
-            layout.append((name, shape, start, start + width))
-            start += width
-        return tuple(layout)
-
     def process(self, fields: dict[str, np.ndarray], flags: np.ndarray | None = None,
                 times: np.ndarray | None = None) -> DecimatedFields:
         """Feed n samples of every field (arrays (n, ...), float or bool); return the closed windows' means."""
-        layout = self._columns(fields)
+        arrays = [np.asarray(value) for value in fields.values()]
+        shapes = tuple((name, array.shape[1:]) for name, array in zip(fields, arrays))
         if self._layout is None:
-            self._layout = layout
-        elif layout != self._layout:
-            raise ValueError(f"FieldDecimator.process: fields {[f[:2] for f in layout]}, earlier calls {[f[:2] for f in self._layout]}")
-        n = len(next(iter(fields.values())))
-        packed = np.hstack([np.asarray(fields[name], dtype=float).reshape(n, -1) for name, *_ in layout])
+            widths = [math.prod(shape) for _, shape in shapes]
+            self._layout, self._bounds = shapes, list(itertools.pairwise(itertools.accumulate(widths, initial=0)))
+        elif shapes != self._layout:
+            raise ValueError(f"FieldDecimator.process: fields {list(shapes)}, earlier calls {list(self._layout)}")
+        n = arrays[0].shape[0]
+        packed = np.concatenate([array.reshape(n, -1) for array in arrays], axis=1, dtype=float)
         block = self.decimator.process(packed, flags=flags, times=times)
         k = block.n_windows
-        means = {name: block.values[:, a:b].reshape((k, *shape)) for name, shape, a, b in layout}
+        means = {name: block.values[:, a:b].reshape((k, *shape)) for (name, shape), (a, b) in zip(self._layout, self._bounds)}
         return DecimatedFields(means, block)

@@ -87,9 +87,6 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from scipy.signal import lfilter
-
-from flexserve.estimation.contact import cross
 
 __all__ = ["NormalEstimator", "NormalEstimatorConfig", "NormalEstimatorState"]
 
@@ -217,28 +214,6 @@ class NormalEstimator:
         """Forget L1, L2 and the counters; restart from ``initial_normal`` (fixes the hemisphere)."""
         self._state = _initial_state(initial_normal)
 
-    def _weights(self, squared_norm: np.ndarray, eps: float) -> np.ndarray:
-        if self.config.weighting == "normalised":
-            return 1.0 / (eps * eps + squared_norm)
-        return 1.0 / (1.0 + squared_norm)
-
-    def _force_rate(self, magnitude_N: np.ndarray, valid: np.ndarray, smoothing: float, dt_s: float) -> np.ndarray:
-        """d|f_c|/dt low-passed (first order) over each run of valid samples; 0 and restarted elsewhere.
-
-        Updates ``force_magnitude_N`` and ``force_rate_N_s`` of the state (the filter carries over blocks)."""
-        state = self._state
-        rate = np.zeros(magnitude_N.shape[0])
-        edges = np.flatnonzero(np.diff(np.concatenate([[False], valid, [False]]).astype(np.int8)))
-        for start, stop in zip(edges[::2], edges[1::2]):  # runs of valid samples, usually one per block
-            carried = start == 0 and np.isfinite(state.force_magnitude_N)
-            previous = np.concatenate([[state.force_magnitude_N if carried else magnitude_N[start]], magnitude_N[start:stop - 1]])
-            zi = [(1.0 - smoothing) * (state.force_rate_N_s if carried else 0.0)]
-            rate[start:stop], _ = lfilter([smoothing], [1.0, smoothing - 1.0], (magnitude_N[start:stop] - previous) / dt_s, zi=zi)
-        if valid.shape[0]:
-            state.force_magnitude_N = float(magnitude_N[-1]) if valid[-1] else float("nan")
-            state.force_rate_N_s = float(rate[-1])
-        return rate
-
     def update(
         self, contact_velocity_mps: np.ndarray, contact_force_N: np.ndarray, in_contact: np.ndarray, dt_s: float
     ) -> np.ndarray:
@@ -261,62 +236,94 @@ class NormalEstimator:
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
 
         cfg = self.config
-        finite = np.all(np.isfinite(velocity), axis=1) & np.all(np.isfinite(force), axis=1)
-        velocity = np.where(finite[:, None], velocity, 0.0)
-        force = np.where(finite[:, None], force, 0.0)
-        speed_sq = np.einsum("ij,ij->i", velocity, velocity)
-        adapt = contact & finite & (speed_sq >= cfg.min_sliding_speed_mps**2)
-        eta = cross(force, velocity)  # eq. 29
-        eta_sq = np.einsum("ij,ij->i", eta, eta)
+        state = self._state
         beta0 = cfg.beta_per_s
         # input gain of the exact step at beta0 (per unit of beta/beta0 when the memory is shortened)
-        gain0 = -np.expm1(-beta0 * dt_s) / beta0 if beta0 > 0.0 else dt_s
-        w1 = self._weights(speed_sq, cfg.eps_velocity_mps)
-        w2 = self._weights(eta_sq, cfg.eps_eta_Nmps)
-        x1 = velocity / np.sqrt(cfg.eps_velocity_mps**2 + speed_sq)[:, None]  # unit size, for e1
-        x2 = eta / np.sqrt(cfg.eps_eta_Nmps**2 + eta_sq)[:, None]  # unit size, for e
-        force_magnitude = np.sqrt(np.einsum("ij,ij->i", force, force))
-        d_L1 = w1[:, None, None] * velocity[:, :, None] * velocity[:, None, :]  # eq. 31 input, (n, 3, 3)
-        d_L2 = w2[:, None, None] * eta[:, :, None] * eta[:, None, :]  # eq. 32 input
+        gain0 = -math.expm1(-beta0 * dt_s) / beta0 if beta0 > 0.0 else dt_s
         adaptive = beta0 > 0.0 and cfg.max_beta_per_s > beta0
         gamma1_boost = max(0.0, cfg.max_gamma1 - cfg.gamma1)
-        smoothing = -np.expm1(-dt_s / cfg.prediction_error_time_s)
-        rate_smoothing = -np.expm1(-dt_s / cfg.force_rate_time_s)
-
-        state = self._state
-        force_rate = self._force_rate(force_magnitude, contact & finite, rate_smoothing, dt_s).tolist()
-        L1, L2, normal = state.L1, state.L2, state.normal
+        smoothing = -math.expm1(-dt_s / cfg.prediction_error_time_s)
+        rate_smoothing = -math.expm1(-dt_s / cfg.force_rate_time_s)
+        eps1_sq, eps2_sq = cfg.eps_velocity_mps ** 2, cfg.eps_eta_Nmps ** 2  # the regressors' unit scaling
+        # regressor weights w(x) = 1 / (offset + |x|^2): eps^2 normalised, 1 as the paper prints it
+        offset1, offset2 = (eps1_sq, eps2_sq) if cfg.weighting == "normalised" else (1.0, 1.0)
+        bar_sq = cfg.min_sliding_speed_mps ** 2
+        # one sample at a time in Python floats: a block is a few estimation steps, and numpy's call
+        # overhead on 3-vectors would cost more than the arithmetic
+        l1, l2 = _upper(state.L1), _upper(state.L2)
+        n_x, n_y, n_z = state.normal.tolist()
         error, error1 = state.prediction_error, state.velocity_error
-        speed_sq_list = speed_sq.tolist()
+        magnitude_prev, force_rate = state.force_magnitude_N, state.force_rate_N_s
+        adapted = rejected = 0
         normals = np.empty_like(velocity)
-        for k in range(velocity.shape[0]):
+        for k, (v_x, v_y, v_z, f_x, f_y, f_z) in enumerate(np.hstack([velocity, force]).tolist()):
+            if not math.isfinite(v_x + v_y + v_z + f_x + f_y + f_z):
+                rejected += 1
+                magnitude_prev, force_rate = math.nan, 0.0
+                normals[k] = (n_x, n_y, n_z)
+                continue
+            # d|f_c|/dt low-passed (first order) over each run of samples in contact; 0 and restarted elsewhere
+            if contact[k]:
+                magnitude = math.sqrt(f_x * f_x + f_y * f_y + f_z * f_z)
+                force_rate = force_rate + rate_smoothing * ((magnitude - magnitude_prev) / dt_s - force_rate) \
+                    if math.isfinite(magnitude_prev) else 0.0
+                magnitude_prev = magnitude
+            else:
+                magnitude_prev, force_rate = math.nan, 0.0
+                normals[k] = (n_x, n_y, n_z)
+                continue
+            speed_sq = v_x * v_x + v_y * v_y + v_z * v_z
             # sliding means moving along the surface: the speed across the current estimate counts,
             # not the pressing speed along it (which would tilt n towards the tangent plane)
-            along = float(velocity[k] @ normal)
-            sliding_sq = speed_sq_list[k] - along * along
-            if adapt[k] and sliding_sq < cfg.min_sliding_speed_mps**2:
-                adapt[k] = False
-            if adapt[k]:
-                beta, gain = beta0, gain0
-                if adaptive:
-                    error += smoothing * (normal @ x2[k] - error)
-                    beta = beta0 + (cfg.max_beta_per_s - beta0) * min(1.0, (error / cfg.prediction_error_ref) ** 2)
-                    gain = -np.expm1(-beta * dt_s) / beta0
-                # scheduled gamma1: eq. 27 violated on average while the force is steady (module docstring)
-                error1 += smoothing * (normal @ x1[k] - error1)
-                evidence = min(1.0, (error1 / cfg.prediction_error_ref) ** 2)
-                # and only at twice the sliding bar: slowing down, the deflection relaxes
-                evidence *= min(1.0, math.sqrt(sliding_sq) / cfg.min_sliding_speed_mps - 1.0) ** 2
-                gamma1 = cfg.gamma1 + gamma1_boost * evidence / (1.0 + (force_rate[k] / cfg.force_rate_ref_N_s) ** 2)
-                decay = np.exp(-beta * dt_s)
-                L1 = decay * L1 + gain * d_L1[k]
-                L2 = decay * L2 + gain * d_L2[k]
-                eigenvalues, eigenvectors = np.linalg.eigh(gamma1 * L1 + cfg.gamma2 * L2)
-                flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ normal))  # e^{-A dt} n
-                normal = flowed / np.sqrt(flowed @ flowed)  # eq. 30, exact for A held over the step
-            normals[k] = normal
-        state.L1, state.L2, state.normal = L1, L2, normal
+            along = v_x * n_x + v_y * n_y + v_z * n_z
+            sliding_sq = speed_sq - along * along
+            if speed_sq < bar_sq or sliding_sq < bar_sq:
+                normals[k] = (n_x, n_y, n_z)
+                continue
+            adapted += 1
+            e_x, e_y, e_z = f_y * v_z - f_z * v_y, f_z * v_x - f_x * v_z, f_x * v_y - f_y * v_x  # eta, eq. 29
+            eta_sq = e_x * e_x + e_y * e_y + e_z * e_z
+            beta, gain = beta0, gain0
+            if adaptive:
+                error += smoothing * ((n_x * e_x + n_y * e_y + n_z * e_z) / math.sqrt(eps2_sq + eta_sq) - error)
+                beta = beta0 + (cfg.max_beta_per_s - beta0) * min(1.0, (error / cfg.prediction_error_ref) ** 2)
+                gain = -math.expm1(-beta * dt_s) / beta0
+            # scheduled gamma1: eq. 27 violated on average while the force is steady (module docstring)
+            error1 += smoothing * (along / math.sqrt(eps1_sq + speed_sq) - error1)
+            evidence = min(1.0, (error1 / cfg.prediction_error_ref) ** 2)
+            # and only at twice the sliding bar: slowing down, the deflection relaxes
+            evidence *= min(1.0, math.sqrt(sliding_sq) / cfg.min_sliding_speed_mps - 1.0) ** 2
+            gamma1 = cfg.gamma1 + gamma1_boost * evidence / (1.0 + (force_rate / cfg.force_rate_ref_N_s) ** 2)
+            decay = math.exp(-beta * dt_s)
+            l1 = _forget(l1, decay, gain / (offset1 + speed_sq), v_x, v_y, v_z)  # eq. 31
+            l2 = _forget(l2, decay, gain / (offset2 + eta_sq), e_x, e_y, e_z)  # eq. 32
+            a = [gamma1 * u + cfg.gamma2 * w for u, w in zip(l1, l2)]
+            eigenvalues, eigenvectors = np.linalg.eigh(np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]]))
+            flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ (n_x, n_y, n_z)))  # e^{-A dt} n
+            n_x, n_y, n_z = flowed.tolist()
+            norm = math.sqrt(n_x * n_x + n_y * n_y + n_z * n_z)  # eq. 30, exact for A held over the step
+            n_x, n_y, n_z = n_x / norm, n_y / norm, n_z / norm
+            normals[k] = (n_x, n_y, n_z)
+        state.L1, state.L2, state.normal = _matrix(l1), _matrix(l2), np.array([n_x, n_y, n_z])
         state.prediction_error, state.velocity_error = float(error), float(error1)
-        state.adapted_samples += int(np.count_nonzero(adapt))
-        state.rejected_samples += int(np.count_nonzero(~finite))
+        state.force_magnitude_N, state.force_rate_N_s = magnitude_prev, force_rate
+        state.adapted_samples += adapted
+        state.rejected_samples += rejected
         return normals
+
+
+def _upper(matrix: np.ndarray) -> list[float]:
+    """The six distinct entries of a symmetric 3 x 3 matrix (row-major upper triangle)."""
+    m = matrix.tolist()
+    return [m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]]
+
+
+def _matrix(upper: list[float]) -> np.ndarray:
+    a = upper
+    return np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
+
+
+def _forget(upper: list[float], decay: float, gain: float, x: float, y: float, z: float) -> list[float]:
+    """decay L + gain x x^T on the upper triangle (eq. 31/32 with the weight folded into ``gain``)."""
+    return [decay * upper[0] + gain * x * x, decay * upper[1] + gain * x * y, decay * upper[2] + gain * x * z,
+            decay * upper[3] + gain * y * y, decay * upper[4] + gain * y * z, decay * upper[5] + gain * z * z]

@@ -161,8 +161,8 @@ class ClosedLoop:
 
     @staticmethod
     def _blocks(b: PlantBlock, stale: bool) -> tuple[SensorBlock, RobotBlock]:
-        robot = RobotBlock(np.hstack([b.tcp_position_m, b.tcp_rotvec]),
-                           np.hstack([b.tcp_velocity_m_s, b.tcp_angular_velocity_rad_s]), np.full(len(b), stale))
+        robot = RobotBlock.from_pose(np.hstack([b.tcp_position_m, b.tcp_rotvec]),
+                                     np.hstack([b.tcp_velocity_m_s, b.tcp_angular_velocity_rad_s]), np.full(len(b), stale))
         return SensorBlock(b.time_s, b.wrench_sensor, b.status, is_saturated(b.status)), robot
 
     def tick(self, robot_stale: bool = False, estimates: bool = True, send: bool = True) -> ControlCommand | None:

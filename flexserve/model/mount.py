@@ -46,12 +46,17 @@ class ToolMount:
     sensor_to_nozzle_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
     R_tcp_sensor: np.ndarray = field(init=False, repr=False, compare=False)
     R_sensor_nozzle: np.ndarray = field(init=False, repr=False, compare=False)
+    root_map: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("tcp_to_sensor_rotvec", "tcp_to_sensor_offset_m", "sensor_to_nozzle_rotvec", "sensor_to_nozzle_offset_m"):
             _vector3(name, getattr(self, name))
         object.__setattr__(self, "R_tcp_sensor", Rotation.from_rotvec(self.tcp_to_sensor_rotvec).as_matrix())
         object.__setattr__(self, "R_sensor_nozzle", Rotation.from_rotvec(self.sensor_to_nozzle_rotvec).as_matrix())
+        # the mapping is linear: its matrix (6, 5), from the images of the six unit wrenches
+        unit = np.eye(6)
+        q_m, p = self._root_of(unit[:, :3], unit[:, 3:])
+        object.__setattr__(self, "root_map", np.column_stack([q_m.reshape(6, 4), p]))
 
     @property
     def r_sensor_root_m(self) -> np.ndarray:
@@ -71,8 +76,14 @@ class ToolMount:
     def wrench_to_root(self, force_sensor_N: np.ndarray, torque_sensor_Nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensor wrenches (n, 3) + (n, 3) → (Q_m (n, 2, 2) as [plane y, plane z] × (R_w, R_theta), p (n,)).
 
-        Also accepts single wrenches of shape (3,), returning (2, 2) and a scalar array.
+        Also accepts single wrenches of shape (3,), returning (2, 2) and a scalar array. One matrix
+        product with :attr:`root_map` (the module docstring's equations, made once per mount).
         """
+        out = np.asarray(force_sensor_N, dtype=float) @ self.root_map[:3] + np.asarray(torque_sensor_Nm, dtype=float) @ self.root_map[3:]
+        return out[..., :4].reshape(*out.shape[:-1], 2, 2), out[..., 4]
+
+    def _root_of(self, force_sensor_N: np.ndarray, torque_sensor_Nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The module docstring's equations, term by term (they define :attr:`root_map`)."""
         f = np.asarray(force_sensor_N, dtype=float)
         tau_root = np.asarray(torque_sensor_Nm, dtype=float) - np.cross(self.r_sensor_root_m, f)
         f_n = f @ self.R_sensor_nozzle  # components along the nozzle axes (a, y, z)

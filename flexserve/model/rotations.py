@@ -70,3 +70,33 @@ def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
         np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
     ], axis=-2)
+
+
+def continuous_quaternions(quat: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """Flip signs so consecutive quaternions (n, 4) lie in one hemisphere (q and -q are one rotation),
+    continuing from ``previous`` (4,) (the last one before these, if any).
+
+    Then each consecutive pair is at most 90 degrees apart on the unit sphere of quaternions (the
+    short arc for :func:`quat_slerp`), and means over a few of them, normalised, are the chordal
+    mean rotation.
+    """
+    q = np.asarray(quat, dtype=np.float64)
+    reference = np.concatenate([q[:1] if previous is None else np.asarray(previous, np.float64)[None], q[:-1]])
+    flips = np.cumprod(np.where(np.einsum("ij,ij->i", q, reference) < 0, -1.0, 1.0))
+    return q * flips[:, None]
+
+
+def quat_slerp(start: np.ndarray, end: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """Row by row, ``fraction`` (n,) of the way from ``start`` to ``end`` (n, 4) along the great arc.
+
+    The pairs must lie in one hemisphere (start . end >= 0, :func:`continuous_quaternions`), so the
+    arc is the short one. Written with the angle from atan2 of the part of ``end`` orthogonal to
+    ``start``, which stays accurate for the nearly equal rotations of consecutive robot states.
+    """
+    dot = np.einsum("ij,ij->i", start, end)
+    orthogonal = end - dot[:, None] * start  # |orthogonal| = sin(angle), start . orthogonal = 0
+    sine = np.sqrt(np.einsum("ij,ij->i", orthogonal, orthogonal))
+    angle = np.arctan2(sine, dot) * fraction
+    tiny = sine < _SMALL * _SMALL  # equal rotations: sin(f angle) / sin(angle) -> f
+    along = np.where(tiny, fraction, np.sin(angle) / np.where(tiny, 1.0, sine))
+    return np.cos(angle)[:, None] * start + along[:, None] * orthogonal

@@ -70,7 +70,7 @@ def test_uio_beside_the_default_noise_free():
 
 def _static_blocks(n, wrench, status=0, stale=False):
     sensor = SensorBlock(np.arange(n) / 7812.0, np.tile(wrench, (n, 1)), np.full(n, status, np.uint32), is_saturated(np.full(n, status, np.uint32)))
-    robot = RobotBlock(np.tile([0.4, 0.0, 0.2, np.pi, 0, 0], (n, 1)), np.zeros((n, 6)), np.full(n, stale))
+    robot = RobotBlock.from_pose(np.tile([0.4, 0.0, 0.2, np.pi, 0, 0], (n, 1)), np.zeros((n, 6)), np.full(n, stale))
     return sensor, robot
 
 
@@ -102,10 +102,10 @@ def test_holder_gravity_is_compensated_across_orientations():
     readings = []
     for rotvec in (down, tilted):
         pose = np.tile(np.r_[0.4, 0.0, 0.2, rotvec], (160, 1))
-        readings.append(bias + pipeline._holder_wrench(Rotation.from_rotvec(pose[:, 3:]).as_matrix()))
+        readings.append(bias + pipeline._holder_wrench(Rotation.from_rotvec(pose[:, 3:]).as_quat()))
     n = 160
-    robot_down = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, down], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
-    robot_tilted = RobotBlock(np.tile(np.r_[0.4, 0, 0.2, tilted], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
+    robot_down = RobotBlock.from_pose(np.tile(np.r_[0.4, 0, 0.2, down], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
+    robot_tilted = RobotBlock.from_pose(np.tile(np.r_[0.4, 0, 0.2, tilted], (n, 1)), np.zeros((n, 6)), np.zeros(n, bool))
     pipeline.tare(SensorBlock(np.zeros(n), readings[0], np.zeros(n, np.uint32), np.zeros(n, bool)), robot_down)
     out = pipeline.process(SensorBlock(np.arange(n) / 7812, readings[1], np.zeros(n, np.uint32), np.zeros(n, bool)), robot_tilted)
     assert np.abs(out.estimates["quasistatic"].tip_force_N).max() < 1e-9
@@ -206,7 +206,7 @@ def _sliding_tip_force_run(config, speed_noise_m_s=0.0):
     pipeline = EstimationPipeline(config)
     outputs = [pipeline.process(SensorBlock(run.time_s[s:s + 64], run.wrench_sensor[s:s + 64], np.zeros(len(run.time_s[s:s + 64]), np.uint32),
                                             np.zeros(len(run.time_s[s:s + 64]), bool)),
-                                RobotBlock(pose[s:s + 64], speed[s:s + 64], np.zeros(len(pose[s:s + 64]), bool)))
+                                RobotBlock.from_pose(pose[s:s + 64], speed[s:s + 64], np.zeros(len(pose[s:s + 64]), bool)))
                for s in range(0, n, 64)]
     time_s = np.concatenate([o.time_s for o in outputs])
     velocity = np.concatenate([o.contact.velocity_mps for o in outputs])

@@ -68,7 +68,7 @@ def reference_estimates(recording: Recording, config: DaemonConfig) -> list[Esti
             continue
         pose = poses.interpolate(msg.sample_stamp_ns)
         result = pipeline.process(SensorBlock(msg.sample_stamp_ns * 1e-9, msg.wrench_sensor, msg.status, is_saturated(msg.status)),
-                                  RobotBlock(pose.tcp_pose_base, np.hstack([pose.linear_velocity_base, pose.angular_velocity_base]), ~pose.valid))
+                                  RobotBlock.from_samples(pose))
         if result.n_samples:
             window_ns = np.rint(result.time_s * 1e9).astype(np.int64)
             nearest = np.clip(np.searchsorted(msg.sample_stamp_ns, window_ns), 0, len(window_ns) and len(msg.sample_stamp_ns) - 1)
