@@ -396,9 +396,12 @@ class PoseInterpolator:
         self.capacity = capacity
         self._max_gap_ns = max_gap_s * 1e9
         self._max_extrapolation_ns = max_extrapolation_s * 1e9
-        self._stamp_ns = np.empty(0, dtype=np.int64)
-        # per state: position (3) [m], orientation (4, in one hemisphere along the buffer), twist (6)
-        self._states = np.empty((0, 13))
+        # per state: position (3) [m], orientation (4, in one hemisphere along the buffer), twist (6);
+        # appended into room for 2 x capacity, the newest moved to the front when it is full
+        self._stamp_buffer = np.empty(2 * capacity, dtype=np.int64)
+        self._state_buffer = np.empty((2 * capacity, 13))
+        self._begin = self._end = 0  # the buffered span of both
+        self._stamp_ns, self._states = self._stamp_buffer[:0], self._state_buffer[:0]  # views of it
         self.rejected = 0  # states not newer than the newest buffered one
 
     @property
@@ -420,18 +423,35 @@ class PoseInterpolator:
             raise ValueError(
                 f"stamp_ns {stamp_ns.shape}, tcp_pose_base {pose.shape}, tcp_speed_base {speed.shape}: need m, (m, 6), (m, 6)"
             )
-        newest = self._stamp_ns[-1] if len(self._stamp_ns) else np.iinfo(np.int64).min
-        keep = stamp_ns > np.maximum.accumulate(np.concatenate([[newest], stamp_ns[:-1]]))
-        keep &= np.isfinite(pose).all(axis=1) & np.isfinite(speed).all(axis=1)
-        self.rejected += int(np.count_nonzero(~keep))
-        if not keep.any():
+        m, held = len(stamp_ns), len(self._stamp_ns)
+        newest = self._stamp_ns[-1] if held else np.iinfo(np.int64).min
+        keep = stamp_ns > (newest if m == 1 else np.maximum.accumulate(np.concatenate([[newest], stamp_ns[:-1]])))
+        keep &= np.isfinite(pose.sum(axis=1) + speed.sum(axis=1))  # a sum of finite numbers is finite
+        accepted = kept = int(np.count_nonzero(keep))
+        self.rejected += m - kept
+        if not kept:
             return 0
-        previous = self._states[-1, 3:7] if len(self._stamp_ns) else None
-        quaternion = continuous_quaternions(quat_from_rotvec(pose[keep, 3:]), previous)
-        rows = np.concatenate([pose[keep, :3], quaternion, speed[keep]], axis=1)
-        self._stamp_ns = np.concatenate([self._stamp_ns, stamp_ns[keep]])[-self.capacity :]
-        self._states = np.concatenate([self._states, rows])[-self.capacity :]
-        return int(np.count_nonzero(keep))
+        if kept < m:
+            stamp_ns, pose, speed = stamp_ns[keep], pose[keep], speed[keep]
+        if kept >= self.capacity:
+            stamp_ns, pose, speed, held = stamp_ns[-self.capacity:], pose[-self.capacity:], speed[-self.capacity:], 0
+            kept = self.capacity
+        previous = self._states[-1, 3:7].copy() if held else None
+        if not held:
+            self._begin = self._end = 0
+        elif self._end + kept > len(self._stamp_buffer):  # full: the newest states to the front
+            held = min(held, self.capacity - kept)
+            self._stamp_buffer[:held] = self._stamp_buffer[self._end - held:self._end]
+            self._state_buffer[:held] = self._state_buffer[self._end - held:self._end]
+            self._end = held
+        end = self._end + kept
+        self._stamp_buffer[self._end:end] = stamp_ns
+        rows = self._state_buffer[self._end:end]
+        rows[:, :3], rows[:, 7:] = pose[:, :3], speed
+        rows[:, 3:7] = continuous_quaternions(quat_from_rotvec(pose[:, 3:]), previous)
+        self._begin, self._end = max(self._end - held, end - self.capacity), end
+        self._stamp_ns, self._states = self._stamp_buffer[self._begin:end], self._state_buffer[self._begin:end]
+        return accepted
 
     def interpolate(self, query_ns: np.ndarray) -> PoseSamples:
         """Pose and twist at the query host times [epoch ns] (module docstring: flags)."""

@@ -301,3 +301,33 @@ def test_hold_increasing_moves_times_forward_by_at_least_the_step():
     again = hold_increasing(fitted[:2], last_ns=int(fitted[1]), min_step_ns=period // 2)
     np.testing.assert_array_equal(again, fitted[1] + (period // 2) * np.array([1, 2]))
     assert hold_increasing(np.zeros(0, np.int64), 0, 1).shape == (0,)
+
+
+def test_buffer_keeps_the_newest_states_over_many_appends():
+    """The buffer appends into twice its capacity and moves the newest states to the front when full:
+    over batches of every size (some with old or non-finite states) it holds exactly the newest
+    ``capacity`` accepted states, in order."""
+    rng = np.random.default_rng(4)
+    interpolator = PoseInterpolator(capacity=20)
+    accepted_stamps: list[int] = []
+    accepted_positions: list[np.ndarray] = []
+    stamp = 0
+    for _ in range(500):
+        m = int(rng.integers(1, 30))
+        stamps = stamp + np.cumsum(rng.integers(-2, 10, m))
+        stamp = int(stamps.max())
+        pose, speed = rng.normal(size=(m, 6)), rng.normal(size=(m, 6))
+        if rng.random() < 0.1:
+            pose[rng.integers(m), 2] = np.nan
+        newest = accepted_stamps[-1] if accepted_stamps else -(2**62)
+        expected = 0
+        for i in range(m):  # newer than every state before it (kept or not), and finite
+            if stamps[i] > max([newest, *stamps[:i].tolist()]) and np.isfinite(pose[i]).all():
+                accepted_stamps.append(int(stamps[i]))
+                accepted_positions.append(pose[i, :3])
+                expected += 1
+        assert interpolator.add(stamps, pose, speed) == expected
+        accepted_stamps, accepted_positions = accepted_stamps[-20:], accepted_positions[-20:]
+        assert interpolator.span_ns == (accepted_stamps[0], accepted_stamps[-1])
+        position = interpolator.interpolate(np.array(accepted_stamps, dtype=np.int64)).position_base
+        np.testing.assert_allclose(position, np.array(accepted_positions), rtol=0, atol=1e-12)
