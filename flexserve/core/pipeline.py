@@ -404,7 +404,7 @@ class EstimationPipeline:
         normals = self._normals(contact, adapt)
         return PipelineOutput(
             time_s=aligned["time_s"], tcp_pose=tcp_pose, estimates=estimates, primary=primary_name,
-            tip_nozzle_m=primary_model.tip_position(primary.q[:, 0], primary.q[:, 1]),
+            tip_nozzle_m=contact.tip_nozzle_m,
             contact=contact, normal_world=normals, in_contact=in_contact, valid=valid,
             invalid_reason=tuple(reasons.tolist()), status=aligned["status"],
         )
@@ -422,7 +422,7 @@ class EstimationPipeline:
         velocity, ready = self._contact_rate.update(time_s, contact.point_m, restart)
         bar_sq = self.config.normal.min_sliding_speed_mps ** 2
         dragged = contact.velocity_mps
-        stuck = (np.einsum("ij,ij->i", velocity, velocity) < bar_sq) & (np.einsum("ij,ij->i", dragged, dragged) >= bar_sq)
+        stuck = (np.vecdot(velocity, velocity) < bar_sq) & (np.vecdot(dragged, dragged) >= bar_sq)
         return replace(contact, velocity_mps=np.where(stuck[:, None], dragged, velocity)), ready
 
     def _normals(self, contact: ContactKinematics, adapt: np.ndarray) -> np.ndarray:

@@ -147,13 +147,15 @@ class ContactKinematics:
     """A block of n contact estimates in world, the input of :class:`NormalEstimator`.
 
     point_m (n, 3): p_c.  velocity_mps (n, 3): pdot_c.  force_N (n, 3): f_c on the tip.
-    nozzle_axis (n, 3): undeformed tool axis (root -> tip), unit.
+    nozzle_axis (n, 3): undeformed tool axis (root -> tip), unit.  tip_nozzle_m (n, 3): e_r, the
+    tip in the nozzle frame (eq. 22) that p_c was made from.
     """
 
     point_m: np.ndarray
     velocity_mps: np.ndarray
     force_N: np.ndarray
     nozzle_axis: np.ndarray
+    tip_nozzle_m: np.ndarray
 
 
 def contact_kinematics(
@@ -178,9 +180,13 @@ def contact_kinematics(
     tip_rate = model.tip_velocity(q[:, 0], q[:, 1], qdot[:, 0], qdot[:, 1])
     force_nozzle = np.column_stack([-estimate.axial_force_N, estimate.tip_force_N])
     frame = _NozzleFrame.of(tcp_pose, mount, rotation_world_tcp)
+    # e_r, edot_r and the contact force into world at once
+    tip_world, tip_rate_world, force_world = np.einsum("nij,mnj->mni", frame.rotation, np.stack([tip, tip_rate, force_nozzle]))
+    lever = frame.root_offset_m + tip_world  # R_e e_r: from the TCP to the tip in world (eq. 21)
     return ContactKinematics(
-        point_m=tcp_pose[:, :3] + frame.lever_m(tip),  # eq. 21
-        velocity_mps=_velocity(frame, tcp_speed, tip, tip_rate),  # eq. 23-25
-        force_N=frame.to_world(force_nozzle),
+        point_m=tcp_pose[:, :3] + lever,  # eq. 21
+        velocity_mps=tcp_speed[:, :3] + cross(tcp_speed[:, 3:], lever) + tip_rate_world,  # eq. 23-25
+        force_N=force_world,
         nozzle_axis=frame.rotation[:, :, 0].copy(),
+        tip_nozzle_m=tip,
     )

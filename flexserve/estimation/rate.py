@@ -140,4 +140,6 @@ class FilteredRate:
         for k in range(quotient.shape[0]):
             first = first + a * (quotient[k] - first)
             second = out[k] = second + a * (first - second)
-        return out, np.stack([first, second])
+        last = np.empty_like(stages)
+        last[0], last[1] = first, second
+        return out, last

@@ -38,15 +38,16 @@ class DeflectionEstimate:
     axial_force_N: np.ndarray
 
     def __post_init__(self) -> None:
-        if np.ndim(self.axial_force_N) != 1:
+        shapes = {name: getattr(value, "shape", None) for name, value in self.fields().items()}  # arrays by contract
+        if shapes["axial_force_N"] is None or len(shapes["axial_force_N"]) != 1:
             raise ValueError(f"DeflectionEstimate.axial_force_N: shape {np.shape(self.axial_force_N)}, expected (n,)")
-        n = np.shape(self.axial_force_N)[0]
-        q_shape = np.shape(self.q)
-        if len(q_shape) != 3 or q_shape[:2] != (n, 2) or q_shape[2] < 2 or q_shape[2] % 2:
-            raise ValueError(f"DeflectionEstimate.q: shape {q_shape}, expected ({n}, 2, 2N)")
+        n = shapes["axial_force_N"][0]
+        q_shape = shapes["q"]
+        if q_shape is None or len(q_shape) != 3 or q_shape[:2] != (n, 2) or q_shape[2] < 2 or q_shape[2] % 2:
+            raise ValueError(f"DeflectionEstimate.q: shape {np.shape(self.q)}, expected ({n}, 2, 2N)")
         expected = {"qdot": q_shape, "tip_deflection_m": (n, 2), "tip_force_N": (n, 2)}
         for name, shape in expected.items():
-            if np.shape(getattr(self, name)) != shape:
+            if shapes[name] != shape:
                 raise ValueError(f"DeflectionEstimate.{name}: shape {np.shape(getattr(self, name))}, expected {shape}")
 
     @property

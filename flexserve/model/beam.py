@@ -211,10 +211,17 @@ class BeamModel:
     def tip_position(self, q_y: np.ndarray, q_z: np.ndarray) -> np.ndarray:
         """e_r = (L - u(L), w_y(L), w_z(L)) in the nozzle frame (eq. 22/25) [m]; (…, 3)."""
         q_y, q_z = np.asarray(q_y, float), np.asarray(q_z, float)
-        return np.stack([self.length_m - self.foreshortening(q_y, q_z), q_y[..., -2], q_z[..., -2]], axis=-1)
+        return _columns(self.length_m - self.foreshortening(q_y, q_z), q_y[..., -2], q_z[..., -2])
 
     def tip_velocity(self, q_y: np.ndarray, q_z: np.ndarray, qd_y: np.ndarray, qd_z: np.ndarray) -> np.ndarray:
         """ė_r = (-(q_yᵀ U_L q̇_y + q_zᵀ U_L q̇_z), ẇ_y(L), ẇ_z(L)) in the nozzle frame (eq. 25) [m/s]."""
         u = self.K_geo
         axial = np.einsum("...i,ij,...j->...", q_y, u, qd_y) + np.einsum("...i,ij,...j->...", q_z, u, qd_z)
-        return np.stack([-axial, np.asarray(qd_y)[..., -2], np.asarray(qd_z)[..., -2]], axis=-1)
+        return _columns(-axial, np.asarray(qd_y)[..., -2], np.asarray(qd_z)[..., -2])
+
+
+def _columns(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(…, 3) from three (…) arrays: ``np.stack(..., axis=-1)`` without its per-call overhead."""
+    out = np.empty((*np.shape(x), 3))
+    out[..., 0], out[..., 1], out[..., 2] = x, y, z
+    return out

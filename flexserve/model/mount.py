@@ -46,32 +46,30 @@ class ToolMount:
     sensor_to_nozzle_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
     R_tcp_sensor: np.ndarray = field(init=False, repr=False, compare=False)
     R_sensor_nozzle: np.ndarray = field(init=False, repr=False, compare=False)
+    #: nozzle root in the sensor frame [m]
+    r_sensor_root_m: np.ndarray = field(init=False, repr=False, compare=False)
+    #: nozzle axes in the TCP frame (columns: tool axis, plane-y and plane-z deflection directions)
+    R_tcp_nozzle: np.ndarray = field(init=False, repr=False, compare=False)
+    #: nozzle root in the TCP frame [m]
+    r_tcp_nozzle_m: np.ndarray = field(init=False, repr=False, compare=False)
+    #: the sensor-to-root mapping as a matrix (6, 5): wrench (f, tau) -> (Q_m flattened, p)
     root_map: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("tcp_to_sensor_rotvec", "tcp_to_sensor_offset_m", "sensor_to_nozzle_rotvec", "sensor_to_nozzle_offset_m"):
             _vector3(name, getattr(self, name))
-        object.__setattr__(self, "R_tcp_sensor", Rotation.from_rotvec(self.tcp_to_sensor_rotvec).as_matrix())
-        object.__setattr__(self, "R_sensor_nozzle", Rotation.from_rotvec(self.sensor_to_nozzle_rotvec).as_matrix())
-        # the mapping is linear: its matrix (6, 5), from the images of the six unit wrenches
+        r_tcp_sensor = Rotation.from_rotvec(self.tcp_to_sensor_rotvec).as_matrix()
+        r_sensor_root = np.asarray(self.sensor_to_nozzle_offset_m, dtype=float)
+        derived = {"R_tcp_sensor": r_tcp_sensor, "R_sensor_nozzle": Rotation.from_rotvec(self.sensor_to_nozzle_rotvec).as_matrix(),
+                   "r_sensor_root_m": r_sensor_root,
+                   "r_tcp_nozzle_m": np.asarray(self.tcp_to_sensor_offset_m, dtype=float) + r_tcp_sensor @ r_sensor_root}
+        derived["R_tcp_nozzle"] = r_tcp_sensor @ derived["R_sensor_nozzle"]
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
+        # the mapping is linear: its matrix, from the images of the six unit wrenches
         unit = np.eye(6)
         q_m, p = self._root_of(unit[:, :3], unit[:, 3:])
         object.__setattr__(self, "root_map", np.column_stack([q_m.reshape(6, 4), p]))
-
-    @property
-    def r_sensor_root_m(self) -> np.ndarray:
-        """Nozzle root in the sensor frame [m]."""
-        return np.asarray(self.sensor_to_nozzle_offset_m, dtype=float)
-
-    @property
-    def R_tcp_nozzle(self) -> np.ndarray:
-        """Nozzle axes in the TCP frame (columns: tool axis, plane-y and plane-z deflection directions)."""
-        return self.R_tcp_sensor @ self.R_sensor_nozzle
-
-    @property
-    def r_tcp_nozzle_m(self) -> np.ndarray:
-        """Nozzle root in the TCP frame [m]."""
-        return np.asarray(self.tcp_to_sensor_offset_m, float) + self.R_tcp_sensor @ self.r_sensor_root_m
 
     def wrench_to_root(self, force_sensor_N: np.ndarray, torque_sensor_Nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensor wrenches (n, 3) + (n, 3) → (Q_m (n, 2, 2) as [plane y, plane z] × (R_w, R_theta), p (n,)).

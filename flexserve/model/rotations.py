@@ -16,12 +16,15 @@ _SMALL = 1e-8  # below this angle [rad] the series forms are exact to double pre
 def quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     """exp: rotation vectors (n, 3) -> unit quaternions (n, 4)."""
     r = np.asarray(rotvec, dtype=np.float64)
-    angle = np.sqrt(np.einsum("ij,ij->i", r, r))
+    angle = np.sqrt(np.vecdot(r, r))
     half = 0.5 * angle
     small = angle < _SMALL
     # sin(angle/2)/angle, with its series 1/2 - angle^2/48 near 0
     scale = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / np.where(small, 1.0, angle))
-    return np.column_stack([r * scale[:, None], np.cos(half)])
+    out = np.empty((r.shape[0], 4))
+    np.multiply(r, scale[:, None], out=out[:, :3])
+    np.cos(half, out=out[:, 3])
+    return out
 
 
 def rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
@@ -29,7 +32,7 @@ def rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
     q = np.asarray(quat, dtype=np.float64)
     q = q * np.where(q[:, 3:4] < 0, -1.0, 1.0)  # q and -q are one rotation: take w >= 0
     xyz, w = q[:, :3], q[:, 3]
-    norm = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    norm = np.sqrt(np.vecdot(xyz, xyz))
     angle = 2.0 * np.arctan2(norm, w)
     small = norm < _SMALL
     scale = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, norm))
@@ -82,7 +85,7 @@ def continuous_quaternions(quat: np.ndarray, previous: np.ndarray | None = None)
     """
     q = np.asarray(quat, dtype=np.float64)
     reference = np.concatenate([q[:1] if previous is None else np.asarray(previous, np.float64)[None], q[:-1]])
-    flips = np.cumprod(np.where(np.einsum("ij,ij->i", q, reference) < 0, -1.0, 1.0))
+    flips = np.cumprod(np.where(np.vecdot(q, reference) < 0, -1.0, 1.0))
     return q * flips[:, None]
 
 
@@ -93,9 +96,9 @@ def quat_slerp(start: np.ndarray, end: np.ndarray, fraction: np.ndarray) -> np.n
     arc is the short one. Written with the angle from atan2 of the part of ``end`` orthogonal to
     ``start``, which stays accurate for the nearly equal rotations of consecutive robot states.
     """
-    dot = np.einsum("ij,ij->i", start, end)
+    dot = np.vecdot(start, end)
     orthogonal = end - dot[:, None] * start  # |orthogonal| = sin(angle), start . orthogonal = 0
-    sine = np.sqrt(np.einsum("ij,ij->i", orthogonal, orthogonal))
+    sine = np.sqrt(np.vecdot(orthogonal, orthogonal))
     angle = np.arctan2(sine, dot) * fraction
     tiny = sine < _SMALL * _SMALL  # equal rotations: sin(f angle) / sin(angle) -> f
     along = np.where(tiny, fraction, np.sin(angle) / np.where(tiny, 1.0, sine))
