@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from flexserve.core.timesync import PoseSamples
 from flexserve.estimation.consistency import ToolConsistency, ToolConsistencyConfig
-from flexserve.estimation.contact import ContactKinematics, contact_kinematics
+from flexserve.estimation.contact import ContactKinematics, contact_kinematics, cross
 from flexserve.estimation.decimation import FieldDecimator
 from flexserve.estimation.estimator import Estimator, RootReactionBlock
 from flexserve.estimation.kalman import KalmanConfig, KalmanEstimator
@@ -340,7 +340,7 @@ class EstimationPipeline:
             return 0.0
         r_world_sensor = Rotation.from_quat(quaternion_world_tcp).as_matrix() @ self.config.mount.R_tcp_sensor
         force = self.config.holder_mass_kg * np.einsum("nji,j->ni", r_world_sensor, GRAVITY_WORLD_MPS2)
-        return np.hstack([force, np.cross(np.asarray(self.config.holder_com_sensor_m), force)])
+        return np.concatenate([force, cross(np.asarray(self.config.holder_com_sensor_m), force)], axis=1)
 
     def process(self, sensor: SensorBlock, robot: RobotBlock) -> PipelineOutput:
         config = self.config

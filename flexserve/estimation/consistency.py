@@ -17,6 +17,8 @@ rᵀ W r is χ² with 2 degrees of freedom when the tool and the weights are rig
 sqrt(mean(rᵀ W r) / 2) (the residual ratio) is about 1 for a matching tool at the measured noise
 and grows with the mismatch times the force over the noise. Both are exponentially forgotten
 averages (memory ``memory_s``) over samples whose tip force is at least ``min_tip_force_N``.
+The inputs of ``batch_s`` are fitted together (one WLS solve per batch instead of per estimation
+step; a seconds-long average does not need more), equally weighted within a batch.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class ToolConsistencyConfig:
     memory_s: time constant of the averages [s]. min_tip_force_N: samples with a smaller estimated
     transverse tip force are not evidence [N]. min_loaded_s: loaded time before any verdict [s].
     max_lever_arm_error: relative |ℓ̂ / ℓ - 1| tolerated. max_residual_ratio: residual ratio tolerated.
+    batch_s: inputs collected before they are fitted together [s].
     """
 
     memory_s: float = 2.0
@@ -45,9 +48,10 @@ class ToolConsistencyConfig:
     min_loaded_s: float = 0.2
     max_lever_arm_error: float = 0.1
     max_residual_ratio: float = 3.0
+    batch_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("memory_s", "min_tip_force_N", "min_loaded_s", "max_lever_arm_error", "max_residual_ratio"):
+        for name in ("memory_s", "min_tip_force_N", "min_loaded_s", "max_lever_arm_error", "max_residual_ratio", "batch_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise ValueError(f"ToolConsistencyConfig.{name} = {value!r}: must be a finite number > 0")
@@ -80,9 +84,25 @@ class ToolConsistency:
 
     def reset(self) -> None:
         self._sums = np.zeros(5)  # Σ R_w², Σ R_θ R_w, Σ ℓ(p) R_w², Σ χ², loaded samples
+        self._pending: list[RootReactionBlock] = []
+        self._pending_samples = 0
 
     def update(self, block: RootReactionBlock) -> None:
-        """Add one block of estimator inputs (at the estimation rate)."""
+        """Add one block of estimator inputs (at the estimation rate); fitted once ``batch_s`` of them are in."""
+        self._pending.append(block)
+        self._pending_samples += block.n_samples
+        if self._pending_samples * self.sample_period_s >= self.config.batch_s:
+            self._flush()
+
+    def _flush(self) -> None:
+        blocks, self._pending, self._pending_samples = self._pending, [], 0
+        if not blocks:
+            return
+        columns = ("root_reaction", "axial_force_N", "usable")
+        self._add(blocks[0] if len(blocks) == 1 else
+                  RootReactionBlock(*(np.concatenate([getattr(b, name) for b in blocks]) for name in columns)))
+
+    def _add(self, block: RootReactionBlock) -> None:
         decay = np.exp(-block.n_samples * self.sample_period_s / self.config.memory_s)
         y = np.where(block.usable[:, None, None], block.root_reaction, 0.0)
         if not np.any(np.abs(y[:, :, 0]) >= self.config.min_tip_force_N):  # R_w = -F: nothing loaded, no fit needed
@@ -99,6 +119,7 @@ class ToolConsistency:
             (chi2 * loaded).sum(), loaded.sum()])
 
     def evidence(self) -> ToolEvidence:
+        self._flush()
         shear_sq, cross_sum, lever_sum, chi2_sum, count = self._sums
         loaded_s = float(count * self.sample_period_s)
         if loaded_s < self.config.min_loaded_s or shear_sq <= 0:
