@@ -73,8 +73,12 @@ def _unit(vector: np.ndarray, name: str) -> np.ndarray:
 
 def _normal_from_gradient(dz_dx: np.ndarray, dz_dy: np.ndarray) -> np.ndarray:
     """Upward unit normal (-z_x, -z_y, 1) / |.| of a height field."""
-    normal = np.stack([-dz_dx, -dz_dy, np.ones_like(dz_dx)], axis=-1)
-    return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+    scale = 1.0 / np.sqrt(1.0 + dz_dx * dz_dx + dz_dy * dz_dy)
+    normal = np.empty((*np.shape(dz_dx), 3))  # filled by column: np.stack and norm cost more on a few points
+    np.multiply(dz_dx, -scale, out=normal[..., 0])
+    np.multiply(dz_dy, -scale, out=normal[..., 1])
+    normal[..., 2] = scale
+    return normal
 
 
 class PlaneSurface:
@@ -179,6 +183,7 @@ class MembraneSurface:
     def __init__(self, config: MembraneConfig = MembraneConfig()):
         self.config = config
         self.orders = _class1_orders(config.n_terms)
+        self._bessel_orders = self.orders[None, :] + np.array([-1.0, 0.0, 1.0])[:, None]  # (3, n_terms): a - 1, a, a + 1
         self.eigenvalue = self._refine_eigenvalue(MEMBRANE_EIGENVALUE_TABLE)
         self._wavenumber = np.sqrt(self.eigenvalue)
         coefficients = self._null_vector(self.eigenvalue)
@@ -311,9 +316,11 @@ class MembraneSurface:
         radius, theta = self._polar(u[inside], v[inside])
         kr = self._wavenumber * radius[:, None]
         alpha_theta = self.orders * theta[:, None]
-        du_dr = (self._wavenumber * jvp(self.orders, kr) * np.sin(alpha_theta)) @ self._coefficients
+        # J_a' = (J_(a-1) - J_(a+1)) / 2 and J_a itself: one Bessel evaluation for all three orders
+        bessel = jv(self._bessel_orders, kr[:, None, :])
+        du_dr = (self._wavenumber * 0.5 * (bessel[:, 0] - bessel[:, 2]) * np.sin(alpha_theta)) @ self._coefficients
         with np.errstate(divide="ignore", invalid="ignore"):
-            du_dtheta_over_r = (jv(self.orders, kr) * self.orders * np.cos(alpha_theta)) @ self._coefficients / radius
+            du_dtheta_over_r = (bessel[:, 1] * self.orders * np.cos(alpha_theta)) @ self._coefficients / radius
         cos_t, sin_t = np.cos(theta), np.sin(theta)
         d_dx_solution = cos_t * du_dr - sin_t * du_dtheta_over_r
         d_dy_solution = sin_t * du_dr + cos_t * du_dtheta_over_r
