@@ -99,8 +99,10 @@ class EstimateReplay:
             raise RecordingError(f"{recording.path}: holds robot {min(others)!r}, the configuration is for {self.config.robot.id!r}")
 
     def run(self, recording: Recording, writer: RecordingWriter | None = None, progress: ProgressLine | None = None) -> ReplayFigures:
-        """Replay ``recording`` (estimates to ``writer`` if given); the figures it produced."""
-        self.step.prepare()
+        """Replay ``recording`` (estimates to ``writer`` if given); the figures it produced.
+
+        The UIO's designs are made when first needed (each is a function of its axial-force grid
+        point only, so the estimates equal the daemon's, which makes them all before streaming)."""
         span_s = 0.0 if recording.end_ns is None else (recording.end_ns - recording.start_ns) * 1e-9
         for window in decoded_windows(recording):
             self._consume(recording, window, writer)
