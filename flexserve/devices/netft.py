@@ -519,9 +519,10 @@ class NetFTClient:
         """Everything that has arrived as one block; waits up to ``timeout_s`` for ``min_records`` of it.
 
         Returns what has arrived (maybe an empty block) on timeout or after close. ``timeout_s=None``
-        waits indefinitely. While records stream in, the wait is a sleep for the time the missing
-        records take to arrive (they queue in the kernel meanwhile), so a consumer that asks for a
-        whole estimation window wakes about once per window, not once per datagram; while the
+        waits indefinitely. While records stream in, the wait is a sleep for the time all but the
+        last missing record take to arrive (they queue in the kernel meanwhile), then ``poll`` for
+        the last one, so a consumer that asks for a whole estimation window wakes about twice per
+        window, not once per datagram, and gets the window as soon as it is complete; while the
         stream is silent it waits in ``poll`` for the next datagram.
         """
         intake = self._require_intake()
@@ -539,8 +540,8 @@ class NetFTClient:
                     break
                 last = intake.last_record_ns
                 streaming = last is not None and now - last < _STREAMING_NS
-            if streaming:
-                time.sleep(min(left_s, missing * record_s))
+            if streaming and missing > 1:  # sleep until the last record is due, then wait for it
+                time.sleep(min(left_s, (missing - 1) * record_s))
             else:
                 self._wait_readable(min(left_s, _SILENT_POLL_S))
         with self._lock:
