@@ -1,7 +1,9 @@
-"""Unit quaternions on blocks of rotations, in numpy: what the per-block pose path needs, cheaply.
+"""Unit quaternions on blocks of rotations, in numpy: what the per-block pose path needs.
 
-scipy's :class:`~scipy.spatial.transform.Rotation` is exact but costs tens of µs per call on the
-few dozen rotations of one F/T block; these vectorised forms cost a few µs. Quaternions are
+The robot pose is interpolated to every F/T sample time and averaged per estimation window as
+quaternions, so the path from the RTDE pose to the window mean stays in one representation (and
+the slerp and the sign continuity, which scipy's Rotation does not offer on arrays of pairs, are
+here). scipy stays the reference in the tests. Quaternions are
 ``(n, 4)`` arrays in scipy's scalar-last order ``(x, y, z, w)``; rotation vectors ``(n, 3)`` are
 axis times angle [rad], as UR's TCP pose and scipy's ``as_rotvec`` (angle in [0, pi]).
 """
@@ -50,29 +52,6 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
     out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
     return out
-
-
-def quat_conjugate(quat: np.ndarray) -> np.ndarray:
-    """The inverse rotation of unit quaternions."""
-    return np.asarray(quat, dtype=np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def quat_rotate(quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """R(q) v for rows of quaternions and vectors (broadcast): v + 2w (u x v) + 2 u x (u x v)."""
-    q = np.asarray(quat, dtype=np.float64)
-    u, w = q[..., :3], q[..., 3:4]
-    t = 2.0 * np.cross(u, vectors)
-    return vectors + w * t + np.cross(u, t)
-
-
-def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
-    """Unit quaternions (n, 4) -> rotation matrices (n, 3, 3)."""
-    x, y, z, w = np.moveaxis(np.asarray(quat, dtype=np.float64), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
 
 
 def continuous_quaternions(quat: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:

@@ -5,11 +5,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from flexserve.model.rotations import (
-    quat_conjugate,
+    continuous_quaternions,
     quat_from_rotvec,
     quat_multiply,
-    quat_rotate,
-    quat_to_matrix,
+    quat_slerp,
     rotvec_from_quat,
 )
 
@@ -30,9 +29,27 @@ def test_exp_log_match_scipy():
     np.testing.assert_allclose(Rotation.from_rotvec(got).as_matrix(), Rotation.from_quat(quats).as_matrix(), atol=1e-10)
 
 
-def test_products_rotations_and_matrices_match_scipy():
+def test_product_matches_scipy():
     a, b = Rotation.random(100, random_state=1), Rotation.random(100, random_state=2)
-    np.testing.assert_allclose(quat_to_matrix(quat_multiply(a.as_quat(), b.as_quat())), (a * b).as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(quat_to_matrix(quat_conjugate(a.as_quat())), a.inv().as_matrix(), atol=1e-12)
-    v = RNG.normal(size=(100, 3))
-    np.testing.assert_allclose(quat_rotate(a.as_quat(), v), a.apply(v), atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_quat(quat_multiply(a.as_quat(), b.as_quat())).as_matrix(), (a * b).as_matrix(), atol=1e-12)
+
+
+def test_continuous_quaternions_keep_one_hemisphere_and_the_rotations():
+    quats = Rotation.random(50, random_state=4).as_quat()
+    previous = Rotation.random(random_state=5).as_quat()
+    continuous = continuous_quaternions(quats, previous)
+    assert (np.vecdot(continuous, np.vstack([previous, continuous[:-1]])) >= 0).all()
+    np.testing.assert_allclose(Rotation.from_quat(continuous).as_matrix(), Rotation.from_quat(quats).as_matrix(), atol=1e-12)
+
+
+def test_slerp_matches_scipy_including_nearly_equal_rotations():
+    start = Rotation.random(200, random_state=6)
+    steps = np.vstack([RNG.normal(size=(100, 3)) * 0.5, RNG.normal(size=(100, 3)) * 1e-9])  # large and tiny arcs
+    end = Rotation.from_rotvec(steps) * start
+    fraction = RNG.uniform(0, 1, 200)
+    a, b = start.as_quat(), end.as_quat()
+    b = np.where(np.vecdot(a, b)[:, None] < 0, -b, b)  # each pair in one hemisphere
+    got = Rotation.from_quat(quat_slerp(a, b, fraction))
+    expected = Rotation.from_rotvec(steps * fraction[:, None]) * start  # along the great arc
+    assert (got.inv() * expected).magnitude().max() < 1e-12
+    np.testing.assert_allclose(np.linalg.norm(quat_slerp(a, b, fraction), axis=1), 1.0, atol=1e-15)
