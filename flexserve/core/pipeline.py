@@ -208,6 +208,11 @@ class _Align:
         self._drop, self._hold = drop, hold
         self._pending: dict[str, np.ndarray] | None = None
 
+    @property
+    def passthrough(self) -> bool:
+        """True once rows go through unchanged (nothing left to drop, nothing held)."""
+        return not (self._drop or self._hold)
+
     def push(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if self._drop:
             dropped = min(self._drop, len(next(iter(rows.values()))))
@@ -376,7 +381,8 @@ class EstimationPipeline:
                 estimate = DeflectionEstimate(**means)
             else:
                 estimate = estimator.estimate(inputs)
-            estimates[name] = DeflectionEstimate(**self._aligners[name].push(estimate.fields()))
+            aligner = self._aligners[name]
+            estimates[name] = estimate if aligner.passthrough else DeflectionEstimate(**aligner.push(estimate.fields()))
         status, times = window.block.flags, window.block.times  # both given to the decimator
         aligned = self._window_align.push({"time_s": times, "position_m": w["position_m"], "quaternion": w["quaternion"],
                                            "tcp_speed": w["tcp_speed"], "stale": w["stale"] > 0, "non_finite": non_finite,
