@@ -379,6 +379,34 @@ class PoseSamples:
         return np.hstack([self.position_base, rotvec_from_quat(self.quaternion_base)])
 
 
+class _NewestRows:
+    """The newest ``capacity`` rows of a stream and their stamps, contiguous (for searchsorted).
+
+    Rows are appended into room for twice the capacity; when that is full the newest are moved to
+    the front, so an append copies only its own rows, and a whole buffer once per ``capacity``.
+    """
+
+    def __init__(self, capacity: int, width: int) -> None:
+        self.capacity = capacity
+        self._stamps = np.empty(2 * capacity, dtype=np.int64)
+        self._rows = np.empty((2 * capacity, width))
+        self._begin = self._end = 0
+        self.stamps, self.rows = self._stamps[:0], self._rows[:0]  # views of the held span
+
+    def append(self, stamps: np.ndarray, rows: np.ndarray) -> None:
+        stamps, rows = stamps[-self.capacity:], rows[-self.capacity:]
+        m = len(stamps)
+        held = min(self._end - self._begin, self.capacity - m)
+        if self._end + m > len(self._stamps):  # full: the newest held rows to the front
+            self._stamps[:held] = self._stamps[self._end - held:self._end]
+            self._rows[:held] = self._rows[self._end - held:self._end]
+            self._end = held
+        self._stamps[self._end:self._end + m], self._rows[self._end:self._end + m] = stamps, rows
+        self._end += m
+        self._begin = self._end - held - m
+        self.stamps, self.rows = self._stamps[self._begin:self._end], self._rows[self._begin:self._end]
+
+
 class PoseInterpolator:
     """Buffer of robot states at host times; TCP pose and twist at arbitrary (F/T) times.
 
@@ -396,13 +424,17 @@ class PoseInterpolator:
         self.capacity = capacity
         self._max_gap_ns = max_gap_s * 1e9
         self._max_extrapolation_ns = max_extrapolation_s * 1e9
-        # per state: position (3) [m], orientation (4, in one hemisphere along the buffer), twist (6);
-        # appended into room for 2 x capacity, the newest moved to the front when it is full
-        self._stamp_buffer = np.empty(2 * capacity, dtype=np.int64)
-        self._state_buffer = np.empty((2 * capacity, 13))
-        self._begin = self._end = 0  # the buffered span of both
-        self._stamp_ns, self._states = self._stamp_buffer[:0], self._state_buffer[:0]  # views of it
+        # per state: position (3) [m], orientation (4, in one hemisphere along the buffer), twist (6)
+        self._buffer = _NewestRows(capacity, 13)
         self.rejected = 0  # states not newer than the newest buffered one
+
+    @property
+    def _stamp_ns(self) -> np.ndarray:
+        return self._buffer.stamps
+
+    @property
+    def _states(self) -> np.ndarray:
+        return self._buffer.rows
 
     @property
     def span_ns(self) -> tuple[int, int] | None:
@@ -427,31 +459,16 @@ class PoseInterpolator:
         newest = self._stamp_ns[-1] if held else np.iinfo(np.int64).min
         keep = stamp_ns > (newest if m == 1 else np.maximum.accumulate(np.concatenate([[newest], stamp_ns[:-1]])))
         keep &= np.isfinite(pose.sum(axis=1) + speed.sum(axis=1))  # a sum of finite numbers is finite
-        accepted = kept = int(np.count_nonzero(keep))
+        kept = int(np.count_nonzero(keep))
         self.rejected += m - kept
         if not kept:
             return 0
         if kept < m:
             stamp_ns, pose, speed = stamp_ns[keep], pose[keep], speed[keep]
-        if kept >= self.capacity:
-            stamp_ns, pose, speed, held = stamp_ns[-self.capacity:], pose[-self.capacity:], speed[-self.capacity:], 0
-            kept = self.capacity
-        previous = self._states[-1, 3:7].copy() if held else None
-        if not held:
-            self._begin = self._end = 0
-        elif self._end + kept > len(self._stamp_buffer):  # full: the newest states to the front
-            held = min(held, self.capacity - kept)
-            self._stamp_buffer[:held] = self._stamp_buffer[self._end - held:self._end]
-            self._state_buffer[:held] = self._state_buffer[self._end - held:self._end]
-            self._end = held
-        end = self._end + kept
-        self._stamp_buffer[self._end:end] = stamp_ns
-        rows = self._state_buffer[self._end:end]
-        rows[:, :3], rows[:, 7:] = pose[:, :3], speed
-        rows[:, 3:7] = continuous_quaternions(quat_from_rotvec(pose[:, 3:]), previous)
-        self._begin, self._end = max(self._end - held, end - self.capacity), end
-        self._stamp_ns, self._states = self._stamp_buffer[self._begin:end], self._state_buffer[self._begin:end]
-        return accepted
+        previous = self._states[-1, 3:7] if held else None
+        quaternion = continuous_quaternions(quat_from_rotvec(pose[:, 3:]), previous)
+        self._buffer.append(stamp_ns, np.concatenate([pose[:, :3], quaternion, speed], axis=1))
+        return kept
 
     def interpolate(self, query_ns: np.ndarray) -> PoseSamples:
         """Pose and twist at the query host times [epoch ns] (module docstring: flags)."""
