@@ -2,8 +2,8 @@
 
 One block of F/T samples (with the robot state already interpolated to each sample's time) goes
 
-    tare / holder gravity → sensor-to-root mapping → [full-rate estimators, e.g. the UIO]
-    → decimation to the estimation rate → [decimated estimators, e.g. quasi-static WLS]
+    tare / holder gravity → [sensor-to-root mapping → full-rate estimators, e.g. the UIO]
+    → decimation to the estimation rate → sensor-to-root mapping → [decimated estimators, e.g. quasi-static WLS]
     → alignment to the slowest estimator's lag → contact point (eq. 21) and its filtered rate (eq. 23)
     → surface normal (eq. 30–32) → validity
 
@@ -12,9 +12,11 @@ devices, ``flexserve reproduce`` and replay feed it from simulations or recordin
 The first estimator named in the configuration is the *primary*: it drives the contact point and
 the normal; the others are computed beside it for comparison.
 
-Columnar throughout: the TCP orientation is converted once per block (rotation vector → quaternion
-and matrix for the raw samples, the window-mean quaternion → matrix and rotation vector for the
-estimates), and every estimator, the holder's gravity and the contact kinematics share those.
+Columnar throughout: the TCP orientation arrives as quaternions (interpolated per sample by
+:class:`~flexserve.core.timesync.PoseInterpolator`), is averaged per window as quaternions and turned
+into a matrix and a rotation vector once per window, shared by every estimator and the contact
+kinematics. The sensor-to-root mapping is linear, so it is applied to the window means (and to
+every sample only for a full-rate estimator).
 Estimators are held through :class:`~flexserve.estimation.estimator.Estimator`: typed blocks in
 and out. A smoother's estimates trail its inputs (``lag_steps``); everything in one output is
 aligned to the largest lag, so each estimate is stamped with the time it describes.
