@@ -480,12 +480,12 @@ class PoseInterpolator:
             return PoseSamples(nan3, identity, nan3.copy(), nan3.copy(), np.zeros(n, bool), np.zeros(n, bool))
         stamps, states = self._stamp_ns, self._states
         # bracketing states i, i+1 (clipped; out-of-span rows are handled below)
-        i = np.searchsorted(stamps, query_ns, side="right") - 1
-        np.clip(i, 0, max(m - 2, 0), out=i)
+        i = np.maximum(np.minimum(np.searchsorted(stamps, query_ns, side="right") - 1, m - 2), 0)
         j = np.minimum(i + 1, m - 1)
         start, end = states[i], states[j]
         dt = (stamps[j] - stamps[i]).astype(np.float64)
-        frac = np.clip(np.divide((query_ns - stamps[i]).astype(np.float64), dt, out=np.zeros(n), where=dt > 0), 0.0, 1.0)
+        frac = np.divide((query_ns - stamps[i]).astype(np.float64), dt, out=np.zeros(n), where=dt > 0)
+        np.minimum(np.maximum(frac, 0.0, out=frac), 1.0, out=frac)  # np.clip's Python wrapper costs more
         out = start + frac[:, None] * (end - start)  # position and twist linear
         out[:, 3:7] = quat_slerp(start[:, 3:7], end[:, 3:7], frac)
         valid = (query_ns >= stamps[0]) & (query_ns <= stamps[-1]) & (dt <= self._max_gap_ns)
