@@ -35,6 +35,7 @@ RDT_RECORD = struct.Struct(">IIIiiiiii")  # rdt_sequence, ft_sequence, status, F
 RDT_START_STREAM = struct.pack(">HHI", 0x1234, 0x0002, 0)
 RDT_STOP = struct.pack(">HHI", 0x1234, 0x0000, 0)
 RTDE_HEADER = struct.Struct(">HB")
+TARGET_CORE_SHARE = 0.35  # plant + simulated Axia80 + simulated UR controller together (issue 11)
 RTDE_OUTPUTS = (
     "timestamp,actual_TCP_pose,actual_TCP_speed,actual_q,actual_qd,actual_TCP_force,"
     "target_TCP_pose,robot_mode,safety_mode,runtime_state"
@@ -185,7 +186,8 @@ def main() -> None:
           f"arrival gaps > 1 ms: {np.mean(gaps > 1.0):.2%} of datagrams, p99 {np.percentile(gaps, 99):.2f} ms, "
           f"max {gaps.max():.1f} ms")  # fmt: skip
     print(f"  RTDE  {len(rtde.timestamps) / window:8.1f} packages/s of 500; {int(np.sum(steps != 1))} steps other than one cycle")
-    print(f"  CPU of the simulator: {(sum(cpu1.values()) - sum(cpu0.values())) / window:.1%} of one core over the window")
+    print(f"  CPU of the simulator: {(sum(cpu1.values()) - sum(cpu0.values())) / window:.1%} of one core over the window "
+          f"(target for the membrane: <= {TARGET_CORE_SHARE:.0%}, with 0 padded samples and 0 late blocks)")
     print("    " + ", ".join(f"{roles[pid]} {(cpu1.get(pid, 0.0) - cpu0.get(pid, 0.0)) / window:.1%}" for pid in tree))
     shares = [(threads1[tid] - threads0.get(tid, 0.0)) / window for tid in sorted(threads1)]
     print("    devices' process by thread, in start order (main, plant receiver, Axia80, [web page,] RTDE): "

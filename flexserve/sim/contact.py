@@ -71,7 +71,9 @@ class ContactState:
     force_world_N (S, 3): force of the surface on the tip. penetration_m (S): delta (< 0 above the
     surface). in_contact (S): the normal force is positive. normal_world (S, 3): true upward unit
     normal under the tip. point_world_m (S, 3): contact point on the surface, tip + delta n (first
-    order). d_force_d_position / d_force_d_velocity (S, 3, 3): dF/dr [N/m] and dF/dv [N s/m].
+    order). jacobian (S, 3, 6): [dF/dr | dF/dv] [N/m, N s/m], one array so that the plant turns
+    both into its own frame with one product; :attr:`d_force_d_position` and
+    :attr:`d_force_d_velocity` are its halves.
     """
 
     force_world_N: np.ndarray
@@ -79,8 +81,17 @@ class ContactState:
     in_contact: np.ndarray
     normal_world: np.ndarray
     point_world_m: np.ndarray
-    d_force_d_position: np.ndarray
-    d_force_d_velocity: np.ndarray
+    jacobian: np.ndarray
+
+    @property
+    def d_force_d_position(self) -> np.ndarray:
+        """dF/dr (S, 3, 3) [N/m]."""
+        return self.jacobian[..., :3]
+
+    @property
+    def d_force_d_velocity(self) -> np.ndarray:
+        """dF/dv (S, 3, 3) [N s/m]."""
+        return self.jacobian[..., 3:]
 
 
 _EYE3 = np.eye(3)
@@ -92,43 +103,126 @@ def contact_force(
     surface: HeightField,
     params: ContactParameters = ContactParameters(),
 ) -> ContactState:
-    """Force of ``surface`` on tips at ``tip_position_m`` moving at ``tip_velocity_m_s`` ((..., 3), world)."""
-    r = np.asarray(tip_position_m, dtype=float)
-    v = np.asarray(tip_velocity_m_s, dtype=float)
-    n = np.asarray(surface.normal(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape)
-    delta = (np.asarray(surface.height(r[..., 0], r[..., 1]), dtype=float).reshape(r.shape[:-1]) - r[..., 2]) * n[
-        ..., 2
-    ]
-    normal_speed = np.sum(n * v, axis=-1)
+    """Force of ``surface`` on tips at ``tip_position_m`` moving at ``tip_velocity_m_s`` ((..., 3), world).
+
+    The tips are evaluated as one flat batch (the plant's hot path: one call per Newton step of a
+    block), the surface's height and normal in one pass where it can (:class:`TabulatedSurface`).
+    """
+    r_in = np.asarray(tip_position_m, dtype=float)
+    shape = r_in.shape[:-1]
+    r = r_in.reshape(-1, 3)
+    v = np.asarray(tip_velocity_m_s, dtype=float).reshape(-1, 3)
+    height, n = height_and_normal(surface, r[:, :2])
+    delta = (height - r[:, 2]) * n[:, 2]
+    normal_speed = np.einsum("ij,ij->i", n, v)
     f_normal = params.stiffness_N_m * delta - params.damping_Ns_m * normal_speed
     active = (delta > 0.0) & (f_normal > 0.0)  # otherwise lift-off: no force, no stiffness
     f_normal = np.where(active, f_normal, 0.0)
 
-    v_t = v - normal_speed[..., None] * n
-    slip = np.sqrt(np.sum(v_t * v_t, axis=-1))
+    v_t = v - normal_speed[:, None] * n
+    slip = np.sqrt(np.einsum("ij,ij->i", v_t, v_t))
     v_s = params.slip_speed_m_s
     ratio = slip / v_s
     small = ratio < 1e-4
-    safe = np.where(small, 1.0, ratio)
+    any_small = bool(small.any())  # at rest: the series below; while sliding, the closed forms alone
+    safe = np.where(small, 1.0, ratio) if any_small else ratio
     tanh = np.tanh(safe)
     # phi(s) = tanh(s / v_s) / s and phi'(s) / s, by their series near s = 0; sech^2 = 1 - tanh^2
-    phi = np.where(small, 1.0 - ratio**2 / 3.0, tanh / safe) / v_s
-    dphi_over_s = np.where(small, -2.0 / 3.0, (safe * (1.0 - tanh * tanh) - tanh) / safe**3) / v_s**3
+    phi = tanh / safe
+    dphi_over_s = (safe * (1.0 - tanh * tanh) - tanh) / safe**3
+    if any_small:
+        phi = np.where(small, 1.0 - ratio**2 / 3.0, phi)
+        dphi_over_s = np.where(small, -2.0 / 3.0, dphi_over_s)
+    phi /= v_s
+    dphi_over_s /= v_s**3
     mu = params.friction_coefficient
-    lever = n - (mu * phi)[..., None] * v_t  # dF / d f_n
-    force = f_normal[..., None] * lever
+    lever = n - (mu * phi)[:, None] * v_t  # dF / d f_n
+    force = f_normal[:, None] * lever
 
-    # Jacobians, surface curvature dn/dr neglected: d f_n/dr = -k n and d f_n/dv = -c n while active
-    on = active[..., None, None]
-    lever_n = lever[..., :, None] * n[..., None, :]
-    friction_rate = phi[..., None, None] * (_EYE3 - n[..., :, None] * n[..., None, :]) + dphi_over_s[
-        ..., None, None
-    ] * (v_t[..., :, None] * v_t[..., None, :])
-    d_force_d_position = np.where(on, -params.stiffness_N_m * lever_n, 0.0)
-    d_force_d_velocity = np.where(
-        on, -params.damping_Ns_m * lever_n - (mu * f_normal)[..., None, None] * friction_rate, 0.0
+    # [dF/dr | dF/dv], surface curvature dn/dr neglected: d f_n/dr = -k n and d f_n/dv = -c n while
+    # active; the friction's own rate mu f_n (phi (I - n n^T) + phi'/s v_t v_t^T) is zero off contact
+    off = np.where(active, -1.0, 0.0)
+    gains = np.concatenate([params.stiffness_N_m * n, params.damping_Ns_m * n], axis=1)
+    jacobian = (off[:, None] * lever)[:, :, None] * gains[:, None, :]
+    friction = mu * f_normal
+    jacobian[:, :, 3:] -= (friction * phi)[:, None, None] * (_EYE3 - n[:, :, None] * n[:, None, :]) + (
+        friction * dphi_over_s
+    )[:, None, None] * (v_t[:, :, None] * v_t[:, None, :])
+    return ContactState(
+        force.reshape(shape + (3,)),
+        delta.reshape(shape),
+        active.reshape(shape),
+        n.reshape(shape + (3,)),
+        (r + delta[:, None] * n).reshape(shape + (3,)),
+        jacobian.reshape(shape + (3, 6)),
     )
-    return ContactState(force, delta, active, n, r + delta[..., None] * n, d_force_d_position, d_force_d_velocity)
+
+
+def height_and_normal(surface: HeightField, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Height (n,) [m] and upward unit normal (n, 3) of ``surface`` at the points xy_m (n, 2):
+    in one pass for a :class:`TabulatedSurface`, else from ``height`` and ``normal``."""
+    if isinstance(surface, TabulatedSurface):
+        return surface.height_and_normal(xy_m)
+    x, y = xy_m[:, 0], xy_m[:, 1]
+    height = np.asarray(surface.height(x, y), dtype=float).reshape(x.shape)
+    return height, np.asarray(surface.normal(x, y), dtype=float).reshape(x.shape + (3,))
+
+
+class _UniformBicubic:
+    """Height and gradient of an interpolating bicubic spline where its knots are uniform, in numpy.
+
+    FITPACK's per-call overhead is larger than the arithmetic for a block of points, and it needs
+    one call for the height and one for each slope. Inside the knots' uniform part (all but three
+    grid cells at each edge), each of the spline's B-splines is the uniform cubic one, so on the
+    cell with local coordinate u in [0, 1) the four that are non-zero are
+    [1, u, u^2, u^3] @ ``BASIS`` (and their derivatives [0, 1, 2u, 3u^2] @ ``BASIS`` / h):
+    the height is sum_ab c[i + a, j + b] Bx_a(u) By_b(v) over the cell's 4 x 4 coefficients, the
+    slopes the same with one factor differentiated. :meth:`evaluate` returns None when a point lies
+    outside that part (the caller then asks FITPACK).
+    """
+
+    #: Uniform cubic B-spline pieces, rows: powers u^0..u^3, columns: the four B-splines on a cell.
+    BASIS = np.array([[1.0, 4.0, 1.0, 0.0], [-3.0, 0.0, 3.0, 0.0], [3.0, -6.0, 3.0, 0.0], [-1.0, 3.0, -3.0, 1.0]]) / 6.0
+    _POWERS = np.arange(4.0)
+
+    def __init__(self, spline: RectBivariateSpline) -> None:
+        knots = spline.get_knots()
+        if spline.degrees != (3, 3):
+            raise ValueError("_UniformBicubic: needs a bicubic spline")
+        self._origin = np.empty(2)
+        self._spacing = np.empty(2)
+        self._last_cell = np.empty(2)
+        for axis, t in enumerate(knots):
+            # not-a-knot: t[4:-4] are the grid points but the second and the second-last; cells whose
+            # four B-splines all lie on them are k = 3 .. len(t) - 13 counted from t[4]
+            uniform = t[4:-4]
+            spacing = (uniform[-1] - uniform[0]) / (len(uniform) - 1)
+            if len(uniform) < 17 or not np.allclose(np.diff(uniform), spacing, rtol=1e-6, atol=0.0):
+                raise ValueError("_UniformBicubic: the spline's interior knots are not uniform")
+            self._origin[axis], self._spacing[axis], self._last_cell[axis] = uniform[0], spacing, len(t) - 13
+        columns = len(knots[1]) - 4
+        self._coefficients = spline.get_coeffs()  # row-major (x, y)
+        self._columns = columns
+        self._cell_offsets = (np.arange(4)[:, None] * columns + np.arange(4)[None, :]).ravel()
+        derivative = np.zeros((4, 4))
+        derivative[:3] = self.BASIS[1:] * np.arange(1.0, 4.0)[:, None]  # d/du of the power basis
+        self._basis = np.concatenate([self.BASIS, derivative], axis=1)  # (4, 8): values | d/du
+
+    def evaluate(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(height (n,) [m], gradient (n, 2) (dz/dx, dz/dy)) at points xy_m (n, 2), or None if one
+        lies outside the uniform part."""
+        n = xy_m.shape[0]
+        scaled = (xy_m - self._origin) / self._spacing  # (n, 2) in cells from t[4]
+        cell = np.floor(scaled)
+        if cell.min() < 3.0 or (cell - self._last_cell).max() > 0.0:
+            return None
+        basis = ((scaled - cell)[:, :, None] ** self._POWERS) @ self._basis  # (n, 2, 8): B(u) | dB/du per axis
+        index = cell.astype(np.intp) + 1  # the cell's first B-spline: cell k (from t[4]) is knot interval 4 + k
+        first = index[:, 0] * self._columns + index[:, 1]
+        coefficients = self._coefficients[first[:, None] + self._cell_offsets].reshape(n, 4, 4)
+        bx, by = basis[:, 0].reshape(n, 2, 4), basis[:, 1].reshape(n, 2, 4)
+        product = bx @ coefficients @ by.transpose(0, 2, 1)  # (n, 2, 2): [[z, z_v], [z_u, z_uv]]
+        return product[:, 0, 0], product[:, (1, 0), (0, 1)] / self._spacing
 
 
 class TabulatedSurface:
@@ -136,6 +230,7 @@ class TabulatedSurface:
 
     The normal comes from the spline's own gradient, so force and normal stay consistent. Outside
     the grid the spline is not extrapolated: the surface's own values are used there (rarely hit).
+    :meth:`height_and_normal` evaluates both for a batch of points at once (the contact's path).
     """
 
     def __init__(
@@ -159,6 +254,7 @@ class TabulatedSurface:
         # derivative splines built once: evaluating with dx/dy re-derives the spline on every call
         self._slope_x = self._spline.partial_derivative(1, 0)
         self._slope_y = self._spline.partial_derivative(0, 1)
+        self._uniform = _UniformBicubic(self._spline) if min(nx, ny) >= 17 else None
 
     def _inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return (x >= self._bounds[0]) & (x <= self._bounds[1]) & (y >= self._bounds[2]) & (y <= self._bounds[3])
@@ -191,6 +287,20 @@ class TabulatedSurface:
             normal[~inside] = self.source.normal(x[~inside], y[~inside])
         return normal
 
+    def height_and_normal(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Height (n,) [m] and upward unit normal (n, 3) at points xy_m (n, 2), in one pass where it can."""
+        fast = None if self._uniform is None else self._uniform.evaluate(xy_m)
+        if fast is None:  # near or beyond the grid's edges
+            x, y = xy_m[:, 0], xy_m[:, 1]
+            return self.height(x, y), self.normal(x, y)
+        height, gradient = fast
+        normal = np.empty((len(height), 3))
+        np.negative(gradient, out=normal[:, :2])
+        normal[:, 2] = 1.0
+        normal /= np.sqrt(np.einsum("ij,ij->i", normal, normal))[:, None]
+        return height, normal
+
     def height_above(self, points_m: np.ndarray) -> np.ndarray:
         points_m = np.asarray(points_m, dtype=float)
         return points_m[..., 2] - self.height(points_m[..., 0], points_m[..., 1])
+

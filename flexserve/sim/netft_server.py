@@ -287,7 +287,10 @@ class SimulatedAxia80:
         self._failure: BaseException | None = None
         self._si_per_count = self.config.calibration.si_per_count()
         self._records = np.zeros(self._max_batch, dtype=RECORD_DTYPE)  # the send buffer
-        self._record_bytes = memoryview(self._records.view(np.uint8))
+        record_bytes = memoryview(self._records.view(np.uint8))
+        self._datagrams = [record_bytes[i : i + RECORD_SIZE] for i in range(0, len(record_bytes), RECORD_SIZE)]
+        self._ramp = np.arange(self._max_batch, dtype=np.int64)  # record offsets within one batch
+        self._ft_step = self.config.internal_rate_hz / self.config.rate_hz  # internal samples per record
 
     @property
     def _max_batch(self) -> int:
@@ -456,28 +459,31 @@ class SimulatedAxia80:
         self._stream = None
 
     def _sample_and_send(self, first_sample: int, n: int) -> None:
-        cfg, c = self.config, self._counters
+        c = self._counters
         wrench, status = self.source.next_wrenches(n)
         wrench = np.asarray(wrench, dtype=np.float64)
         status = np.asarray(status, dtype=np.uint32)
         if wrench.shape != (n, 6) or status.shape != (n,):
             raise ValueError(f"WrenchSource.next_wrenches({n}) returned shapes {wrench.shape}, {status.shape}")
         raw = np.rint(wrench / self._si_per_count).astype(np.int64)  # Calibration.si_to_counts, factors kept
-        self._last_raw = raw[-1].copy()
+        self._last_raw = raw[-1]
         c.samples += n
         stream = self._stream
         if stream is None:
             return
         m = n if stream.remaining is None else min(n, stream.remaining)
         faults = self._faults
-        ft_step = cfg.internal_rate_hz / cfg.rate_hz
-        ft = np.floor(np.arange(first_sample, first_sample + m) * ft_step).astype(np.int64) % SEQUENCE_MODULUS
+        ramp = self._ramp[:m]
+        if self._ft_step == 1.0:  # one internal sample per record (the default): ft_sequence = sample index
+            ft = (first_sample + ramp) % SEQUENCE_MODULUS
+        else:
+            ft = np.floor((first_sample + ramp) * self._ft_step).astype(np.int64) % SEQUENCE_MODULUS
         if faults.stall_ft_sequence:
             frozen = int(ft[0]) if self._last_ft_sent is None else self._last_ft_sent
             c.ft_stalled_records += m if self._last_ft_sent is not None else m - 1
             ft = np.full(m, frozen, dtype=np.int64)
         self._last_ft_sent = int(ft[-1])
-        rdt = np.arange(stream.next_rdt, stream.next_rdt + m, dtype=np.int64) % SEQUENCE_MODULUS
+        rdt = (stream.next_rdt + ramp) % SEQUENCE_MODULUS
         stream.next_rdt = int(rdt[-1] + 1) % SEQUENCE_MODULUS
         if stream.remaining is not None:
             stream.remaining -= m
@@ -495,11 +501,11 @@ class SimulatedAxia80:
     def _send_each(self, m: int, owner: tuple[str, int]) -> None:
         """The first m records of the send buffer, one datagram each, straight to the socket."""
         assert self._sock is not None
-        sendto, view, c = self._sock.sendto, self._record_bytes, self._counters
+        sendto, c = self._sock.sendto, self._counters
         sent = 0
-        for start in range(0, m * RECORD_SIZE, RECORD_SIZE):
+        for datagram in self._datagrams[:m]:
             try:
-                sendto(view[start : start + RECORD_SIZE], owner)
+                sendto(datagram, owner)
                 sent += 1
             except OSError:
                 c.send_errors += 1

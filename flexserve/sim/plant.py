@@ -4,7 +4,7 @@ Block by block of sensor samples (7812 Hz default) the plant
 
 1. takes the TCP pose and twist from the scenario (vectorised per block, robot base frame);
 2. places the tip: r_tip = p_tcp + R_tcp (r_tcp_nozzle + R_tcp_nozzle e_r), e_r from the fine
-   :class:`~flexserve.sim.beam_plant.BeamPlant`'s q (``model.tip_position``, eq. 22/25);
+   :class:`~flexserve.sim.beam_plant.BeamPlant`'s q (eqs. 22/25/26, for the whole block at once);
 3. solves the contact forces of a whole block implicitly: with the axial force held over the block
    the first-order-hold beam is linear, X = X_free + H U, so a damped Newton iteration on all
    transverse tip forces U = (f_y, f_z) of the block at once, with the contact Jacobians, keeps the
@@ -30,10 +30,12 @@ import collections
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
+import scipy.linalg.lapack
 from scipy.spatial.transform import Rotation
 
 from flexserve.devices.rdt import RdtStatus
-from flexserve.model import BeamParameters, ToolMount
+from flexserve.model import BeamModel, BeamParameters, ToolMount
 from flexserve.sim.beam_plant import BeamPlant
 from flexserve.sim.contact import (
     ContactParameters,
@@ -162,12 +164,42 @@ def status_bits(wrench_sensor: np.ndarray, config: PlantConfig) -> np.ndarray:
     """
     w = np.atleast_2d(wrench_sensor)
     r = np.asarray(config.ft_range, dtype=float)
-    use_xy = np.hypot(w[:, 0], w[:, 1]) / r[0] + np.abs(w[:, 5]) / r[5]
-    use_z = np.abs(w[:, 2]) / r[2] + np.hypot(w[:, 3], w[:, 4]) / r[3]
-    status = np.zeros(w.shape[0], dtype=np.uint32)
-    status[np.maximum(use_xy, use_z) > config.out_of_range_fraction] |= np.uint32(FT_OUT_OF_RANGE_STATUS)
-    status[np.any(np.abs(w) > config.gage_limit_fraction * r, axis=1)] |= np.uint32(GAGE_OUT_OF_RANGE_STATUS)
-    return status
+    use = np.abs(w) / r  # each axis's share of its range
+    use_xy = np.hypot(w[:, 0], w[:, 1]) / r[0] + use[:, 5]
+    use_z = use[:, 2] + np.hypot(w[:, 3], w[:, 4]) / r[3]
+    over = np.maximum(use_xy, use_z) > config.out_of_range_fraction
+    saturated = use.max(axis=1) > config.gage_limit_fraction
+    return (over * np.uint32(FT_OUT_OF_RANGE_STATUS)) | (saturated * np.uint32(GAGE_OUT_OF_RANGE_STATUS))
+
+
+class _BlockResponse:
+    """What a block of n samples needs of one lifted beam: H laid out as rows for X = X_free + U @
+    rows, the response steps S[m], and the contact Jacobian's constant parts.
+
+    ``derivatives`` (n, 6, 2n) are the derivatives of the tip offset e and its rate (nozzle frame)
+    with respect to U[p, j], rows [e_x, de_x/dt, e_y, e_z, de_y/dt, de_z/dt]: the transverse rows
+    are the tip's deflection and rate responses (constant); the two axial rows depend on the state
+    and are gathered into place on each evaluation from ``axial_product``, the product of the
+    response steps S[m] with the state's U_L terms (one matrix product per evaluation, using that
+    H[b, j] = S[b - j] is Toeplitz), through ``axial_gather``.
+    """
+
+    def __init__(self, H: np.ndarray, responses: np.ndarray, n_dof: int) -> None:
+        n, _, ns = H.shape
+        self.rows = np.ascontiguousarray(H.transpose(1, 0, 2)).reshape(n, -1)  # for X = X_free + U @ rows
+        self.responses = np.ascontiguousarray(responses[:n])  # S[m] (n, ns)
+        tip, tip_rate = H[:, :, n_dof - 2], H[:, :, 2 * n_dof - 2]
+        self.tip_speed_response = np.ascontiguousarray(tip_rate.T)  # transverse tip speeds change by dU @ this
+        derivatives = np.zeros((n, 6, 2, n))
+        derivatives[:, 2, 0] = derivatives[:, 3, 1] = tip
+        derivatives[:, 4, 0] = derivatives[:, 5, 1] = tip_rate
+        self.derivatives = derivatives.reshape(n, 6, 2 * n)  # its rows [:2] are rewritten per evaluation
+        # scratch, its non-zero parts written on each evaluation (no views of it are kept: a deep
+        # copy or a pickle of the plant would part a view from its base)
+        self.axial_weights = np.zeros((ns, n, 4))  # -U_L q and -U_L qdot terms per sample
+        self.axial_product = np.zeros(n * 4 * n + 1)  # S @ weights, and a zero for j > b
+        b, kind, p, j = np.ix_(np.arange(n), np.arange(2), np.arange(2), np.arange(n))
+        self.axial_gather = np.where(j <= b, (b - j) * 4 * n + b * 4 + kind * 2 + p, n * 4 * n).reshape(n, 2, 2 * n)
 
 
 class _LiftedBeam:
@@ -184,6 +216,7 @@ class _LiftedBeam:
     def __init__(self, beam: BeamPlant, p_N: float, max_block: int) -> None:
         phi, gamma0, gamma1, c, d = beam.discretisation(p_N)
         ns = phi.shape[0]
+        self._n_dof = beam.model.n_dof
         self.phi_t, self.gamma_a, self.c_t, self.d = phi.T.copy(), gamma0 - gamma1, c.T.copy(), d
         responses = np.empty((max_block, ns))
         responses[0] = response = gamma1
@@ -194,16 +227,16 @@ class _LiftedBeam:
             responses[m] = response
             powers[m] = powers[m - 1] @ self.phi_t
         self._powers = powers.transpose(1, 0, 2).reshape(ns, max_block * ns)
+        self._responses = responses
         lag = np.subtract.outer(np.arange(max_block), np.arange(max_block))
         self._toeplitz_full = np.where((lag >= 0)[:, :, None], responses[np.clip(lag, 0, None)], 0.0)
-        self._toeplitz: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._blocks: dict[int, _BlockResponse] = {}
 
-    def toeplitz(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """H (n, n, 2N) for a block of n samples, and H laid out as (n, n 2N) for ``U @ H``."""
-        if n not in self._toeplitz:
-            H = np.ascontiguousarray(self._toeplitz_full[:n, :n])
-            self._toeplitz[n] = (H, np.ascontiguousarray(H.transpose(1, 0, 2)).reshape(n, -1))
-        return self._toeplitz[n]
+    def block(self, n: int) -> _BlockResponse:
+        """H and the Jacobian's constant parts for a block of n samples (kept per n)."""
+        if n not in self._blocks:
+            self._blocks[n] = _BlockResponse(self._toeplitz_full[:n, :n], self._responses, self._n_dof)
+        return self._blocks[n]
 
     def free_response(self, x: np.ndarray, u: np.ndarray, n: int) -> np.ndarray:
         """X_free (2, n, 2N): the next n states if the new forces were zero."""
@@ -214,6 +247,31 @@ class _LiftedBeam:
     def reaction(self, states: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """Q_m = C x + D u (eq. 17) as (n, 2, 2) from X (2, n, 2N) and U (2, n)."""
         return (states @ self.c_t + forces[:, :, None] * self.d).transpose(1, 0, 2)
+
+
+class _TipKinematics:
+    """The nozzle-frame tip offset and its rate from block states X (2, n, 2N) (eqs. 22, 25, 26):
+    e = (L - u(L), w_y(L), w_z(L)) with u(L) = 1/2 sum_planes q^T U_L q, and its rate
+    (-sum q^T U_L qdot, wdot_y(L), wdot_z(L)), U_L = K_geo. :meth:`offsets` also returns
+    [U_L q | U_L qdot] (2, n, 2N), which the contact Jacobian reuses."""
+
+    def __init__(self, model: BeamModel) -> None:
+        n_dof = model.n_dof
+        self.n_dof = n_dof
+        self._tip_dofs = np.array([n_dof - 2, 2 * n_dof - 2])  # w(L) and its rate in the state
+        self._geometric = scipy.linalg.block_diag(model.K_geo, model.K_geo)  # (2N, 2N) on [q | qdot]
+        self._axial_origin = np.array([model.length_m, 0.0])
+        self._axial_gain = np.array([0.5, 1.0])
+
+    def offsets(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """([e; edot] (n, 2, 3) [m, m/s], [U_L q | U_L qdot] (2, n, 2N))."""
+        n_dof, n = self.n_dof, X.shape[1]
+        geometric = X @ self._geometric
+        quadratic = np.matmul(X.reshape(2, n, 2, n_dof), geometric[:, :, :n_dof, None])[..., 0].sum(axis=0)  # q^T U_L [q, qdot]
+        tip = np.empty((n, 2, 3))
+        tip[:, :, 0] = self._axial_origin - self._axial_gain * quadratic
+        tip[:, :, 1:] = X[:, :, self._tip_dofs].transpose(1, 2, 0)
+        return tip, geometric
 
 
 class Plant:
@@ -242,8 +300,12 @@ class Plant:
         unit = np.eye(5)
         self._root_to_wrench = np.concatenate(cfg.mount.root_to_wrench(unit[:, 1:].reshape(5, 2, 2), unit[:, 0]), axis=1)
         self._lifted_cache: collections.OrderedDict[int, _LiftedBeam] = collections.OrderedDict()
+        self._tip = _TipKinematics(self.model)
+        self._sample_numbers = np.arange(1.0, cfg.max_block_samples + 1.0)  # k - samples for the next block
         self._orientation_key: bytes | None = None  # rotation vector of the cached constant orientation
         self._orientation_one: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
+        self._frame_key: bytes | None = None  # orientation of the kept contact frame
+        self._frame_one = np.eye(6)
 
     @property
     def time_s(self) -> float:
@@ -263,20 +325,17 @@ class Plant:
         return cache[key]
 
     def _orientation(self, rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """R_world_nozzle (n, 3, 3), the TCP -> nozzle-root lever (n, 3) [m] and the holder's weight
-        on the sensor (n, 6) [N, N m], for the TCP orientations of a block.
-
-        A block whose TCP orientation does not change (the slides, the held sinusoid) gets views
-        of one set of matrices, kept for the next such block.
-        """
-        n = len(rotvec)
-        if np.array_equal(rotvec, np.broadcast_to(rotvec[0], rotvec.shape)):
+        """R_world_nozzle, the TCP -> nozzle-root lever [m] and the holder's weight on the sensor
+        [N, N m] for the TCP orientations of a block: (n, 3, 3), (n, 3), (n, 6), or (3, 3), (3,),
+        (6,) for a block whose TCP orientation does not change (the slides, the held sinusoid),
+        kept for the next such block; the products below take either form."""
+        if (rotvec == rotvec[0]).all():
             key = rotvec[0].tobytes()
             if self._orientation_key != key:
                 self._orientation_key = key
-                self._orientation_one = self._frames(Rotation.from_rotvec(rotvec[0]).as_matrix()[None])
-            R_wn, lever, weight = self._orientation_one
-            return np.broadcast_to(R_wn, (n, 3, 3)), np.broadcast_to(lever, (n, 3)), np.broadcast_to(weight, (n, 6))
+                R_wn, lever, weight = self._frames(Rotation.from_rotvec(rotvec[0]).as_matrix()[None])
+                self._orientation_one = (R_wn[0], lever[0], weight[0])
+            return self._orientation_one
         return self._frames(Rotation.from_rotvec(rotvec).as_matrix())
 
     def _frames(self, R_tcp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -290,14 +349,14 @@ class Plant:
         chunk = self.config.max_block_samples
         if n > chunk:
             return PlantBlock.concatenate([self.step(min(chunk, n - start)) for start in range(0, n, chunk)])
-        t = (self.samples + 1 + np.arange(n)) / self.config.sample_rate_hz
+        t = (self.samples + self._sample_numbers[:n]) / self.config.sample_rate_hz
         motion = self.scenario.motion(t)
         prescribed = self.scenario.tip_force_nozzle_N(t)
-        external = np.zeros((n, 3)) if prescribed is None else np.asarray(prescribed, dtype=float)
-        return self._solve_block(t, motion, external)
+        return self._solve_block(t, motion, None if prescribed is None else np.asarray(prescribed, dtype=float))
 
-    def _solve_block(self, t: np.ndarray, motion: TcpMotion, external: np.ndarray) -> PlantBlock:
-        """The samples at times ``t`` for this TCP motion and prescribed tip force; commits the state.
+    def _solve_block(self, t: np.ndarray, motion: TcpMotion, external: np.ndarray | None) -> PlantBlock:
+        """The samples at times ``t`` for this TCP motion and prescribed tip force (None: none);
+        commits the state.
 
         A contact solve that exhausts its budget (a stick-slip transition, a crease) is done again
         as two half blocks, each with its own budget, down to single samples (less coupling: the
@@ -306,34 +365,39 @@ class Plant:
         """
         cfg, model, beam, n = self.config, self.model, self.beam, len(t)
         R_wn, lever_root, weight = self._orientation(motion.rotvec)
+        R_nw = np.swapaxes(R_wn, -1, -2)
+        root = motion.position_m + lever_root
         surface = self.scenario.surface
         lifted = self._lifted()
         free = lifted.free_response(beam.x, beam.u, n)
-        H, H_rows = lifted.toeplitz(n)
+        response = lifted.block(n)
         contact: ContactState | None = None
         if surface is None:
-            force_nozzle, U = external, external[:, 1:].T.copy()  # prescribed forces only
+            force_nozzle = np.zeros((n, 3)) if external is None else external  # prescribed forces only
+            U = force_nozzle[:, 1:].T.copy()
         else:
-            block = _ContactBlock(
-                model,
-                cfg.contact,
-                surface,
-                free,
-                H,
-                H_rows,
-                R_wn,
-                motion.position_m + lever_root,
-                motion.velocity_m_s + _cross(motion.angular_velocity_rad_s, lever_root),
-                motion.angular_velocity_rad_s,
-                external,
-            )
+            omega = motion.angular_velocity_rad_s
+            rotating = bool(omega.any())
+            root_velocity = motion.velocity_m_s
+            if rotating:  # the root turns about the TCP: v_root = v_tcp + omega x lever
+                root_velocity = root_velocity + _cross(omega, np.broadcast_to(lever_root, omega.shape))
+            if R_wn.ndim == 2 and not rotating:  # the orientation's own frame, kept with it
+                if self._frame_key != self._orientation_key:
+                    self._frame_key, self._frame_one = self._orientation_key, _contact_frame(R_wn, None)
+                frame = self._frame_one
+            else:
+                frame = _contact_frame(R_wn, omega if rotating else None)
+            block = _ContactBlock(self._tip, cfg.contact, surface, free, response, R_wn, R_nw, frame, root, root_velocity,
+                                  omega if rotating else None, external)
             force_nozzle, U, contact, converged = self._solve_contact(block)
             if not converged:
                 if n > 1:
                     halves = (slice(None, n // 2), slice(n // 2, None))
-                    return PlantBlock.concatenate([self._solve_block(t[h], _rows(motion, h), external[h]) for h in halves])
+                    return PlantBlock.concatenate(
+                        [self._solve_block(t[h], _rows(motion, h), None if external is None else external[h]) for h in halves]
+                    )
                 self.unconverged_blocks += 1
-        X = free + (U @ H_rows).reshape(free.shape)
+        X = free + (U @ response.rows).reshape(free.shape)
         self._force_rate = U[:, -1] - (U[:, -2] if n > 1 else beam.u)
         beam.x, beam.u = X[:, -1].copy(), U[:, -1].copy()
         q, qdot = X[:, :, : model.n_dof].transpose(1, 0, 2), X[:, :, model.n_dof :].transpose(1, 0, 2)
@@ -347,8 +411,8 @@ class Plant:
         self.samples += n
         self.axial_clip_count += int(clipped.sum())
 
-        e_r = model.tip_position(q[:, 0], q[:, 1])
-        tip_world = motion.position_m + lever_root + (R_wn @ e_r[:, :, None])[:, :, 0]
+        tip, _ = self._tip.offsets(X)
+        tip_world = root + _rotate(tip[:, :1], R_nw)[:, 0]  # r_tip = p_tcp + R (r_tcp_nozzle + R_tcp_nozzle e_r)
         wrench_true = np.column_stack([p, reaction.reshape(n, 4)]) @ self._root_to_wrench + weight
         if contact is None:
             in_contact, penetration = np.zeros(n, dtype=bool), np.full(n, np.nan)
@@ -369,7 +433,7 @@ class Plant:
             normal_world=normal,
             penetration_m=penetration,
             in_contact=in_contact,
-            tip_force_world_N=(R_wn @ tip_force_nozzle[:, :, None])[:, :, 0],
+            tip_force_world_N=_rotate(tip_force_nozzle[:, None], R_nw)[:, 0],
             tip_force_nozzle_N=tip_force_nozzle,
             axial_clipped=clipped,
             root_reaction=reaction,
@@ -393,33 +457,42 @@ class Plant:
         n = block.free.shape[1]
         budget = cfg.max_contact_evaluations
         speed_step = SLIP_STEP_SPEEDS * cfg.contact.slip_speed_m_s
-        U = self.beam.u[:, None] + np.outer(self._force_rate, np.arange(1, n + 1))
+        U = self.beam.u[:, None] + np.outer(self._force_rate, self._sample_numbers[:n])
         residual, jacobian, force, state = block.evaluate(U)
-        merit, used = float(np.sum(residual * residual)), 1
+        merit, used = float(np.vdot(residual, residual)), 1
         while True:
             if jacobian is None:  # out of contact everywhere: no stiffness, the step is exact
                 self.contact_evaluations += used
                 return force, U + residual, state, True
-            dU = np.linalg.solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
-            if float(np.max(np.abs(dU))) < cfg.contact_tolerance_N:
-                force[:, 0] += np.einsum("kpj,pj->k", block.d_axial, dU)  # axial force, to first order
+            dU = _solve(jacobian, -residual.reshape(-1)).reshape(U.shape)
+            if np.abs(dU).max() < cfg.contact_tolerance_N:
+                force[:, 0] += block.d_axial @ dU.reshape(-1)  # axial force, to first order
                 self.contact_evaluations += used
                 return force, U + dU, state, True
             if used >= budget:
                 self.contact_evaluations += used
                 return force, U, state, False
-            speed_change = float(np.max(np.abs(dU @ block.tip_speed_response)))
+            speed_change = float(np.abs(dU @ block.response.tip_speed_response).max())
             step = min(1.0, speed_step / speed_change) if speed_change > 0 else 1.0
             while True:
                 trial = block.evaluate(U + step * dU)
                 used += 1
-                trial_merit = float(np.sum(trial[0] * trial[0]))
+                trial_merit = float(np.vdot(trial[0], trial[0]))
                 if trial_merit <= (1.0 - 1e-4 * step) * merit or used >= budget or step < 1e-3:
                     break
                 step *= 0.5
             U = U + step * dU
             residual, jacobian, force, state = trial
             merit = trial_merit
+
+
+def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """matrix^-1 rhs by LAPACK's dgesv (``np.linalg.solve``'s checks cost a good part of the solve
+    at this size); overwrites both. LinAlgError if the matrix is singular."""
+    _, _, solution, info = scipy.linalg.lapack.dgesv(matrix, rhs, overwrite_a=True, overwrite_b=True)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"contact Jacobian singular (dgesv info {info})")
+    return solution
 
 
 def _rows(motion: TcpMotion, rows: slice) -> TcpMotion:
@@ -438,67 +511,85 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def _rotate(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """rows (n, k, m) @ matrix for one (m, l) matrix shared by the block (one product of the
+    stacked rows) or one (n, m, l) per sample."""
+    if matrix.ndim == 2:
+        return (rows.reshape(-1, rows.shape[-1]) @ matrix).reshape(rows.shape[:-1] + matrix.shape[-1:])
+    return rows @ matrix
+
+
+#: Columns of the contact Jacobian's frame map in the order of ``_BlockResponse.derivatives``' rows:
+#: [e_x, de_x/dt, e_y, e_z, de_y/dt, de_z/dt] from [e (3), de/dt (3)].
+_DERIVATIVE_ORDER = [0, 3, 1, 2, 4, 5]
+
+
+def _contact_frame(R_wn: np.ndarray, omega: np.ndarray | None) -> np.ndarray:
+    """G = [[R, 0], [[omega]x R, R]] ((3, 3) R: (6, 6); (n, 3, 3): (n, 6, 6)), its columns in the
+    order of the tip derivatives: what a nozzle-frame change [de; d(edot)] does to [dr; dv]."""
+    frame = np.zeros(R_wn.shape[:-2] + (6, 6))
+    frame[..., :3, :3] = frame[..., 3:, 3:] = R_wn
+    if omega is not None:
+        wx, wy, wz = omega.T
+        zero = np.zeros(len(omega))
+        skew = np.stack([np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1)
+        frame[..., 3:, :3] = skew @ R_wn
+    return np.ascontiguousarray(frame[..., _DERIVATIVE_ORDER])
+
+
 class _ContactBlock:
     """The contact residual of one block as a function of its transverse tip forces U (2, B).
 
     The tip offset e = (L - u(L), w_y, w_z) and its rate (eqs. 25-26) follow from X = X_free + H U;
     the contact force at every tip is evaluated at once; residual = T^T F(U) + f_ext - U (nozzle
-    frame), with its Jacobian from the contact Jacobians and the exact dX/dU.
+    frame), with its Jacobian from the contact Jacobians and the exact dX/dU. A world offset
+    R de moves the tip by R de and its velocity by R d(edot) + omega x R de, so the nozzle-frame
+    force changes by R^T [dF/dr | dF/dv] G [de; d(edot)] with G = [[R, 0], [[omega]x R, R]].
     """
 
-    def __init__(self, model, contact, surface, free, H, H_rows, R_wn, root, root_velocity, omega, external) -> None:  # type: ignore[no-untyped-def]
-        n_dof, B = model.n_dof, free.shape[1]
-        self.model, self.contact, self.surface, self.free, self.H, self.H_rows = model, contact, surface, free, H, H_rows
-        self.tip_speed_response = H[:, :, 2 * n_dof - 2].T  # transverse tip speeds change by dU @ this
-        self.R_wn, self.root, self.root_velocity, self.omega, self.external = R_wn, root, root_velocity, omega, external
-        # tip derivatives w.r.t. U[p, j] in the nozzle frame: E (B, 3, 2, B) for e, Ed for its rate
-        self.E = np.zeros((B, 3, 2, B))
-        self.E[:, 1, 0] = self.E[:, 2, 1] = H[:, :, n_dof - 2]
-        self.Ed = np.zeros((B, 3, 2, B))
-        self.Ed[:, 1, 0] = self.Ed[:, 2, 1] = H[:, :, 2 * n_dof - 2]
-        self.rotating = bool(np.any(omega))
-        if self.rotating:
-            wx, wy, wz = (R_wn.transpose(0, 2, 1) @ omega[:, :, None])[:, :, 0].T  # omega in nozzle axes
-            zero = np.zeros(B)
-            self.omega_skew_nozzle = np.stack(
-                [np.stack([zero, -wz, wy], 1), np.stack([wz, zero, -wx], 1), np.stack([-wy, wx, zero], 1)], 1
-            )
-        self.eye = np.eye(2 * B)
-        self.d_axial = np.zeros((B, 2, B))
+    def __init__(self, tip, contact, surface, free, response, R_wn, R_nw, frame, root, root_velocity, omega, external) -> None:  # type: ignore[no-untyped-def]
+        self.tip, self.contact, self.surface, self.free, self.response = tip, contact, surface, free, response
+        self.R_wn, self.R_nw, self.root, self.root_velocity, self.external = R_wn, R_nw, root, root_velocity, external
+        self.omega = omega  # None when the tool does not turn
+        self.frame = frame
+        n = free.shape[1]
+        self.d_axial = np.zeros((n, 2 * n))
 
     def evaluate(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, ContactState]:
         """(residual (2, B), Jacobian (2B, 2B) or None out of contact, nozzle forces (B, 3), contact state)."""
-        model, n_dof, R_wn = self.model, self.model.n_dof, self.R_wn
-        X = self.free + (U @ self.H_rows).reshape(self.free.shape)
-        q, qd = X[:, :, :n_dof], X[:, :, n_dof:]
-        qU, qdU = q @ model.K_geo, qd @ model.K_geo  # U_L = K_geo (eq. 26)
-        e = np.stack([model.length_m - 0.5 * np.sum(qU * q, axis=(0, 2)), q[0, :, -2], q[1, :, -2]], axis=1)
-        ed = np.stack([-np.sum(qU * qd, axis=(0, 2)), qd[0, :, -2], qd[1, :, -2]], axis=1)
-        offset = (R_wn @ e[:, :, None])[:, :, 0]
-        velocity = self.root_velocity + (R_wn @ ed[:, :, None])[:, :, 0]
-        if self.rotating:
+        response, n_dof = self.response, self.tip.n_dof
+        X = self.free + (U @ response.rows).reshape(self.free.shape)
+        tip, geometric = self.tip.offsets(X)
+        world = _rotate(tip, self.R_nw)  # (B, 2, 3): R e, R edot
+        offset = world[:, 0]
+        velocity = self.root_velocity + world[:, 1]
+        if self.omega is not None:
             velocity += _cross(self.omega, offset)
         state = contact_force(self.root + offset, velocity, self.surface, self.contact)
-        force = (state.force_world_N[:, None, :] @ R_wn)[:, 0] + self.external  # nozzle frame
+        force = _rotate(state.force_world_N[:, None], self.R_wn)[:, 0]  # nozzle frame: R^T F
+        if self.external is not None:
+            force += self.external
         residual = force[:, 1:].T - U
         if not state.in_contact.any():
             self.d_axial[:] = 0.0
             return residual, None, force, state
         B = U.shape[1]
-        H_q, H_qd = self.H[:, :, :n_dof], self.H[:, :, n_dof:]
-        qU_t, qdU_t = qU.transpose(1, 2, 0), qdU.transpose(1, 2, 0)  # (B, N, 2)
-        # d(axial offset)/dU = -q^T U_L dq/dU; its rate: -(q^T U_L dqd/dU + qd^T U_L dq/dU)
-        self.E[:, 0] = -np.matmul(H_q, qU_t).transpose(0, 2, 1)
-        self.Ed[:, 0] = -(np.matmul(H_qd, qU_t) + np.matmul(H_q, qdU_t)).transpose(0, 2, 1)
-        # nozzle-frame contact Jacobians; the rate of a world offset R de adds omega x (R de)
-        R_t = R_wn.transpose(0, 2, 1)
-        A = R_t @ state.d_force_d_position @ R_wn
-        Bv = R_t @ state.d_force_d_velocity @ R_wn
-        E = self.E.reshape(B, 3, 2 * B)
-        dE = self.Ed.reshape(B, 3, 2 * B)
-        if self.rotating:
-            dE = dE + self.omega_skew_nozzle @ E
-        d_force = (A @ E + Bv @ dE).reshape(B, 3, 2, B)
+        # d(axial offset)/dU = -q^T U_L dq/dU; its rate -(q^T U_L dqd/dU + qd^T U_L dq/dU): the
+        # weights of S[b - j] in each, then one product with the stacked S and a gather into place
+        weights, q_terms = response.axial_weights, geometric[:, :, :n_dof].transpose(2, 1, 0)
+        np.negative(q_terms, out=weights[:n_dof, :, :2])
+        np.negative(geometric[:, :, n_dof:].transpose(2, 1, 0), out=weights[:n_dof, :, 2:])
+        np.negative(q_terms, out=weights[n_dof:, :, 2:])
+        np.matmul(response.responses, weights.reshape(weights.shape[0], -1), out=response.axial_product[:-1].reshape(B, -1))
+        response.derivatives[:, :2] = response.axial_product[response.axial_gather]
+        # nozzle-frame Jacobians of the force: R^T [dF/dr | dF/dv] G, then through the tip derivatives
+        if self.R_wn.ndim == 2:  # one R for the block: two plain matrix products
+            moved = (state.jacobian.reshape(-1, 6) @ self.frame).reshape(B, 3, 6).transpose(1, 0, 2)  # (3, B, 6)
+            to_nozzle = (self.R_nw @ moved.reshape(3, -1)).reshape(3, B, 6).transpose(1, 0, 2)
+        else:
+            to_nozzle = self.R_nw @ state.jacobian @ self.frame
+        d_force = to_nozzle @ response.derivatives  # (B, 3, 2B)
         self.d_axial = d_force[:, 0]
-        jacobian = d_force[:, 1:].transpose(1, 0, 2, 3).reshape(2 * B, 2 * B) - self.eye
+        jacobian = d_force[:, 1:].transpose(1, 0, 2).reshape(2 * B, 2 * B)
+        jacobian.flat[:: 2 * B + 1] -= 1.0
         return residual, jacobian, force, state

@@ -7,9 +7,12 @@ threads of the parent are forked along) and sends each block over a pipe; the pa
 thread queues it for the devices. ``time.monotonic()`` is one clock for every process of the host,
 so both sides agree on when plant sample k is due.
 
-Messages, child -> parent: ``("block", PlantBlock, PlantProgress)`` per block, ``("failed", text)``
-once if the plant raises. Parent -> child: ``("inputs", {register: value})`` (the ``twist``
-scenario's input registers, executed once per block by the robot-side
+Messages, child -> parent: one flat message per block, the block's arrays and its
+:class:`~flexserve.sim.block_wire.PlantProgress` in the layout of :mod:`flexserve.sim.block_wire`
+(written into one reused buffer and sent as bytes: pickling the block's dataclasses was a large
+share of the child's time), and a failure message once if the plant raises. Parent -> child
+(rare, pickled): ``("inputs", {register: value})`` (the ``twist`` scenario's input registers,
+executed once per block by the robot-side
 :class:`~flexserve.sim.register_executor.RegisterExecutor`, as a UR runs its speedl program) and
 ``("stop",)``.
 """
@@ -19,6 +22,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import multiprocessing.connection
+import select
 import threading
 import time
 import traceback
@@ -28,6 +32,8 @@ from typing import Any
 
 from flexserve.control.registers import RegisterLayout
 from flexserve.priority import lower_nice
+from flexserve.sim import block_wire
+from flexserve.sim.block_wire import PlantProgress
 from flexserve.sim.plant import Plant, PlantBlock
 from flexserve.sim.register_executor import ExecutorConfig, RegisterExecutor
 from flexserve.sim.scenarios import CommandedTwist
@@ -37,19 +43,6 @@ log = logging.getLogger(__name__)
 START_TIMEOUT_S = 60.0  # the first block: the forkserver's first start imports numpy and scipy
 _CONTEXT = multiprocessing.get_context("forkserver")
 _CONTEXT.set_forkserver_preload(["flexserve.sim.plant_process"])
-
-
-@dataclass(frozen=True)
-class PlantProgress:
-    """The plant's counters after one block, and whether that block was late."""
-
-    t0_monotonic_s: float  # when plant time 0 was (``time.monotonic()``, any process of the host) [s]
-    samples: int  # samples made so far
-    time_s: float  # plant time of the newest sample [s]
-    late_s: float  # > 0: the block's first sample was due this long before it was ready [s]
-    axial_clips: int
-    unconverged_blocks: int
-    watchdog_trips: int
 
 
 @dataclass(frozen=True)
@@ -66,8 +59,9 @@ class PlantSchedule:
 
 def _apply_messages(connection: multiprocessing.connection.Connection, registers: dict[str, Any], timeout_s: float) -> bool:
     """Apply every queued input message to ``registers``, waiting up to ``timeout_s`` for the first;
-    False once the parent says stop."""
-    while connection.poll(timeout_s):
+    False once the parent says stop. (``select`` on the pipe: ``Connection.poll`` builds a selector
+    on every call, twice per block.)"""
+    while select.select((connection,), (), (), timeout_s)[0]:
         message = connection.recv()
         if message[0] == "stop":
             return False
@@ -84,6 +78,7 @@ def _run_plant(connection: multiprocessing.connection.Connection, plant: Plant, 
     """
     lower_nice(schedule.nice_increment)  # where allowed: keeps real time beside busy neighbours
     executor = RegisterExecutor(schedule.executor, schedule.layout)
+    encoder = block_wire.BlockEncoder(schedule.block_samples, plant.model.n_dof)
     registers: dict[str, Any] = {}
     lead = (schedule.lead_blocks - 1) * schedule.block_samples
     t0: float | None = None  # when plant time 0 was: set by the first block
@@ -106,12 +101,12 @@ def _run_plant(connection: multiprocessing.connection.Connection, plant: Plant, 
             due_s = t0 + (plant.samples - schedule.block_samples + 1) / schedule.rate_hz
             progress = PlantProgress(t0, plant.samples, plant.time_s, time.monotonic() - due_s, plant.axial_clip_count,
                                      plant.unconverged_blocks, executor.trips)
-            connection.send(("block", block, progress))
+            connection.send_bytes(encoder.encode(block, progress))
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the parent went away or Ctrl-C: just end
         return
     except BaseException:  # noqa: BLE001 - the parent surfaces it on close
         try:
-            connection.send(("failed", traceback.format_exc()))
+            connection.send_bytes(block_wire.encode_failure(traceback.format_exc()))
         except OSError:
             pass
 
@@ -166,14 +161,15 @@ class PlantProcess:
     def _receive(self) -> None:
         while True:
             try:
-                message = self._connection.recv()
+                message = block_wire.decode(self._connection.recv_bytes())
             except (EOFError, OSError):
                 break
-            if message[0] == "block":
-                self._on_block(message[1], message[2])
-            else:
-                self.failure = message[1]
-                log.error("simulated rig: the plant process failed:\n%s", message[1])
+            except ValueError as error:  # not our layout: a version mismatch, never expected
+                message = f"unreadable block message: {error}"
+            if isinstance(message, str):
+                self.failure = message
+                log.error("simulated rig: the plant process failed:\n%s", message)
                 break
+            self._on_block(*message)
             self._first.set()
         self._first.set()

@@ -31,6 +31,7 @@ import numpy as np
 
 from flexserve.control.registers import RegisterLayout
 from flexserve.priority import NICE_INCREMENT
+from flexserve.sim.block_wire import PlantProgress
 from flexserve.sim.netft_server import (
     MAX_RDT_RATE_HZ,
     Axia80Faults,
@@ -38,7 +39,7 @@ from flexserve.sim.netft_server import (
     SimulatedAxia80Config,
 )
 from flexserve.sim.plant import Plant, PlantBlock, PlantConfig
-from flexserve.sim.plant_process import PlantProcess, PlantProgress, PlantSchedule
+from flexserve.sim.plant_process import PlantProcess, PlantSchedule
 from flexserve.sim.register_executor import ExecutorConfig
 from flexserve.sim.rtde_server import (
     RTDEFaults,

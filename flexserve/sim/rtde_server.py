@@ -20,7 +20,7 @@ import selectors
 import socket
 import threading
 import time
-from collections import Counter, deque
+from collections import ChainMap, Counter, deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -522,19 +522,17 @@ class SimulatedURController:
             if connection.queue and connection.sock in self._connections:
                 self._flush(connection)
 
-    def _cycle_state(self, cycle: int, protective_stop: bool) -> dict[str, Any]:
+    def _cycle_state(self, cycle: int, protective_stop: bool) -> Mapping[str, Any]:
+        """Every output's value this cycle: the source's, else an actual copied to its target, else
+        the last written input, else the default; the timestamp and a protective stop over all.
+        A chain of lookups, not a copy of the ~400 defaults per cycle."""
         raw = self._source.robot_state()
-        state = dict(self._defaults)
-        state.update(self._input_values)
-        state.update(raw)
-        for target, actual in _TARGET_OF_ACTUAL.items():
-            if target not in raw and actual in raw:
-                state[target] = raw[actual]
-        state["timestamp"] = cycle * CONTROL_PERIOD_S
+        derived = {target: raw[actual] for target, actual in _TARGET_OF_ACTUAL.items() if target not in raw and actual in raw}
+        overrides: dict[str, Any] = {"timestamp": cycle * CONTROL_PERIOD_S}
         if protective_stop:
-            state["safety_mode"] = state["safety_status"] = PROTECTIVE_STOP
-            state["safety_status_bits"] = 1 << 2
-        return state
+            overrides["safety_mode"] = overrides["safety_status"] = PROTECTIVE_STOP
+            overrides["safety_status_bits"] = 1 << 2
+        return ChainMap(overrides, raw, derived, self._input_values, self._defaults)
 
     def _queue_data(self, connection: _Connection, state: Mapping[str, Any]) -> None:
         assert connection.output_recipe is not None

@@ -44,9 +44,15 @@ class ForceTorqueSensor:
         self.noise = noise if noise is not None else SensorNoise()
         self._rng = np.random.default_rng(self.noise.seed)
         self._sigma = np.array([self.noise.force_sigma_N] * 3 + [self.noise.torque_sigma_Nm] * 3)
+        self._bias = np.asarray(self.noise.bias, dtype=float)
+        self._drift = np.asarray(self.noise.drift_per_s, dtype=float) if any(self.noise.drift_per_s) else None
 
     def read(self, wrench: np.ndarray, time_s: np.ndarray) -> np.ndarray:
         wrench = np.atleast_2d(np.asarray(wrench, dtype=float))
-        t = np.asarray(time_s, dtype=float).reshape(-1, 1)
-        white = self._rng.standard_normal(wrench.shape) * self._sigma
-        return wrench + np.asarray(self.noise.bias) + np.asarray(self.noise.drift_per_s) * t + white
+        white = self._rng.standard_normal(wrench.shape)
+        white *= self._sigma
+        reading = wrench + self._bias
+        if self._drift is not None:
+            reading += self._drift * np.asarray(time_s, dtype=float).reshape(-1, 1)
+        reading += white
+        return reading

@@ -288,3 +288,18 @@ def test_registry_scenarios_run_and_bad_config_names_the_field() -> None:
         PlantConfig(contact_tolerance_N=0.0)
     with pytest.raises(ValueError, match="Plant.step"):
         Plant(make_scenario("free"), QUIET).step(0)
+
+
+def test_a_copied_or_pickled_running_plant_continues_as_the_original() -> None:
+    """The rig pickles its plant into the plant process and the closed loop deep-copies a settled
+    one: the copy's cached block solvers must be its own, not views of the original's."""
+    import copy
+    import pickle
+
+    plant = Plant("membrane", QUIET)
+    while plant.time_s < plant.scenario.phase_ends_s[1] + 0.05:  # sliding, with solver caches in use
+        plant.step(32)
+    copies = [copy.deepcopy(plant), pickle.loads(pickle.dumps(plant))]
+    reference = run(plant, 0.02, block=32)
+    for twin in copies:
+        np.testing.assert_array_equal(run(twin, 0.02, block=32).wrench_sensor, reference.wrench_sensor)
