@@ -7,8 +7,10 @@ states arrive at 500 Hz before each block, host-stamped like the daemon's. Each 
 included), and the CPU time of every call is taken. Printed: CPU per window (mean, p50, p90) over
 the windows after the tare, the share in contact, what that is as a share of one core at 500
 windows/s, and the Python-level function calls per window (a cProfile pass, which does not time).
+``--paced`` feeds one window per 2 ms and sleeps in between, as the daemon does: on a machine whose
+cores idle between windows (a VM especially) the same work then costs more CPU.
 
-    python benchmarks/step.py [--seconds 10] [--estimators quasistatic]
+    python benchmarks/step.py [--seconds 10] [--estimators quasistatic] [--paced]
 """
 
 from __future__ import annotations
@@ -50,8 +52,14 @@ def plant_blocks(seconds: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarra
     return out
 
 
-def run(step: EstimationStep, blocks: list, timings: list[float] | None = None, contact: list[bool] | None = None) -> None:
+def run(step: EstimationStep, blocks: list, timings: list[float] | None = None, contact: list[bool] | None = None,
+        period_s: float = 0.0) -> None:
+    """Feed the blocks; with ``period_s`` > 0 one block per period, sleeping in between (as the daemon)."""
+    next_s = time.monotonic()
     for sample_ns, wrench, status, sequence, robot in blocks:
+        if period_s:
+            next_s += period_s
+            time.sleep(max(0.0, next_s - time.monotonic()))
         if len(robot[0]):
             step.add_robot_states(*robot)
         start = time.process_time()
@@ -66,6 +74,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--estimators", default="quasistatic")
+    parser.add_argument("--paced", action="store_true", help="one window per 2 ms with sleeps in between, as the daemon runs")
     args = parser.parse_args()
     config = load_config()
     config = dataclasses.replace(config, estimation=dataclasses.replace(config.estimation, estimators=tuple(args.estimators.split(","))))
@@ -73,7 +82,7 @@ def main() -> None:
     step = EstimationStep(config.step_config())
     step.prepare()
     timings, contact = [], []
-    run(step, blocks, timings, contact)
+    run(step, blocks, timings, contact, 1.0 / config.estimation.estimation_rate_hz if args.paced else 0.0)
     us = np.array(timings) * 1e6
     profiled = EstimationStep(config.step_config())
     profiled.prepare()
@@ -82,7 +91,8 @@ def main() -> None:
     run(profiled, blocks)
     profile.disable()
     calls = sum(stats[1] for stats in pstats.Stats(profile).stats.values()) / len(blocks)
-    print(f"load average {os.getloadavg()[0]:.2f}; estimators {args.estimators}; {len(us)} windows after the tare, "
+    print(f"load average {os.getloadavg()[0]:.2f}; estimators {args.estimators}; {'paced' if args.paced else 'back to back'}; "
+          f"{len(us)} windows after the tare, "
           f"{100 * np.mean(contact):.0f} % in contact")
     print(f"EstimationStep.process CPU per window: mean {us.mean():.0f} us, p50 {np.percentile(us, 50):.0f} us, "
           f"p90 {np.percentile(us, 90):.0f} us = {us.mean() * 500 / 1e4:.1f} % of a core at 500 windows/s")
