@@ -314,7 +314,7 @@ def _noise_dict(noise: SensorNoise) -> dict[str, float]:
 
 
 def _table(results: dict[str, TipForceFigures], report: dict) -> str:
-    membrane, closed_loop = report["normal_membrane"], report["closed_loop_membrane"]
+    closed_loop = report["closed_loop_membrane"]
     lines = [
         "Fig. 6 - 1 N, 1 Hz tip force, 10-element plant, 7812 Hz sensor, 500 Hz estimates",
         f"{'case':<26}{'deflection RMS %':>18}{'force RMS %':>14}{'deflection max %':>18}{'force max %':>14}",
