@@ -54,6 +54,11 @@ def test_trigger_services_run_the_daemon_callback_and_echo_the_request_id() -> N
         key = node.services["reset_normal"]
         assert key == f"0/flexserve/ur5e/reset_normal/std_srvs::srv::dds_::Trigger_/{types.service_type_hash()}"
         wait_for(lambda: list(client.liveliness().get(f"@ros2_lv/0/**/SS/**", timeout=1.0)), 10.0, "the service tokens")
+        # the token can reach the client before the queryable's declaration does (a busy machine):
+        # until the server answers, a get finds no one to ask, and the callback is not called
+        wait_for(lambda: list(client.get(key, payload=TRIGGER_REQUEST, attachment=keys.attachment(41, time.time_ns(), CLIENT_GID),
+                                         timeout=1.0)), 10.0, "the service to answer")
+        calls.clear()
         reply = _call(client, key, keys.attachment(42, time.time_ns(), CLIENT_GID))
         data = reply.ok.payload.to_bytes()
         assert data[:4] == b"\x00\x01\x00\x00" and data[4] == 1  # CDR LE header, success = true
