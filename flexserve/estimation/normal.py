@@ -257,52 +257,45 @@ class NormalEstimator:
         adapted = rejected = 0
         normals = np.empty_like(velocity)
         for k, (v_x, v_y, v_z, f_x, f_y, f_z) in enumerate(np.hstack([velocity, force]).tolist()):
-            if not math.isfinite(v_x + v_y + v_z + f_x + f_y + f_z):
-                rejected += 1
+            finite = math.isfinite(v_x + v_y + v_z + f_x + f_y + f_z)
+            rejected += not finite
+            if not (finite and contact[k]):  # held; d|f_c|/dt restarts at the next sample in contact
                 magnitude_prev, force_rate = math.nan, 0.0
                 normals[k] = (n_x, n_y, n_z)
                 continue
-            # d|f_c|/dt low-passed (first order) over each run of samples in contact; 0 and restarted elsewhere
-            if contact[k]:
-                magnitude = math.sqrt(f_x * f_x + f_y * f_y + f_z * f_z)
-                force_rate = force_rate + rate_smoothing * ((magnitude - magnitude_prev) / dt_s - force_rate) \
-                    if math.isfinite(magnitude_prev) else 0.0
-                magnitude_prev = magnitude
-            else:
-                magnitude_prev, force_rate = math.nan, 0.0
-                normals[k] = (n_x, n_y, n_z)
-                continue
+            # d|f_c|/dt low-passed (first order) over each run of samples in contact
+            magnitude = math.sqrt(f_x * f_x + f_y * f_y + f_z * f_z)
+            force_rate = force_rate + rate_smoothing * ((magnitude - magnitude_prev) / dt_s - force_rate) \
+                if math.isfinite(magnitude_prev) else 0.0
+            magnitude_prev = magnitude
             speed_sq = v_x * v_x + v_y * v_y + v_z * v_z
             # sliding means moving along the surface: the speed across the current estimate counts,
             # not the pressing speed along it (which would tilt n towards the tangent plane)
             along = v_x * n_x + v_y * n_y + v_z * n_z
             sliding_sq = speed_sq - along * along
-            if speed_sq < bar_sq or sliding_sq < bar_sq:
-                normals[k] = (n_x, n_y, n_z)
-                continue
-            adapted += 1
-            e_x, e_y, e_z = f_y * v_z - f_z * v_y, f_z * v_x - f_x * v_z, f_x * v_y - f_y * v_x  # eta, eq. 29
-            eta_sq = e_x * e_x + e_y * e_y + e_z * e_z
-            beta, gain = beta0, gain0
-            if adaptive:
-                error += smoothing * ((n_x * e_x + n_y * e_y + n_z * e_z) / math.sqrt(eps2_sq + eta_sq) - error)
-                beta = beta0 + (cfg.max_beta_per_s - beta0) * min(1.0, (error / cfg.prediction_error_ref) ** 2)
-                gain = -math.expm1(-beta * dt_s) / beta0
-            # scheduled gamma1: eq. 27 violated on average while the force is steady (module docstring)
-            error1 += smoothing * (along / math.sqrt(eps1_sq + speed_sq) - error1)
-            evidence = min(1.0, (error1 / cfg.prediction_error_ref) ** 2)
-            # and only at twice the sliding bar: slowing down, the deflection relaxes
-            evidence *= min(1.0, math.sqrt(sliding_sq) / cfg.min_sliding_speed_mps - 1.0) ** 2
-            gamma1 = cfg.gamma1 + gamma1_boost * evidence / (1.0 + (force_rate / cfg.force_rate_ref_N_s) ** 2)
-            decay = math.exp(-beta * dt_s)
-            l1 = _forget(l1, decay, gain / (offset1 + speed_sq), v_x, v_y, v_z)  # eq. 31
-            l2 = _forget(l2, decay, gain / (offset2 + eta_sq), e_x, e_y, e_z)  # eq. 32
-            a = [gamma1 * u + cfg.gamma2 * w for u, w in zip(l1, l2)]
-            eigenvalues, eigenvectors = np.linalg.eigh(np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]]))
-            flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ (n_x, n_y, n_z)))  # e^{-A dt} n
-            n_x, n_y, n_z = flowed.tolist()
-            norm = math.sqrt(n_x * n_x + n_y * n_y + n_z * n_z)  # eq. 30, exact for A held over the step
-            n_x, n_y, n_z = n_x / norm, n_y / norm, n_z / norm
+            if speed_sq >= bar_sq and sliding_sq >= bar_sq:
+                adapted += 1
+                e_x, e_y, e_z = f_y * v_z - f_z * v_y, f_z * v_x - f_x * v_z, f_x * v_y - f_y * v_x  # eta, eq. 29
+                eta_sq = e_x * e_x + e_y * e_y + e_z * e_z
+                beta, gain = beta0, gain0
+                if adaptive:
+                    error += smoothing * ((n_x * e_x + n_y * e_y + n_z * e_z) / math.sqrt(eps2_sq + eta_sq) - error)
+                    beta = beta0 + (cfg.max_beta_per_s - beta0) * min(1.0, (error / cfg.prediction_error_ref) ** 2)
+                    gain = -math.expm1(-beta * dt_s) / beta0
+                # scheduled gamma1: eq. 27 violated on average while the force is steady (module docstring)
+                error1 += smoothing * (along / math.sqrt(eps1_sq + speed_sq) - error1)
+                evidence = min(1.0, (error1 / cfg.prediction_error_ref) ** 2)
+                # and only at twice the sliding bar: slowing down, the deflection relaxes
+                evidence *= min(1.0, math.sqrt(sliding_sq) / cfg.min_sliding_speed_mps - 1.0) ** 2
+                gamma1 = cfg.gamma1 + gamma1_boost * evidence / (1.0 + (force_rate / cfg.force_rate_ref_N_s) ** 2)
+                decay = math.exp(-beta * dt_s)
+                l1 = _forget(l1, decay, gain / (offset1 + speed_sq), v_x, v_y, v_z)  # eq. 31
+                l2 = _forget(l2, decay, gain / (offset2 + eta_sq), e_x, e_y, e_z)  # eq. 32
+                eigenvalues, eigenvectors = np.linalg.eigh(_matrix([gamma1 * u + cfg.gamma2 * w for u, w in zip(l1, l2)]))
+                flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ (n_x, n_y, n_z)))  # e^{-A dt} n
+                n_x, n_y, n_z = flowed.tolist()
+                norm = math.sqrt(n_x * n_x + n_y * n_y + n_z * n_z)  # eq. 30, exact for A held over the step
+                n_x, n_y, n_z = n_x / norm, n_y / norm, n_z / norm
             normals[k] = (n_x, n_y, n_z)
         state.L1, state.L2, state.normal = _matrix(l1), _matrix(l2), np.array([n_x, n_y, n_z])
         state.prediction_error, state.velocity_error = float(error), float(error1)
@@ -319,6 +312,7 @@ def _upper(matrix: np.ndarray) -> list[float]:
 
 
 def _matrix(upper: list[float]) -> np.ndarray:
+    """The symmetric 3 x 3 matrix of an upper triangle from :func:`_upper`."""
     a = upper
     return np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
 
