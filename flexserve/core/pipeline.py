@@ -150,6 +150,11 @@ class RobotBlock:
         pose = np.asarray(tcp_pose, float)
         return cls(pose[:, :3], quat_from_rotvec(pose[:, 3:]), np.asarray(tcp_speed, float), np.asarray(stale, bool))
 
+    @property
+    def finite(self) -> np.ndarray:
+        """(n,) bool: the row's position and orientation are finite (a sum of finite numbers is finite)."""
+        return np.isfinite(np.sum(self.position_m, axis=1) + np.sum(self.quaternion, axis=1))
+
     @classmethod
     def from_samples(cls, poses: PoseSamples) -> RobotBlock:
         """From interpolated robot states; rows the interpolation could not make (not valid) are stale."""
@@ -352,8 +357,7 @@ class EstimationPipeline:
     def process(self, sensor: SensorBlock, robot: RobotBlock) -> PipelineOutput:
         config = self.config
         position = np.asarray(robot.position_m, dtype=float)
-        # a sum of finite numbers is finite: one test per row for both arrays
-        finite_pose = np.isfinite(position.sum(axis=1) + np.sum(robot.quaternion, axis=1))
+        finite_pose = robot.finite
         quat = continuous_quaternions(np.where(finite_pose[:, None], robot.quaternion, _IDENTITY), self._last_quat)
         if len(quat):
             self._last_quat = quat[-1]

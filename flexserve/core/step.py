@@ -140,7 +140,7 @@ class EstimationStep:
     def _collect_tare(self, sensor: SensorBlock, robot: RobotBlock) -> TareOutcome | None:
         tare = self._tare
         assert tare is not None
-        clean = ~sensor.saturated
+        clean = ~sensor.saturated & robot.finite  # a row without a usable pose cannot tell the holder's weight
         tare.wrench.append(sensor.wrench_sensor[clean])
         tare.positions.append(robot.position_m[clean])
         tare.quaternions.append(robot.quaternion[clean])
@@ -148,8 +148,6 @@ class EstimationStep:
         if tare.remaining_s > 0:
             return None
         wrench, position, quaternion = (np.concatenate(rows) for rows in (tare.wrench, tare.positions, tare.quaternions))
-        usable = np.isfinite(position).all(axis=1) & np.isfinite(quaternion).all(axis=1)
-        wrench, position, quaternion = wrench[usable], position[usable], quaternion[usable]
         if len(wrench) < 2:
             self._tare = _Tare(TARE_WINDOW_S)
             return TareOutcome(False, "tare: no usable samples (sensor saturated or robot pose unknown); trying again")

@@ -127,11 +127,13 @@ def contact_velocity(
     tip = _block("tip_nozzle_m", tip_nozzle_m, 3)
     tip_rate = _block("tip_velocity_nozzle_mps", tip_velocity_nozzle_mps, 3)
     _same_count(tcp_pose.shape[0], tcp_speed=tcp_speed, tip_nozzle_m=tip, tip_velocity_nozzle_mps=tip_rate)
-    return _velocity(_NozzleFrame.of(tcp_pose, mount), tcp_speed, tip, tip_rate)
+    frame = _NozzleFrame.of(tcp_pose, mount)
+    return _velocity(tcp_speed, frame.lever_m(tip), frame.to_world(tip_rate))
 
 
-def _velocity(frame: _NozzleFrame, tcp_speed: np.ndarray, tip: np.ndarray, tip_rate: np.ndarray) -> np.ndarray:
-    return tcp_speed[:, :3] + cross(tcp_speed[:, 3:], frame.lever_m(tip)) + frame.to_world(tip_rate)  # eq. 23
+def _velocity(tcp_speed: np.ndarray, lever_m: np.ndarray, tip_rate_world_mps: np.ndarray) -> np.ndarray:
+    """pdot_e + omega x R_e e_r + R_e R_tcp_nozzle edot_r from the lever R_e e_r and the rotated edot_r (eq. 23)."""
+    return tcp_speed[:, :3] + cross(tcp_speed[:, 3:], lever_m) + tip_rate_world_mps
 
 
 def contact_force_world(tcp_pose: np.ndarray, contact_force_nozzle_N: np.ndarray, mount: ToolMount) -> np.ndarray:
@@ -185,7 +187,7 @@ def contact_kinematics(
     lever = frame.root_offset_m + tip_world  # R_e e_r: from the TCP to the tip in world (eq. 21)
     return ContactKinematics(
         point_m=tcp_pose[:, :3] + lever,  # eq. 21
-        velocity_mps=tcp_speed[:, :3] + cross(tcp_speed[:, 3:], lever) + tip_rate_world,  # eq. 23-25
+        velocity_mps=_velocity(tcp_speed, lever, tip_rate_world),  # eq. 23-25
         force_N=force_world,
         nozzle_axis=frame.rotation[:, :, 0].copy(),
         tip_nozzle_m=tip,
