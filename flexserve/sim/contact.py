@@ -106,7 +106,7 @@ def contact_force(
     """Force of ``surface`` on tips at ``tip_position_m`` moving at ``tip_velocity_m_s`` ((..., 3), world).
 
     The tips are evaluated as one flat batch (the plant's hot path: one call per Newton step of a
-    block).
+    block), the surface's height and normal in one pass where it can (:class:`TabulatedSurface`).
     """
     r_in = np.asarray(tip_position_m, dtype=float)
     shape = r_in.shape[:-1]
@@ -159,10 +159,70 @@ def contact_force(
 
 
 def height_and_normal(surface: HeightField, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Height (n,) [m] and upward unit normal (n, 3) of ``surface`` at the points xy_m (n, 2)."""
+    """Height (n,) [m] and upward unit normal (n, 3) of ``surface`` at the points xy_m (n, 2):
+    in one pass for a :class:`TabulatedSurface`, else from ``height`` and ``normal``."""
+    if isinstance(surface, TabulatedSurface):
+        return surface.height_and_normal(xy_m)
     x, y = xy_m[:, 0], xy_m[:, 1]
     height = np.asarray(surface.height(x, y), dtype=float).reshape(x.shape)
     return height, np.asarray(surface.normal(x, y), dtype=float).reshape(x.shape + (3,))
+
+
+class _UniformBicubic:
+    """Height and gradient of an interpolating bicubic spline where its knots are uniform, in numpy.
+
+    FITPACK's per-call overhead is larger than the arithmetic for a block of points, and it needs
+    one call for the height and one for each slope. Inside the knots' uniform part (all but three
+    grid cells at each edge), each of the spline's B-splines is the uniform cubic one, so on the
+    cell with local coordinate u in [0, 1) the four that are non-zero are
+    [1, u, u^2, u^3] @ ``BASIS`` (and their derivatives [0, 1, 2u, 3u^2] @ ``BASIS`` / h):
+    the height is sum_ab c[i + a, j + b] Bx_a(u) By_b(v) over the cell's 4 x 4 coefficients, the
+    slopes the same with one factor differentiated. :meth:`evaluate` returns None when a point lies
+    outside that part (the caller then asks FITPACK).
+    """
+
+    #: Uniform cubic B-spline pieces, rows: powers u^0..u^3, columns: the four B-splines on a cell.
+    BASIS = np.array([[1.0, 4.0, 1.0, 0.0], [-3.0, 0.0, 3.0, 0.0], [3.0, -6.0, 3.0, 0.0], [-1.0, 3.0, -3.0, 1.0]]) / 6.0
+    _POWERS = np.arange(4.0)
+
+    def __init__(self, spline: RectBivariateSpline) -> None:
+        knots = spline.get_knots()
+        if spline.degrees != (3, 3):
+            raise ValueError("_UniformBicubic: needs a bicubic spline")
+        self._origin = np.empty(2)
+        self._spacing = np.empty(2)
+        self._last_cell = np.empty(2)
+        for axis, t in enumerate(knots):
+            # not-a-knot: t[4:-4] are the grid points but the second and the second-last; cells whose
+            # four B-splines all lie on them are k = 3 .. len(t) - 13 counted from t[4]
+            uniform = t[4:-4]
+            spacing = (uniform[-1] - uniform[0]) / (len(uniform) - 1)
+            if len(uniform) < 17 or not np.allclose(np.diff(uniform), spacing, rtol=1e-6, atol=0.0):
+                raise ValueError("_UniformBicubic: the spline's interior knots are not uniform")
+            self._origin[axis], self._spacing[axis], self._last_cell[axis] = uniform[0], spacing, len(t) - 13
+        columns = len(knots[1]) - 4
+        self._coefficients = spline.get_coeffs()  # row-major (x, y)
+        self._columns = columns
+        self._cell_offsets = (np.arange(4)[:, None] * columns + np.arange(4)[None, :]).ravel()
+        derivative = np.zeros((4, 4))
+        derivative[:3] = self.BASIS[1:] * np.arange(1.0, 4.0)[:, None]  # d/du of the power basis
+        self._basis = np.concatenate([self.BASIS, derivative], axis=1)  # (4, 8): values | d/du
+
+    def evaluate(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(height (n,) [m], gradient (n, 2) (dz/dx, dz/dy)) at points xy_m (n, 2), or None if one
+        lies outside the uniform part."""
+        n = xy_m.shape[0]
+        scaled = (xy_m - self._origin) / self._spacing  # (n, 2) in cells from t[4]
+        cell = np.floor(scaled)
+        if cell.min() < 3.0 or (cell - self._last_cell).max() > 0.0:
+            return None
+        basis = ((scaled - cell)[:, :, None] ** self._POWERS) @ self._basis  # (n, 2, 8): B(u) | dB/du per axis
+        index = cell.astype(np.intp) + 1  # the cell's first B-spline: cell k (from t[4]) is knot interval 4 + k
+        first = index[:, 0] * self._columns + index[:, 1]
+        coefficients = self._coefficients[first[:, None] + self._cell_offsets].reshape(n, 4, 4)
+        bx, by = basis[:, 0].reshape(n, 2, 4), basis[:, 1].reshape(n, 2, 4)
+        product = bx @ coefficients @ by.transpose(0, 2, 1)  # (n, 2, 2): [[z, z_v], [z_u, z_uv]]
+        return product[:, 0, 0], product[:, (1, 0), (0, 1)] / self._spacing
 
 
 class TabulatedSurface:
@@ -170,6 +230,7 @@ class TabulatedSurface:
 
     The normal comes from the spline's own gradient, so force and normal stay consistent. Outside
     the grid the spline is not extrapolated: the surface's own values are used there (rarely hit).
+    :meth:`height_and_normal` evaluates both for a batch of points at once (the contact's path).
     """
 
     def __init__(
@@ -193,6 +254,7 @@ class TabulatedSurface:
         # derivative splines built once: evaluating with dx/dy re-derives the spline on every call
         self._slope_x = self._spline.partial_derivative(1, 0)
         self._slope_y = self._spline.partial_derivative(0, 1)
+        self._uniform = _UniformBicubic(self._spline) if min(nx, ny) >= 17 else None
 
     def _inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return (x >= self._bounds[0]) & (x <= self._bounds[1]) & (y >= self._bounds[2]) & (y <= self._bounds[3])
@@ -224,6 +286,19 @@ class TabulatedSurface:
         if not np.all(inside):
             normal[~inside] = self.source.normal(x[~inside], y[~inside])
         return normal
+
+    def height_and_normal(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Height (n,) [m] and upward unit normal (n, 3) at points xy_m (n, 2), in one pass where it can."""
+        fast = None if self._uniform is None else self._uniform.evaluate(xy_m)
+        if fast is None:  # near or beyond the grid's edges
+            x, y = xy_m[:, 0], xy_m[:, 1]
+            return self.height(x, y), self.normal(x, y)
+        height, gradient = fast
+        normal = np.empty((len(height), 3))
+        np.negative(gradient, out=normal[:, :2])
+        normal[:, 2] = 1.0
+        normal /= np.sqrt(np.einsum("ij,ij->i", normal, normal))[:, None]
+        return height, normal
 
     def height_above(self, points_m: np.ndarray) -> np.ndarray:
         points_m = np.asarray(points_m, dtype=float)

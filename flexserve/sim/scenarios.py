@@ -159,13 +159,14 @@ class SurfaceSlide(_Scripted):
     mount: ToolMount = field(default_factory=ToolMount, repr=False)
     beam: BeamParameters = field(default_factory=lambda: BeamParameters(n_elements=10), repr=False)
     contact: ContactParameters = field(default_factory=ContactParameters, repr=False)
-    _curve: PchipInterpolator = field(init=False, repr=False, compare=False)
     _offset_world: np.ndarray = field(init=False, repr=False, compare=False)
-    _curve_rate: PchipInterpolator = field(init=False, repr=False, compare=False)
+    _curve_pieces: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
     _curve_ends: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
     _up_start: np.ndarray = field(init=False, repr=False, compare=False)
     _up_end: np.ndarray = field(init=False, repr=False, compare=False)
     _phase_ends: tuple[float, float, float, float, float] = field(init=False, repr=False, compare=False)
+    _rotvec_row: np.ndarray = field(init=False, repr=False, compare=False)
+    _slide_length: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for key in ("speed_m_s", "approach_s", "lift_s", "return_s", "lift_m", "profile_step_m", "contact_force_N"):
@@ -192,18 +193,20 @@ class SurfaceSlide(_Scripted):
         )
         # safe height: lift_m above the highest point of the path, measured against the tool axis
         clearance = float(np.max(-(curve @ axis))) + self.lift_m
-        object.__setattr__(self, "_curve", PchipInterpolator(s, curve, axis=0))
-        object.__setattr__(self, "_curve_rate", self._curve.derivative())
+        interpolator = PchipInterpolator(s, curve, axis=0)
+        object.__setattr__(self, "_curve_pieces", (interpolator.x, interpolator.c))
         object.__setattr__(self, "_curve_ends", (curve[0], curve[-1]))
         object.__setattr__(self, "_offset_world", rotation @ rigid_tip_offset_tcp_m(self.mount, self.beam))
         object.__setattr__(self, "_up_start", -axis * (clearance + curve[0] @ axis))
         object.__setattr__(self, "_up_end", -axis * (clearance + curve[-1] @ axis))
         ends = np.cumsum([self.approach_s, self.dwell_s, length / self.speed_m_s, self.lift_s, self.return_s])
         object.__setattr__(self, "_phase_ends", tuple(float(e) for e in ends))
+        object.__setattr__(self, "_rotvec_row", np.asarray(self.rotvec, dtype=float))
+        object.__setattr__(self, "_slide_length", length)
 
     @property
     def slide_length_m(self) -> float:
-        return float(self._curve.x[-1])
+        return self._slide_length
 
     @property
     def phase_ends_s(self) -> tuple[float, float, float, float, float]:
@@ -236,9 +239,9 @@ class SurfaceSlide(_Scripted):
             elif index == 1:  # dwell at the start
                 position[rows], velocity[rows] = first, 0.0
             elif index == 2:  # slide along the tabulated rigid-tip curve
-                s = np.minimum(np.maximum((tau - t_dwell) * self.speed_m_s, 0.0), self.slide_length_m)
-                position[rows] = self._curve(s)
-                velocity[rows] = self._curve_rate(s) * self.speed_m_s
+                s = np.minimum(np.maximum((tau - t_dwell) * self.speed_m_s, 0.0), self._slide_length)
+                position[rows], rate = self._curve_at(s)
+                velocity[rows] = rate * self.speed_m_s
             elif index == 3:  # lift off the end of the path
                 sigma, dsigma = _smoothstep((tau - t_slide) / self.lift_s)
                 position[rows] = last + sigma[:, None] * self._up_end
@@ -250,6 +253,16 @@ class SurfaceSlide(_Scripted):
                 velocity[rows] = (dsigma / self.return_s)[:, None] * span
         return position, velocity
 
+    def _curve_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rigid-tip curve (n, 3) [m] and its derivative d/ds (n, 3) at path positions s (n,)
+        [m], from the monotone cubic's pieces by Horner's rule (two interpolator calls cost more
+        than the arithmetic for a block)."""
+        breaks, pieces = self._curve_pieces  # pieces (4, m, 3): cubic to constant term
+        index = np.minimum(np.searchsorted(breaks, s, side="right") - 1, len(breaks) - 2)
+        d = (s - breaks[index])[:, None]
+        c3, c2, c1, c0 = pieces[:, index]
+        return ((c3 * d + c2) * d + c1) * d + c0, (3.0 * c3 * d + 2.0 * c2) * d + c1
+
     def pose(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tip, _ = self._tip_target(time_s)
         return tip - self._offset_world, np.broadcast_to(np.asarray(self.rotvec, float), tip.shape).copy()
@@ -260,7 +273,8 @@ class SurfaceSlide(_Scripted):
 
     def motion(self, time_s: np.ndarray) -> TcpMotion:
         tip, velocity = self._tip_target(time_s)  # once for pose and twist
-        rotvec = np.broadcast_to(np.asarray(self.rotvec, float), tip.shape).copy()
+        rotvec = np.empty_like(tip)
+        rotvec[:] = self._rotvec_row
         return TcpMotion(tip - self._offset_world, rotvec, velocity, np.zeros_like(velocity))
 
 
