@@ -213,6 +213,9 @@ class Panels:
         self._status_window = StatusWindow()
         gui = server.gui
         gui.configure_theme(show_share_button=False, control_width="large")
+        # docked beside the 3D view rather than floating over it: the canvas then spans only the
+        # pixels left of the panel, and a browser without a GPU draws every canvas pixel per frame
+        gui.main_panel.dock_right()
         self.health = gui.add_html(health_html("waiting", "no data from the daemon yet"))
         with gui.add_folder("Connection"):
             self.robot = gui.add_dropdown("Robot", (config.robot_id,), initial_value=config.robot_id,

@@ -42,8 +42,13 @@ CIRCLE_PERIOD_S = 4.0
 NORMAL_TIME_CONSTANT_S = 4.0
 INITIAL_NORMAL_TILT_RAD = 0.5
 TOOL_TILT_RAD = np.deg2rad(20.0)
+#: publishing period: the real daemon's loop puts everything of one 2 ms window in one burst [s]
+TICK_S = 0.002
+#: a stream behind by more than this skips ahead instead of publishing the backlog [s]
+MAX_CATCH_UP_S = 0.1
 #: TCP orientation: the flange (and so the nozzle) points down, tilted by TOOL_TILT_RAD about world x
 R_WORLD_TCP = Rotation.from_rotvec([np.pi - TOOL_TILT_RAD, 0.0, 0.0]).as_matrix()
+ROTVEC_WORLD_TCP = Rotation.from_matrix(R_WORLD_TCP).as_rotvec()
 #: a mount other than the default, so that a viewer must take it from the config reply to draw right
 MOUNT = ToolMount(sensor_to_nozzle_offset_m=(0.0, 0.0, 0.06))
 CONFIG = {
@@ -80,6 +85,7 @@ class SyntheticDaemon:
         self._normal_start_s = time.monotonic()
         self.start_ns = time.time_ns()  # sample times are start_ns + t, t the motion's time [s]
         self._stop = threading.Event()
+        self._tick_states: dict[int, dict[str, np.ndarray]] = {}  # tool_state by time [ns], this tick's
         self._lock = threading.Lock()
         self.bus = Bus({"listen": {"endpoints": [listen_endpoint]}})
         try:
@@ -133,7 +139,7 @@ class SyntheticDaemon:
         R_world_nozzle = R_WORLD_TCP @ self.mount.R_tcp_nozzle
         force_nozzle = R_world_nozzle.T @ force_world  # (-p, f_y, f_z)
         p = -force_nozzle[0]
-        q = np.stack([self.model.static_deflection(force_nozzle[1], p), self.model.static_deflection(force_nozzle[2], p)])
+        q = np.outer(force_nozzle[1:], self.model.static_deflection(1.0, p))  # linear in the tip force
         tip_nozzle = self.model.tip_position(q[0], q[1])
         root_world_offset = R_WORLD_TCP @ self.mount.r_tcp_nozzle_m
         contact = CIRCLE_RADIUS_M * np.array([np.cos(phase), np.sin(phase), 0.0])
@@ -150,32 +156,50 @@ class SyntheticDaemon:
                 "wrench_sensor": np.concatenate([force_sensor, torque_sensor])}
 
     def _run(self) -> None:
+        """One burst of puts per ``TICK_S``, as the real daemon puts everything of a loop iteration
+        at once: each stream publishes the messages that fell due since the last tick, the robot
+        states of one tick merged into one message (the daemon's batches). Zenoh's cost is per wake-up of its threads far more than per message, so this
+        stand-in costs its host about what the daemon's publishing costs, not a wake-up per message.
+        Behind by more than ``MAX_CATCH_UP_S`` (a stalled host), a stream skips ahead."""
         rates = self.rates
         start = time.monotonic() - (time.time_ns() - self.start_ns) / 1e9
         start_ns = self.start_ns
-        due = {"estimate": 0.0, "robot": 0.0, "wrench": 0.0, "status": 0.0}
-        period = {"estimate": 1 / rates.estimate_hz, "robot": 1 / rates.robot_hz,
-                  "wrench": 1 / rates.wrench_hz, "status": 1 / rates.status_hz}
+        rate = {"estimate": rates.estimate_hz, "robot": rates.robot_hz, "wrench": rates.wrench_hz, "status": rates.status_hz}
+        sent = dict.fromkeys(rate, 0)  # messages published per stream; message k is due at k / rate
         rdt = 0
         while not self._stop.is_set():
             elapsed = time.monotonic() - start
-            for stream, when in due.items():
-                if elapsed >= when:
-                    due[stream] = when + period[stream] if when + period[stream] > elapsed else elapsed + period[stream]
-                    if stream == "estimate":
-                        self._publish_estimate(start_ns, elapsed)
-                    elif stream == "robot":
-                        self._publish_state(elapsed)
-                    elif stream == "wrench":
-                        rdt = self._publish_wrench(start_ns, elapsed, rdt)
-                    else:
-                        self._publish_status(elapsed)
-            self._stop.wait(max(0.0, min(due.values()) - (time.monotonic() - start)))
+            self._tick_states.clear()
+            for stream, hz in rate.items():
+                due = int(elapsed * hz) + 1
+                sent[stream] = max(sent[stream], due - max(1, int(MAX_CATCH_UP_S * hz)))
+                if due <= sent[stream]:
+                    continue
+                times_s = np.arange(sent[stream], due) / hz
+                sent[stream] = due
+                if stream == "estimate":
+                    for t_s in times_s.tolist():
+                        self._publish_estimate(start_ns, t_s)
+                elif stream == "robot":
+                    self._publish_states(times_s)
+                elif stream == "wrench":
+                    for t_s in times_s.tolist():
+                        rdt = self._publish_wrench(start_ns, t_s, rdt)
+                else:
+                    self._publish_status(float(times_s[-1]))
+            self._stop.wait(max(0.0, TICK_S - (time.monotonic() - start - elapsed)))
+
+    def _state_at(self, t_s: float) -> dict[str, np.ndarray]:
+        """:meth:`tool_state`, computed once per tick for a time several streams share."""
+        key = round(t_s * 1e9)
+        if key not in self._tick_states:
+            self._tick_states[key] = self.tool_state(t_s)
+        return self._tick_states[key]
 
     def _publish_estimate(self, start_ns: int, elapsed_s: float) -> None:
         n = self.rates.samples_per_estimate
         times = elapsed_s - (np.arange(n)[::-1]) / (n * self.rates.estimate_hz)
-        states = [self.tool_state(t) for t in times]
+        states = [self._state_at(t) for t in times.tolist()]
 
         def stack(key: str) -> np.ndarray:
             return np.stack([state[key] for state in states])
@@ -193,19 +217,25 @@ class SyntheticDaemon:
                                             contact_point_world=states[-1]["tip_world"], normal_world=np.array([0.0, 0.0, 1.0])))
         self.published_estimates += 1
 
-    def _publish_state(self, elapsed_s: float) -> None:
-        state = self.tool_state(elapsed_s)
+    def _publish_states(self, times_s: np.ndarray) -> None:
+        """One RobotState with a row per time in ``times_s`` (the motion's time [s])."""
+        states = [self._state_at(t) for t in times_s.tolist()]
         now = time.time_ns()
-        pose = np.concatenate([state["tcp"], Rotation.from_matrix(R_WORLD_TCP).as_rotvec()])
+        n = len(states)
+        rotvec = ROTVEC_WORLD_TCP
         self._state.put(RobotState(
-            robot_id=self.robot_id, stamp_ns=now, controller_timestamp_s=[elapsed_s], host_receive_ns=[now],
-            sample_stamp_ns=[now], tcp_pose_base=pose[None], tcp_speed_base=np.concatenate([state["velocity"], np.zeros(3)])[None],
-            robot_mode=[7], safety_mode=[1], runtime_state=[2],
+            robot_id=self.robot_id, stamp_ns=now, controller_timestamp_s=times_s, host_receive_ns=np.full(n, now),
+            sample_stamp_ns=self.start_ns + np.round(times_s * 1e9).astype(np.int64),
+            tcp_pose_base=np.stack([np.concatenate([s["tcp"], rotvec]) for s in states]),
+            tcp_speed_base=np.stack([np.concatenate([s["velocity"], np.zeros(3)]) for s in states]),
+            robot_mode=np.full(n, 7), safety_mode=np.full(n, 1), runtime_state=np.full(n, 2),
         ))
 
     def _publish_wrench(self, start_ns: int, elapsed_s: float, rdt: int) -> int:
+        """One WrenchBatch of ``samples_per_wrench`` samples ending at ``elapsed_s``, all with the
+        wrench of that time (so a batch's mean is the physics of its last stamp)."""
         n = self.rates.samples_per_wrench
-        wrench = self.tool_state(elapsed_s)["wrench_sensor"]
+        wrench = self._state_at(elapsed_s)["wrench_sensor"]
         stamps = (start_ns + elapsed_s * 1e9 - np.arange(n)[::-1] * 1e9 / (n * self.rates.wrench_hz)).astype(np.int64)
         sequence = (rdt + np.arange(n)).astype(np.uint32)
         self._wrench.put(WrenchBatch(
