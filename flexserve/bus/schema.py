@@ -81,6 +81,7 @@ import math
 import struct
 import typing
 from dataclasses import MISSING, dataclass, fields
+from collections.abc import Sequence
 from typing import Annotated, Any, ClassVar, Self
 
 import numpy as np
@@ -650,6 +651,25 @@ def encode_json(msg: Message) -> bytes:
     document = {_TYPE_KEY: type(msg).__name__}
     document.update((s.name, _json_value(s, getattr(msg, s.name))) for s in msg.SPECS)
     return json.dumps(document, separators=(",", ":"), allow_nan=False).encode()
+
+
+def encode_json_rows(msg: Message, parts: Sequence[tuple[int, int, int]]) -> list[bytes]:
+    """:func:`encode_json` of ``msg`` cut into row ranges, one document per (start, stop, stamp_ns):
+    the message holding rows start:stop of every per-sample field, stamped ``stamp_ns``. The
+    fields are made JSON-ready once for all parts (replay writes a live recording's hundreds of
+    batches per pipeline call), each part is then one ``json.dumps``; the bytes equal those of
+    :func:`encode_json` on the cut messages."""
+    document: dict[str, Any] = {_TYPE_KEY: type(msg).__name__}
+    rows: dict[str, list] = {}
+    for spec in msg.SPECS:
+        document[spec.name] = _json_value(spec, getattr(msg, spec.name))
+        if spec.array is not None and spec.array.shape[:1] == ("n",):
+            rows[spec.name] = document[spec.name]
+    out = []
+    for start, stop, stamp_ns in parts:
+        document.update({name: values[start:stop] for name, values in rows.items()}, stamp_ns=stamp_ns)
+        out.append(json.dumps(document, separators=(",", ":"), allow_nan=False).encode())
+    return out
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[Message] | None = None) -> Message:

@@ -68,9 +68,63 @@ def json_columns(payloads: Sequence[bytes], cls: type[Message], names: Sequence[
     return {name: _stack(cls, name, column, len(payloads)) for name, column in columns.items()}
 
 
+#: the binary header (:data:`flexserve.bus.schema._BINARY_HEADER`) as a numpy record, to read many at once
+_HEADER_DTYPE = np.dtype([("magic", "S4"), ("major", "u1"), ("minor", "u1"), ("type_id", "u1"), ("robot_len", "u1"),
+                          ("n", "<u4"), ("offset", "<u4"), ("stamp_ns", "<i8")])
+assert _HEADER_DTYPE.itemsize == _BINARY_HEADER.size
+
+
 def binary_columns(payloads: Sequence[bytes], cls: type[Message]) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """All fields of binary messages of type ``cls``, the (n, ...) arrays concatenated over the
-    messages, plus ``counts`` (m,): the n of each message. Header fields become (m,) arrays."""
+    messages, plus ``counts`` (m,): the n of each message. Header fields become (m,) arrays.
+
+    Messages of one layout (the same n and data offset) are read together as the rows of one 2-D
+    byte array, each field a column range of it; payloads that are not plainly this decoder's go
+    through :func:`~flexserve.bus.schema.decode` one by one (:func:`_message_columns`)."""
+    m = len(payloads)
+    lengths = np.fromiter(map(len, payloads), np.int64, m)
+    if m == 0 or lengths.min() < _BINARY_HEADER.size:
+        return _message_columns(payloads, cls)
+    layout = [(name, dtype, row, math.prod(row) * dtype.itemsize) for name, dtype, row in cls.BINARY_LAYOUT]
+    bytes_per_sample = sum(size for *_rest, size in layout)
+    blob = b"".join(payloads)
+    starts = np.cumsum(lengths) - lengths
+    raw = np.frombuffer(blob, np.uint8)
+    header = raw[starts[:, None] + np.arange(_BINARY_HEADER.size)].view(_HEADER_DTYPE)[:, 0]
+    counts = header["n"].astype(np.int64)
+    offsets = header["offset"].astype(np.int64)
+    plain = ((header["magic"] == BINARY_MAGIC) & (header["type_id"] == cls.MESSAGE_TYPE_ID) & (header["major"] == _OWN_MAJOR)
+             & (header["minor"] == _OWN_MINOR) & (offsets + counts * bytes_per_sample == lengths)
+             & (offsets >= _BINARY_HEADER.size + header["robot_len"]))
+    if not plain.all():
+        return _message_columns(payloads, cls)
+    first_row = np.cumsum(counts) - counts
+    columns = {name: np.empty((int(counts.sum()), *row), dtype) for name, dtype, row, _size in layout}
+    robot_ids = np.empty(m, object)
+    robot_lengths = header["robot_len"].astype(np.int64)
+    shapes, group = np.unique(np.stack([counts, offsets, robot_lengths]), axis=1, return_inverse=True)
+    for g, (n, offset, robot_len) in enumerate(shapes.T.tolist()):
+        members = np.flatnonzero(group.reshape(-1) == g)
+        rows = np.frombuffer(blob if len(members) == m else b"".join([payloads[i] for i in members.tolist()]),
+                             np.uint8).reshape(len(members), offset + n * bytes_per_sample)
+        at = (first_row[members][:, None] + np.arange(n)).reshape(-1)
+        for name, dtype, row, size in layout:
+            columns[name][at] = np.ascontiguousarray(rows[:, offset : offset + n * size]).view(dtype).reshape(-1, *row)
+            offset += n * size
+        names, which = np.unique(rows[:, _BINARY_HEADER.size : _BINARY_HEADER.size + robot_len], axis=0, return_inverse=True)
+        try:
+            robot_ids[members] = np.array([bytes(name).decode("ascii") for name in names], object)[which.reshape(-1)]
+        except UnicodeDecodeError:
+            raise SchemaError(f"{cls.__name__}: robot_id is not ASCII") from None
+    columns.update(robot_id=robot_ids.astype(str), stamp_ns=header["stamp_ns"].astype(np.int64),
+                   schema_version=np.full(m, f"{_OWN_MAJOR}.{_OWN_MINOR}"))
+    return columns, counts
+
+
+def _message_columns(payloads: Sequence[bytes], cls: type[Message]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """:func:`binary_columns` message by message: plain payloads read in place, any other through
+    :func:`~flexserve.bus.schema.decode` (which raises its precise :class:`SchemaError` or gives
+    the message to take the fields from)."""
     layout = [(name, dtype, row, math.prod(row)) for name, dtype, row in cls.BINARY_LAYOUT]
     bytes_per_sample = sum(dtype.itemsize * per_row for _name, dtype, _row, per_row in layout)
     parts: dict[str, list[np.ndarray]] = {name: [] for name, _dtype, _row, _per_row in layout}

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexserve.bus.schema import RobotState, WrenchBatch
+from flexserve.bus.schema import RobotState, WrenchBatch, decode
 from flexserve.record.columns import binary_columns
-from flexserve.record.mcap_io import RecordedMessage, Recording
+from flexserve.record.mcap_io import Recording
 from flexserve.record.truth import PlantTruth
 
 REORDER_NS = 2_000_000_000
@@ -43,37 +43,42 @@ class DecodedWindow:
     truth: list[PlantTruth] = field(default_factory=list)
 
 
-def ordered_windows(recording: Recording, truth: list[PlantTruth]) -> Iterator[list[RecordedMessage]]:
-    """Robot states and F/T batches in processing order (module docstring), window by window;
-    PlantTruth messages are decoded into ``truth`` as they are read."""
-    pending: list[RecordedMessage] = []
-    released_to: int | None = None  # everything stamped before this log time has been released
-
-    def key(item: RecordedMessage) -> tuple[int, bool]:
-        return item.publish_time_ns, item.message_type is WrenchBatch
-
-    for item in recording.messages({WrenchBatch, RobotState, PlantTruth}):
-        if item.message_type is PlantTruth:
-            truth.append(item.decode())
-            continue
-        pending.append(item)
-        released_to = item.log_time_ns if released_to is None else released_to
-        if item.log_time_ns - released_to > 2 * REORDER_NS:
-            cutoff = item.log_time_ns - REORDER_NS
-            pending.sort(key=key)
-            split = next((i for i, m in enumerate(pending) if m.publish_time_ns >= cutoff), len(pending))
-            yield pending[:split]
-            pending, released_to = pending[split:], cutoff
-    pending.sort(key=key)
-    yield pending
-
-
 def decoded_windows(recording: Recording) -> Iterator[DecodedWindow]:
-    """The recording's inputs, decoded in this process."""
+    """The recording's robot states and F/T batches in processing order (module docstring), decoded
+    into columns window by window; PlantTruth messages are decoded as they are read.
+
+    Chunks are read as columns (:meth:`Recording.chunk_messages`); the order is one stable numpy
+    sort per window on (stamp, F/T batch after robot state)."""
+    is_wrench, publish_ns, log_ns, payloads = np.zeros(0, bool), np.zeros(0, np.int64), np.zeros(0, np.int64), []
     truth: list[PlantTruth] = []
-    for window in ordered_windows(recording, truth):
-        robot, robot_counts = binary_columns([m.payload for m in window if m.message_type is RobotState], RobotState)
-        wrench, counts = binary_columns([m.payload for m in window if m.message_type is WrenchBatch], WrenchBatch)
-        yield DecodedWindow(np.array([m.message_type is WrenchBatch for m in window], dtype=bool), robot, robot_counts, wrench, counts,
-                            window[-1].log_time_ns if window else 0, truth)
-        truth = []
+    released_to: int | None = None  # everything stamped before this log time has been released
+    for chunk in recording.chunk_messages({WrenchBatch, RobotState, PlantTruth}):
+        kinds = [recording.message_type(cid) for cid in chunk.channel_id.tolist()]
+        truth.extend(decode(p, PlantTruth) for p, kind in zip(chunk.payloads, kinds) if kind is PlantTruth)
+        inputs = np.array([kind is not PlantTruth for kind in kinds], bool)
+        is_wrench = np.concatenate([is_wrench, np.array([kind is WrenchBatch for kind in kinds], bool)[inputs]])
+        publish_ns = np.concatenate([publish_ns, chunk.publish_time_ns[inputs]])
+        log_ns = np.concatenate([log_ns, chunk.log_time_ns[inputs]])
+        payloads.extend(p for p, keep in zip(chunk.payloads, inputs.tolist()) if keep)
+        if not len(log_ns):
+            continue
+        released_to = int(log_ns[0]) if released_to is None else released_to
+        if int(log_ns[-1]) - released_to > 2 * REORDER_NS:
+            cutoff = int(log_ns[-1]) - REORDER_NS
+            order = np.argsort(2 * publish_ns + is_wrench, kind="stable")  # publish ns < 2**62: no overflow
+            split = int(np.searchsorted(publish_ns[order], cutoff, side="left"))
+            yield _decoded(order[:split], is_wrench, log_ns, payloads, truth)
+            rest = order[split:]
+            is_wrench, publish_ns, log_ns, payloads = is_wrench[rest], publish_ns[rest], log_ns[rest], [payloads[i] for i in rest.tolist()]
+            released_to, truth = cutoff, []
+    yield _decoded(np.argsort(2 * publish_ns + is_wrench, kind="stable"), is_wrench, log_ns, payloads, truth)
+
+
+def _decoded(order: np.ndarray, is_wrench: np.ndarray, log_ns: np.ndarray, payloads: list[bytes],
+             truth: list[PlantTruth]) -> DecodedWindow:
+    """The messages ``order`` picks, in that order, decoded."""
+    wrench_flags = is_wrench[order]
+    picked = [payloads[i] for i in order.tolist()]
+    robot, robot_counts = binary_columns([p for p, w in zip(picked, wrench_flags.tolist()) if not w], RobotState)
+    wrench, counts = binary_columns([p for p, w in zip(picked, wrench_flags.tolist()) if w], WrenchBatch)
+    return DecodedWindow(wrench_flags, robot, robot_counts, wrench, counts, int(log_ns[order].max()) if len(order) else 0, truth)

@@ -41,6 +41,7 @@ only chunks, metadata, schemas and channels: messages live in chunks in files th
 
 from __future__ import annotations
 
+import itertools
 import json
 import struct
 import time
@@ -50,11 +51,11 @@ from io import BytesIO
 from pathlib import Path
 from typing import Self
 
+import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Metadata, Schema
-from mcap.records import Message as McapMessage
 from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
@@ -95,6 +96,11 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")  # MCAP record: opcode, body length
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # MCAP message body: channel id, sequence, log time, publish time
 _CHANNEL_ID = struct.Struct("<H")
+#: the first bytes of a message record in a chunk (record header, then the message body's header)
+_MESSAGE_RECORD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                            ("log_time", "<u8"), ("publish_time", "<u8")])
+_MESSAGE_INDEX_HEADER = struct.Struct("<HI")  # MCAP message index body: channel id, byte length of its entries
+_MESSAGE_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 
 #: key suffix (after flexserve/<robot>/) of every message type a recording may hold
 RECORDED_KEYS: dict[type[Message], str] = {**STREAM_KEYS, PlantTruth: TRUTH_KEY}
@@ -274,25 +280,85 @@ def rosbag2_qos_yaml(qos: QoS) -> str:
             f"  liveliness_lease_duration: {_INFINITE}\n  avoid_ros_namespace_conventions: false\n")
 
 
-def _chunk_records(chunk: Chunk, wanted: frozenset[int]) -> Iterator[Schema | Channel | McapMessage]:
-    """Schemas, channels and the messages of ``wanted`` channels in one chunk (MCAP spec layout:
-    opcode u8, length u64, body; a message body starts with channel u16, sequence u32, log time
-    u64, publish time u64)."""
-    stream, length = get_chunk_data_stream(chunk)
-    data = stream.read(length)
-    offset = 0
+@dataclass(frozen=True)
+class ChunkMessages:
+    """The wanted messages of one chunk as columns, in file order (= arrival order at the recorder)."""
+
+    channel_id: np.ndarray  # (k,) uint16
+    log_time_ns: np.ndarray  # (k,) int64
+    publish_time_ns: np.ndarray  # (k,) int64
+    payloads: list[bytes]
+
+    def __len__(self) -> int:
+        return len(self.payloads)
+
+
+@dataclass(frozen=True)
+class _MessageIndex:
+    """One MCAP message index record: where a channel's messages sit in the chunk before it."""
+
+    channel_id: int
+    offsets: np.ndarray  # (k,) uint64, into the chunk's uncompressed records
+
+
+def _walk_chunk(data: bytes, wanted: frozenset[int]) -> tuple[list[Schema | Channel], ChunkMessages]:
+    """Schemas, channels and the ``wanted`` channels' messages of a chunk, record by record (MCAP
+    spec layout: opcode u8, length u64, body; a message body starts with channel u16, sequence u32,
+    log time u64, publish time u64). For chunks without message indexes."""
+    found: list[Schema | Channel] = []
+    channels, log_times, publish_times, payloads = [], [], [], []
+    offset, length = 0, len(data)
     while offset < length:
         opcode, size = _RECORD_HEADER.unpack_from(data, offset)
         body = offset + _RECORD_HEADER.size
         offset = body + size
         if opcode == Opcode.MESSAGE:
             if _CHANNEL_ID.unpack_from(data, body)[0] in wanted:
-                channel, sequence, log_time, publish_time = _MESSAGE_HEADER.unpack_from(data, body)
-                yield McapMessage(channel, log_time, data[body + _MESSAGE_HEADER.size : offset], publish_time, sequence)
+                channel, _sequence, log_time, publish_time = _MESSAGE_HEADER.unpack_from(data, body)
+                channels.append(channel)
+                log_times.append(log_time)
+                publish_times.append(publish_time)
+                payloads.append(data[body + _MESSAGE_HEADER.size : offset])
         elif opcode == Opcode.SCHEMA:
-            yield Schema.read(ReadDataStream(BytesIO(data[body:offset])))
+            found.append(Schema.read(ReadDataStream(BytesIO(data[body:offset]))))
         elif opcode == Opcode.CHANNEL:
-            yield Channel.read(ReadDataStream(BytesIO(data[body:offset])))
+            found.append(Channel.read(ReadDataStream(BytesIO(data[body:offset]))))
+    return found, ChunkMessages(np.array(channels, np.uint16), np.array(log_times, np.int64),
+                                np.array(publish_times, np.int64), payloads)
+
+
+def _indexed_messages(data: bytes, offsets: np.ndarray, wanted: frozenset[int]) -> ChunkMessages | None:
+    """The messages at ``offsets`` (from the chunk's message indexes), read at once with numpy; None
+    when the indexes do not describe ``data`` (then the chunk is walked)."""
+    offsets = np.sort(offsets.astype(np.int64))
+    if len(offsets) == 0:
+        return ChunkMessages(np.zeros(0, np.uint16), np.zeros(0, np.int64), np.zeros(0, np.int64), [])
+    if offsets[0] < 0 or offsets[-1] + _MESSAGE_RECORD.itemsize > len(data):
+        return None
+    raw = np.frombuffer(data, np.uint8)
+    heads = raw[offsets[:, None] + np.arange(_MESSAGE_RECORD.itemsize)].view(_MESSAGE_RECORD)[:, 0]
+    body_bytes = heads["length"].astype(np.int64)
+    ends = offsets + _RECORD_HEADER.size + body_bytes
+    if ((heads["opcode"] != Opcode.MESSAGE).any() or (body_bytes < _MESSAGE_HEADER.size).any() or (ends > len(data)).any()
+            or not np.isin(heads["channel"], list(wanted)).all()):
+        return None
+    starts = offsets + _MESSAGE_RECORD.itemsize
+    return ChunkMessages(heads["channel"].copy(), heads["log_time"].astype(np.int64), heads["publish_time"].astype(np.int64),
+                         [data[a:b] for a, b in zip(starts.tolist(), ends.tolist())])
+
+
+def _chunk_data(chunk: Chunk) -> bytes:
+    """A chunk's records, uncompressed."""
+    stream, length = get_chunk_data_stream(chunk)
+    return stream.read(length)
+
+
+def _message_index(body: bytes) -> _MessageIndex:
+    channel_id, entries = _MESSAGE_INDEX_HEADER.unpack_from(body)
+    if entries % _MESSAGE_INDEX_ENTRY.itemsize or _MESSAGE_INDEX_HEADER.size + entries > len(body):
+        raise ValueError(f"message index of {entries} bytes")
+    return _MessageIndex(channel_id, np.frombuffer(body, _MESSAGE_INDEX_ENTRY, entries // _MESSAGE_INDEX_ENTRY.itemsize,
+                                                   _MESSAGE_INDEX_HEADER.size)["offset"])
 
 
 @dataclass(frozen=True)
@@ -338,11 +404,12 @@ class Recording:
                 self.chunks += 1
                 self.start_ns = record.message_start_time if self.start_ns is None else min(self.start_ns, record.message_start_time)
                 self.end_ns = record.message_end_time if self.end_ns is None else max(self.end_ns, record.message_end_time)
-                for inner in _chunk_records(record, wanted=frozenset()):
-                    if isinstance(inner, Schema):
-                        self.schemas[inner.id] = inner
-                    elif isinstance(inner, Channel):
-                        self.channels[inner.id] = inner
+        if self.truncated or (self.chunks and not self.channels):  # no summary: the channels are in the chunks
+            for record in self._records():
+                if isinstance(record, Chunk):
+                    for inner in _walk_chunk(_chunk_data(record), frozenset())[0]:
+                        target = self.schemas if isinstance(inner, Schema) else self.channels
+                        target.setdefault(inner.id, inner)
         info = self.metadata.get(RECORDING_METADATA)
         if info is None:
             raise RecordingError(f"{self.path}: no '{RECORDING_METADATA}' metadata: not a flexserve recording")
@@ -354,10 +421,11 @@ class Recording:
         self.robot_id = info.get("robot_id", "")
         self._types = self._channel_types()
 
-    def _records(self) -> Iterator[Chunk | Metadata | Schema | Channel]:
-        """The top-level records replay needs (chunks unopened), up to the footer or the first
-        incomplete record; message indexes and the summary's other records are skipped unparsed."""
-        parsers = {Opcode.CHUNK: Chunk, Opcode.METADATA: Metadata, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
+    def _records(self) -> Iterator[Chunk | Metadata | Schema | Channel | _MessageIndex]:
+        """The top-level records replay needs (chunks unopened, message indexes as offsets), up to
+        the footer or the first incomplete record; the summary's other records are skipped unparsed."""
+        parsers = {Opcode.CHUNK: Chunk, Opcode.METADATA: Metadata, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+                   Opcode.MESSAGE_INDEX: _MessageIndex}
         with open(self.path, "rb", buffering=1 << 20) as f:
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise RecordingError(f"{self.path}: not an MCAP file (no MCAP magic at its start)")
@@ -378,8 +446,8 @@ class Recording:
                     self.truncated = True
                     return
                 try:
-                    yield parser.read(ReadDataStream(BytesIO(body)))
-                except (EndOfFile, McapError, struct.error, UnicodeDecodeError) as error:
+                    yield _message_index(body) if opcode == Opcode.MESSAGE_INDEX else parser.read(ReadDataStream(BytesIO(body)))
+                except (EndOfFile, McapError, struct.error, UnicodeDecodeError, ValueError) as error:
                     raise RecordingError(f"{self.path}: corrupt {Opcode(opcode).name} record ({error})") from None
 
     def _channel_types(self) -> dict[int, type[Message]]:
@@ -405,20 +473,40 @@ class Recording:
         entry = self.metadata.get(CONFIG_METADATA)
         return None if entry is None else json.loads(entry["config_json"])
 
-    def messages(self, types: set[type[Message]] | None = None) -> Iterator[RecordedMessage]:
-        """Stored messages in file order (= arrival order at the recorder), up to the last whole chunk.
+    def chunk_messages(self, types: set[type[Message]] | None = None) -> Iterator[ChunkMessages]:
+        """The wanted types' messages chunk by chunk, as columns, in file order, up to the last whole chunk.
 
-        Only the wanted channels' messages are parsed out of each chunk (the per-sample views,
-        7.8k messages per second, are skipped at the cost of reading two integers each).
+        Where the writer left message indexes (every chunk of a complete file this writer made),
+        only the wanted messages are read, at once; a chunk without them, or the last one of a file
+        cut short (its indexes may be incomplete), is walked record by record.
         """
         wanted = frozenset(cid for cid, cls in self._types.items() if types is None or cls in types)
-        for record in self._records():
-            if not isinstance(record, Chunk):
+        chunk: Chunk | None = None
+        offsets: list[np.ndarray] | None = None
+        for record in itertools.chain(self._records(), [None]):  # None: the end, after the last chunk's indexes
+            if isinstance(record, _MessageIndex):
+                if chunk is not None:
+                    offsets = (offsets or []) + ([record.offsets] if record.channel_id in wanted else [])
                 continue
-            for message in _chunk_records(record, wanted):
-                if isinstance(message, McapMessage):
-                    yield RecordedMessage(self.channels[message.channel_id].topic, self._types[message.channel_id],
-                                          message.log_time, message.publish_time, message.data)
+            if chunk is not None:
+                data = _chunk_data(chunk)
+                messages = None
+                if offsets is not None and not (record is None and self.truncated):
+                    messages = _indexed_messages(data, np.concatenate([np.zeros(0, np.uint64), *offsets]), wanted)
+                yield messages if messages is not None else _walk_chunk(data, wanted)[1]
+            chunk, offsets = (record, None) if isinstance(record, Chunk) else (None, None)
+
+    def messages(self, types: set[type[Message]] | None = None) -> Iterator[RecordedMessage]:
+        """Stored messages in file order (= arrival order at the recorder), up to the last whole chunk
+        (:meth:`chunk_messages`, one object per message)."""
+        for chunk in self.chunk_messages(types):
+            for channel_id, log_time, publish_time, payload in zip(
+                    chunk.channel_id.tolist(), chunk.log_time_ns.tolist(), chunk.publish_time_ns.tolist(), chunk.payloads):
+                yield RecordedMessage(self.channels[channel_id].topic, self._types[channel_id], log_time, publish_time, payload)
+
+    def message_type(self, channel_id: int) -> type[Message]:
+        """The flexserve message class of a channel :meth:`chunk_messages` returns."""
+        return self._types[channel_id]
 
     def describe(self) -> str:
         """One line: robot, chunks, and whether the file was cut off."""

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from flexserve.bus.client import STREAM_KEYS, Bus
-from flexserve.bus.schema import ConfigSnapshot, Estimate, ReferenceNormal, SchemaError
+from flexserve.bus.schema import ConfigSnapshot, Estimate, ReferenceNormal, SchemaError, encode_json_rows
 from flexserve.config_loader import ConfigError, shipped_file
 from flexserve.daemon.config import DaemonConfig, load_config
 from flexserve.record.configs import config_from_snapshot, config_snapshot
@@ -52,25 +52,24 @@ DEFAULT_BLOCK_S = 0.5
 DEFAULT_ZENOH = shipped_file("zenoh-peer.json5")
 
 
-def _split(msg: Estimate, bounds: list[tuple[int, int]]) -> list[Estimate]:
-    """``msg`` cut into one message per recorded batch: (last sample ns, stamp ns) of each."""
+def _batch_rows(sample_ns: np.ndarray, bounds: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
+    """The rows of an estimate that belong to each recorded batch, as (start, stop, stamp_ns) ranges:
+    ``bounds`` gives (last sample ns, stamp ns) per batch; sample times increase, so each batch's
+    rows are contiguous (batches without an estimate row get no range)."""
     ends = np.array([end for end, _ in bounds], dtype=np.int64)
-    owner = np.minimum(np.searchsorted(ends, msg.sample_stamp_ns, side="left"), len(bounds) - 1)
-    out = []
-    for index in np.unique(owner):
-        rows = owner == index
-        values = {s.name: getattr(msg, s.name)[rows] if s.array is not None and s.array.shape[:1] == ("n",) else getattr(msg, s.name)
-                  for s in msg.SPECS}
-        values["stamp_ns"] = bounds[index][1]
-        out.append(type(msg)(**values))
-    return out
+    owner = np.minimum(np.searchsorted(ends, sample_ns, side="left"), len(bounds) - 1)
+    cuts = np.flatnonzero(np.diff(owner)) + 1
+    starts, stops = np.concatenate([[0], cuts]).tolist(), np.concatenate([cuts, [len(owner)]]).tolist()
+    return [(start, stop, bounds[int(owner[start])][1]) for start, stop in zip(starts, stops) if stop > start]
 
 
 @dataclass(frozen=True)
-class _Batch:
-    """One recorded WrenchBatch, as columns (views into the window's decoded arrays)."""
+class _Batches:
+    """Consecutive non-empty recorded WrenchBatches, as columns (views into a window's decoded arrays):
+    per batch its ``stamp_ns`` and last sample time, per sample the rest."""
 
-    stamp_ns: int
+    stamp_ns: np.ndarray
+    last_sample_ns: np.ndarray
     sample_ns: np.ndarray
     wrench: np.ndarray
     status: np.ndarray
@@ -90,7 +89,7 @@ class EstimateReplay:
             raise ValueError(f"block_s = {self.block_s!r}: must be >= 0 (0 = as recorded)")
         self.step = EstimationStep(self.config.step_config())
         self.figures = ReplayFigures(self.config.estimation.estimators[0], self.step.surface)
-        self._batches: list[_Batch] = []
+        self._batches: list[_Batches] = []
         self._robot: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (sample ns, pose, speed) runs
 
     def _check_robot(self, recording: Recording, robot_ids: np.ndarray) -> None:
@@ -113,6 +112,9 @@ class EstimateReplay:
         return self.figures
 
     def _consume(self, recording: Recording, window: DecodedWindow, writer: RecordingWriter | None) -> None:
+        """Queue the window's batches (and the robot states before each) and run the pipeline
+        whenever the queue is full: the daemon's order, found with numpy a block at a time rather
+        than message by message (per batch while a tare runs, or with ``block_s`` 0)."""
         robot, wrench, counts = window.robot, window.wrench, window.counts
         self._check_robot(recording, robot["robot_id"])
         self._check_robot(recording, wrench["robot_id"])
@@ -120,26 +122,36 @@ class EstimateReplay:
             self.figures.add_truth(truth)
         offsets = np.concatenate([[0], np.cumsum(counts)])
         robot_rows = np.concatenate([[0], np.cumsum(window.robot_counts)])
-        r = w = 0
-        run_start = 0  # first robot state not yet queued
-        for is_wrench in window.is_wrench.tolist():
-            if not is_wrench:
-                r += 1
-                continue
-            if counts[w] == 0:  # an empty batch (the daemon publishes none, but a file may hold one)
+        robot_before = np.flatnonzero(window.is_wrench) - np.arange(len(counts))  # robot messages before each batch
+        nonempty = counts > 0  # an empty batch (the daemon publishes none, but a file may hold one) is skipped
+        last_ns = np.where(nonempty, wrench["sample_stamp_ns"][np.maximum(offsets[1:] - 1, 0)], 0)
+        robot_queued = 0  # robot messages of this window queued so far
+        w = 0
+        while w < len(counts):
+            if not nonempty[w]:
                 w += 1
                 continue
-            if r > run_start:
-                self._queue_robot(robot, slice(robot_rows[run_start], robot_rows[r]))
-                run_start = r
-            rows = slice(offsets[w], offsets[w + 1])
-            self._batches.append(_Batch(int(wrench["stamp_ns"][w]), wrench["sample_stamp_ns"][rows], wrench["wrench_sensor"][rows],
-                                        wrench["status"][rows], wrench["ft_sequence"][rows], wrench["rdt_sequence"][rows]))
-            w += 1
-            if self._full():
-                self._flush(writer)
-        if r > run_start:
-            self._queue_robot(robot, slice(robot_rows[run_start], robot_rows[r]))
+            if self.block_s == 0 or self.step.taring:
+                end = w  # one batch at a time: _full decides after each
+            else:
+                first_ns = int(self._batches[0].sample_ns[0]) if self._batches else int(wrench["sample_stamp_ns"][offsets[w]])
+                due = np.flatnonzero(nonempty[w:] & (last_ns[w:] - first_ns >= self.block_s * 1e9))
+                end = w + int(due[0]) if len(due) else len(counts) - 1
+            if nonempty[w : end + 1].any():
+                last = w + int(np.flatnonzero(nonempty[w : end + 1])[-1])  # robot states before it go with it
+                if robot_before[last] > robot_queued:
+                    self._queue_robot(robot, slice(robot_rows[robot_queued], robot_rows[robot_before[last]]))
+                    robot_queued = int(robot_before[last])
+                rows = slice(offsets[w], offsets[end + 1])
+                keep = np.flatnonzero(nonempty[w : end + 1]) + w
+                self._batches.append(_Batches(wrench["stamp_ns"][keep], last_ns[keep], wrench["sample_stamp_ns"][rows],
+                                              wrench["wrench_sensor"][rows], wrench["status"][rows], wrench["ft_sequence"][rows],
+                                              wrench["rdt_sequence"][rows]))
+                if self._full():
+                    self._flush(writer)
+            w = end + 1
+        if len(window.robot_counts) > robot_queued:
+            self._queue_robot(robot, slice(robot_rows[robot_queued], robot_rows[-1]))
 
     def _queue_robot(self, robot: dict[str, np.ndarray], rows: slice) -> None:
         self._robot.append((robot["sample_stamp_ns"][rows], robot["tcp_pose_base"][rows], robot["tcp_speed_base"][rows]))
@@ -156,7 +168,7 @@ class EstimateReplay:
         if self.step.taring:
             queued = sum(len(b.sample_ns) for b in self._batches)
             return queued >= self.step.tare_remaining_s * self.config.estimation.sensor_rate_hz - 1e-6
-        return int(self._batches[-1].sample_ns[-1]) - int(self._batches[0].sample_ns[0]) >= self.block_s * 1e9
+        return int(self._batches[-1].last_sample_ns[-1]) - int(self._batches[0].sample_ns[0]) >= self.block_s * 1e9
 
     def _flush(self, writer: RecordingWriter | None) -> None:
         if self._robot:
@@ -173,14 +185,15 @@ class EstimateReplay:
                                 np.concatenate([b.ft_sequence for b in batches]))
         if out.tare is not None:
             self.figures.notes.append(out.tare.note)
-        estimates, reference = self.messages(out, batches[-1].stamp_ns)
+        stamps = np.concatenate([b.stamp_ns for b in batches])
+        estimates, reference = self.messages(out, int(stamps[-1]))
         self.figures.add_estimates(estimates)
         if writer is not None:
-            if len(batches) > 1:
-                bounds = [(int(b.sample_ns[-1]), b.stamp_ns) for b in batches]
-                estimates = [part for e in estimates for part in _split(e, bounds)]
-            for msg in estimates:
-                writer.write(msg, msg.stamp_ns)
+            bounds = list(zip(np.concatenate([b.last_sample_ns for b in batches]).tolist(), stamps.tolist()))
+            for msg in estimates:  # one message per recorded batch, as the daemon published them
+                rows = _batch_rows(msg.sample_stamp_ns, bounds)
+                for data, (_start, _stop, stamp_ns) in zip(encode_json_rows(msg, rows), rows):
+                    writer.write_payload(Estimate, data, stamp_ns, stamp_ns)
             if reference is not None:
                 writer.write(reference, reference.stamp_ns)
 
