@@ -42,3 +42,18 @@ def test_robot_states_and_no_messages() -> None:
     assert counts.tolist() == [1] * 5
     empty, no_counts = binary_columns([], WrenchBatch)
     assert empty["wrench_sensor"].shape == (0, 6) and len(no_counts) == 0
+
+
+def test_messages_of_several_layouts_read_at_once_equal_decoding_each() -> None:
+    """Every payload plain: the grouped numpy path (by n and header length), in message order."""
+    batches = [wrench_batch(k, n) for k, n in enumerate([16, 15, 16, 17, 1, 15, 16])]
+    batches[3] = dataclasses.replace(batches[3], robot_id="cell-two")
+    payloads = [encode(b) for b in batches]
+    columns, counts = binary_columns(payloads, WrenchBatch)
+    assert counts.tolist() == [b.n_samples for b in batches]
+    for name, _dtype, _row in WrenchBatch.BINARY_LAYOUT:
+        expected = np.concatenate([getattr(b, name) for b in batches])
+        assert columns[name].dtype == expected.dtype
+        np.testing.assert_array_equal(columns[name], expected)
+    assert columns["robot_id"].tolist() == [b.robot_id for b in batches]
+    assert columns["stamp_ns"].tolist() == [b.stamp_ns for b in batches]

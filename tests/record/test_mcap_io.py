@@ -173,3 +173,26 @@ def test_a_file_that_is_not_a_flexserve_recording(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no such file"):
         Recording(tmp_path / "missing.mcap")
     assert os.path.exists(path)
+
+
+def test_message_indexes_give_the_messages_walking_the_chunks_gives(tmp_path: Path, monkeypatch) -> None:
+    """Chunks are read through their message indexes (only the wanted channels); walking every
+    record (a chunk without indexes, the last chunk of a cut-off file) finds the same messages."""
+    import flexserve.record.mcap_io as mcap_io
+
+    path = tmp_path / "indexed.mcap"
+    messages = [m for k in range(300) for m in (robot_state(k), wrench_batch(k, 16))]
+    with RecordingWriter(path, robot_id=ROBOT, source="test", chunk_size_bytes=20_000) as writer:
+        for i, msg in enumerate(messages):
+            writer.write(msg, EPOCH + i)
+    recording = Recording(path)
+    assert recording.chunks > 3
+
+    def stored(types):
+        return [(m.topic, m.log_time_ns, m.publish_time_ns, m.payload) for m in recording.messages(types)]
+
+    indexed = {types: stored(types) for types in (frozenset({WrenchBatch}), frozenset({WrenchBatch, RobotState}))}
+    monkeypatch.setattr(mcap_io, "_indexed_messages", lambda *_args: None)
+    for types, found in indexed.items():
+        assert found == stored(types)
+    assert len(indexed[frozenset({WrenchBatch})]) == 300
