@@ -102,8 +102,10 @@ def binary_columns(payloads: Sequence[bytes], cls: type[Message]) -> tuple[dict[
     columns = {name: np.empty((int(counts.sum()), *row), dtype) for name, dtype, row, _size in layout}
     robot_ids = np.empty(m, object)
     robot_lengths = header["robot_len"].astype(np.int64)
-    shapes, group = np.unique(np.stack([counts, offsets, robot_lengths]), axis=1, return_inverse=True)
-    for g, (n, offset, robot_len) in enumerate(shapes.T.tolist()):
+    layouts = (counts << 40) | (offsets << 8) | robot_lengths  # n < 2**32, offset < 2**32, length < 2**8
+    shapes, group = np.unique(layouts, return_inverse=True)
+    for g, key in enumerate(shapes.tolist()):
+        n, offset, robot_len = key >> 40, (key >> 8) & 0xFFFFFFFF, key & 0xFF
         members = np.flatnonzero(group.reshape(-1) == g)
         rows = np.frombuffer(blob if len(members) == m else b"".join([payloads[i] for i in members.tolist()]),
                              np.uint8).reshape(len(members), offset + n * bytes_per_sample)
@@ -111,9 +113,13 @@ def binary_columns(payloads: Sequence[bytes], cls: type[Message]) -> tuple[dict[
         for name, dtype, row, size in layout:
             columns[name][at] = np.ascontiguousarray(rows[:, offset : offset + n * size]).view(dtype).reshape(-1, *row)
             offset += n * size
-        names, which = np.unique(rows[:, _BINARY_HEADER.size : _BINARY_HEADER.size + robot_len], axis=0, return_inverse=True)
+        names = rows[:, _BINARY_HEADER.size : _BINARY_HEADER.size + robot_len]
         try:
-            robot_ids[members] = np.array([bytes(name).decode("ascii") for name in names], object)[which.reshape(-1)]
+            if (names == names[0]).all():  # one robot, the usual case
+                robot_ids[members] = bytes(names[0]).decode("ascii")
+            else:
+                names, which = np.unique(names, axis=0, return_inverse=True)
+                robot_ids[members] = np.array([bytes(name).decode("ascii") for name in names], object)[which.reshape(-1)]
         except UnicodeDecodeError:
             raise SchemaError(f"{cls.__name__}: robot_id is not ASCII") from None
     columns.update(robot_id=robot_ids.astype(str), stamp_ns=header["stamp_ns"].astype(np.int64),
