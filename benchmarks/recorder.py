@@ -11,7 +11,8 @@ the recorder's loss alone (with DROP it may be the publisher's, when it is starv
 Prints: samples published and found in the file (every rdt_sequence number checked), recorder CPU
 (fraction of one core, from the child's rusage), file size and write throughput, with and
 without the per-sample Foxglove view; then ``replay --estimate`` speed on the recorded file
-(x real time, wall and CPU) with the shipped estimators and with the quasi-static one alone.
+(x real time, wall and CPU, and wall writing the estimates as the command does) with the shipped
+estimators and with the quasi-static one alone.
 
     python benchmarks/recorder.py [--seconds 60] [--long] [--block] [--skip-no-view] [--skip-replay]
 """
@@ -35,7 +36,7 @@ import numpy as np
 from flexserve.bus.schema import Estimate, RobotState, WrenchBatch
 from flexserve.record.columns import binary_columns
 from flexserve.record.configs import config_from_snapshot
-from flexserve.record.mcap_io import Recording
+from flexserve.record.mcap_io import Recording, RecordingWriter
 from flexserve.record.replay import EstimateReplay
 from flexserve.testing import free_port
 
@@ -165,17 +166,25 @@ def record_once(folder: Path, seconds: float, sample_view: bool, congestion: str
 
 
 def replay_speed(path: Path, estimators: tuple[str, ...] | None) -> dict:
+    """x real time of ``replay --estimate`` on ``path``: opening the file and estimating (what the
+    estimators cost), and the same again writing the estimates to an MCAP as the command does (one
+    JSON Estimate per recorded batch, as a live recording holds them)."""
+    wall, cpu = time.perf_counter(), time.process_time()
     recording = Recording(path)
     config = config_from_snapshot(recording.config_json(), str(path))
     if estimators is not None:
         config = dataclasses.replace(config, estimation=dataclasses.replace(config.estimation, estimators=estimators))
-    replay = EstimateReplay(config)
-    wall, cpu = time.perf_counter(), time.process_time()
-    figures = replay.run(recording)
+    figures = EstimateReplay(config).run(recording)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    with tempfile.TemporaryDirectory() as folder:
+        written = time.perf_counter()
+        with RecordingWriter(Path(folder) / "estimates.mcap", robot_id=config.robot.id, source="benchmark") as writer:
+            EstimateReplay(config).run(Recording(path), writer)
+        written = time.perf_counter() - written
     return {"estimators": ",".join(config.estimation.estimators), "recorded s": round(figures.recorded_s, 1),
             "estimates": figures.estimates, "x real time (wall)": round(figures.recorded_s / wall, 1),
-            "x real time (CPU)": round(figures.recorded_s / cpu, 1)}
+            "x real time (CPU)": round(figures.recorded_s / cpu, 1),
+            "x real time writing them (wall)": round(figures.recorded_s / written, 1)}
 
 
 def main() -> None:

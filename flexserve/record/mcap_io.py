@@ -35,8 +35,11 @@ File layout (profile "", library "flexserve <version>"; chunked, zstd-compressed
 Crash safety: the writer closes the chunk in progress when it holds ``chunk_size_bytes`` or is
 ``flush_interval_s`` old, and flushes the file right after, so a killed recorder leaves every
 finished chunk on disk; the reader stops cleanly at the first incomplete record
-(:attr:`Recording.truncated`). The reader walks the records itself (MCAP spec layout) and reads
-only chunks, metadata, schemas and channels: messages live in chunks in files this writer makes.
+(:attr:`Recording.truncated`). The reader walks the top-level records itself (MCAP spec layout) and
+reads only chunks, their message indexes, metadata, schemas and channels: messages live in chunks in
+files this writer makes. Inside a chunk it reads the wanted channels' messages at the offsets their
+message indexes give, all at once (:meth:`Recording.chunk_messages`), so a replay never touches the
+per-sample view; a chunk without indexes is walked record by record.
 """
 
 from __future__ import annotations
