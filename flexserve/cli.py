@@ -7,6 +7,8 @@ import importlib
 import os
 import sys
 
+from flexserve.priority import follow_in_autogroup
+
 # Small matrices everywhere: multi-threaded BLAS only fights the device threads for the two cores
 # (a 42 x 42 matrix exponential is ~28x slower with it here). Set before numpy is first imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -52,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     selected = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(selected).parse_args(argv)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    follow_in_autogroup()  # a demo child (its own session) keeps the priority the demo gave it
     try:
         return int(args.run(args) or 0)
     except KeyboardInterrupt:

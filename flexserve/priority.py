@@ -3,6 +3,13 @@ beside busy neighbours without a real-time scheduling class (which could starve 
 
 Linux lets root (or a process with CAP_SYS_NICE) lower its nice value; anyone else keeps the one it
 was started with, and the call says so by returning False. Children inherit the value.
+
+Autogroups. With ``kernel.sched_autogroup_enabled`` (the default of most desktop kernels) the
+scheduler first shares the CPU between *sessions*, each weighted by its autogroup's nice value, and
+only then between the processes of a session by theirs. A process's own nice value then counts for
+nothing against a browser in another session. So a process that leads its own session (the
+children of ``flexserve demo``, a systemd service) gives its autogroup its own nice value
+(:func:`follow_in_autogroup`); a process started from a shell leaves the shell's session alone.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import os
 #: How much the simulator, the plant process and the demo lower their nice value where allowed:
 #: enough that a CFS neighbour at nice 0 gets about a tenth of their CPU weight.
 NICE_INCREMENT = 10
+_AUTOGROUP = "/proc/self/autogroup"
 
 
 def lower_nice(increment: int = NICE_INCREMENT) -> bool:
@@ -23,5 +31,20 @@ def lower_nice(increment: int = NICE_INCREMENT) -> bool:
     try:
         os.nice(-increment)
     except OSError:  # not permitted: carry on as started
+        return False
+    follow_in_autogroup()
+    return True
+
+
+def follow_in_autogroup() -> bool:
+    """If this process leads its own session and runs at a nice value below 0, give the session's
+    autogroup that value (module docstring); True if it did. Never raises."""
+    try:
+        nice = os.getpriority(os.PRIO_PROCESS, 0)
+        if nice >= 0 or os.getsid(0) != os.getpid():
+            return False
+        with open(_AUTOGROUP, "w") as f:
+            f.write(str(nice))
+    except OSError:  # no autogroups (kernel option off, not Linux) or not permitted
         return False
     return True
