@@ -130,9 +130,11 @@ def main() -> None:
     print(f"whole demo for {elapsed:.0f} s (membrane, one headless Chromium on the page); load average at the end {load:.2f}")
     last = status_list[-1] if status_list else None
     if last is not None:
-        ft = np.median([s.ft_rate_hz for s in status_list])
-        est = np.median([s.estimate_rate_hz for s in status_list])
-        print(f"  daemon (its status, median over {len(status_list)}): {ft:7.0f} F/T records/s, {est:5.0f} estimates/s; "
+        # the mean of its 5 s windows: a late burst from a busy simulator lowers one window and raises
+        # the next, so the median of the windows is biased low where the mean is not
+        ft = np.mean([s.ft_rate_hz for s in status_list])
+        est = np.mean([s.estimate_rate_hz for s in status_list])
+        print(f"  daemon (its status, mean over {len(status_list)} 5 s windows): {ft:7.0f} F/T records/s, {est:5.0f} estimates/s; "
               f"rdt_lost {last.rdt_lost}; health {last.health}" + (f" ({last.health_reason})" if last.health_reason else ""))
     print(f"  a subscriber beside the viewer: {n_samples / elapsed:7.0f} F/T samples/s, {n_estimates / elapsed:5.0f} estimates/s; "
           f"newest estimate's age on arrival p50 {np.median(ages_ms):.1f} ms, p99 {np.percentile(ages_ms, 99):.1f} ms"
