@@ -109,10 +109,11 @@ def test_a_recorded_live_run_replays_to_the_estimates_the_daemon_published(tmp_p
     figures = replay.run(recording)
     assert any(note.startswith("tared over") for note in figures.notes)  # the start-up tare, as the daemon did it
     # every estimate the daemon published (and the recorder got) has its identical twin in the replay,
-    # unless the recording stops before its inputs: the daemon puts a window's estimate before that
-    # window's raw batch, so SIGTERM may leave the last estimate without its samples in the file
-    last_sample_ns = max(int(m.decode().sample_stamp_ns[-1]) for m in recording.messages({WrenchBatch}))
-    recorded = [e for e in recorded if int(e.sample_stamp_ns[-1]) <= last_sample_ns]
+    # unless the recording stops before its inputs: the daemon puts an iteration's estimate, then its
+    # raw batch, then the robot states it used, so SIGTERM may leave the last iteration's estimate
+    # without its samples, or with them but without its robot states: the last batch is not compared
+    last_batch = list(recording.messages({WrenchBatch}))[-1].decode()
+    recorded = [e for e in recorded if int(e.sample_stamp_ns[-1]) < int(last_batch.sample_stamp_ns[0])]
     by_window = {int(e.sample_stamp_ns[0]): e for e in replayed}
     twins = [by_window.get(int(e.sample_stamp_ns[0])) for e in recorded]
     mismatched = [i for i, (a, b) in enumerate(zip(recorded, twins)) if b is None or not same(a, b)]
