@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import random
 import socket
 import time
 from collections.abc import Callable
@@ -14,10 +15,40 @@ T = TypeVar("T")
 
 
 def free_port(kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1") -> int:
-    """A port free on ``host`` now (Zenoh cannot report the port it bound for ``tcp/127.0.0.1:0``)."""
-    with socket.socket(socket.AF_INET, kind) as probe:
-        probe.bind((host, 0))
-        return probe.getsockname()[1]
+    """A port free on ``host`` now, taken below the kernel's ephemeral range.
+
+    The kernel never hands such a port to an outgoing connection or to a socket bound to port 0, so
+    it stays free until the test binds it. A port from the ephemeral range itself (binding port 0
+    and closing) can be given meanwhile to a Zenoh session's or an HTTP client's local end:
+    "Address already in use" at the bind. Zenoh cannot report the port it bound for
+    ``tcp/127.0.0.1:0``, hence ports chosen in advance at all.
+    """
+    low = _ephemeral_low()
+    for _ in range(_PORT_TRIES):
+        port = random.randrange(max(1024, low - _PORT_SPAN), low)
+        if port in _HANDED_OUT:  # chosen earlier, maybe not bound yet: two callers must not share it
+            continue
+        with socket.socket(socket.AF_INET, kind) as probe:
+            try:
+                probe.bind((host, port))
+            except OSError:  # taken: try another
+                continue
+        _HANDED_OUT.add(port)
+        return port
+    raise OSError(f"no free port on {host} in [{max(1024, low - _PORT_SPAN)}, {low}) after {_PORT_TRIES} tries")
+
+
+_PORT_SPAN, _PORT_TRIES = 12_000, 200
+_HANDED_OUT: set[int] = set()  # ports this process has returned
+
+
+def _ephemeral_low() -> int:
+    """First port of the kernel's ephemeral range (Linux's default where it cannot be read)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
 
 
 def wait_for(predicate: Callable[[], T], timeout_s: float, what: str, poll_s: float = 0.05) -> T:
