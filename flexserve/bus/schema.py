@@ -80,8 +80,8 @@ import json
 import math
 import struct
 import typing
-from dataclasses import MISSING, dataclass, fields
 from collections.abc import Sequence
+from dataclasses import MISSING, dataclass, fields
 from typing import Annotated, Any, ClassVar, Self
 
 import numpy as np
@@ -648,8 +648,17 @@ def encode(msg: Message) -> bytes:
 
 def encode_json(msg: Message) -> bytes:
     """JSON of any message, including WrenchBatch (for debugging and the cost comparison)."""
-    document = {_TYPE_KEY: type(msg).__name__}
+    return _dumps(_json_document(msg))
+
+
+def _json_document(msg: Message) -> dict[str, Any]:
+    """The JSON form of ``msg`` as Python values (type key first, then the fields in declaration order)."""
+    document: dict[str, Any] = {_TYPE_KEY: type(msg).__name__}
     document.update((s.name, _json_value(s, getattr(msg, s.name))) for s in msg.SPECS)
+    return document
+
+
+def _dumps(document: dict[str, Any]) -> bytes:
     return json.dumps(document, separators=(",", ":"), allow_nan=False).encode()
 
 
@@ -659,16 +668,12 @@ def encode_json_rows(msg: Message, parts: Sequence[tuple[int, int, int]]) -> lis
     fields are made JSON-ready once for all parts (replay writes a live recording's hundreds of
     batches per pipeline call), each part is then one ``json.dumps``; the bytes equal those of
     :func:`encode_json` on the cut messages."""
-    document: dict[str, Any] = {_TYPE_KEY: type(msg).__name__}
-    rows: dict[str, list] = {}
-    for spec in msg.SPECS:
-        document[spec.name] = _json_value(spec, getattr(msg, spec.name))
-        if spec.array is not None and spec.array.shape[:1] == ("n",):
-            rows[spec.name] = document[spec.name]
+    document = _json_document(msg)
+    rows = {s.name: document[s.name] for s in msg.SPECS if s.array is not None and s.array.shape[:1] == ("n",)}
     out = []
     for start, stop, stamp_ns in parts:
         document.update({name: values[start:stop] for name, values in rows.items()}, stamp_ns=stamp_ns)
-        out.append(json.dumps(document, separators=(",", ":"), allow_nan=False).encode())
+        out.append(_dumps(document))
     return out
 
 

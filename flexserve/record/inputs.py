@@ -65,13 +65,19 @@ def decoded_windows(recording: Recording) -> Iterator[DecodedWindow]:
         released_to = int(log_ns[0]) if released_to is None else released_to
         if int(log_ns[-1]) - released_to > 2 * REORDER_NS:
             cutoff = int(log_ns[-1]) - REORDER_NS
-            order = np.argsort(2 * publish_ns + is_wrench, kind="stable")  # publish ns < 2**62: no overflow
+            order = _processing_order(publish_ns, is_wrench)
             split = int(np.searchsorted(publish_ns[order], cutoff, side="left"))
             yield _decoded(order[:split], is_wrench, log_ns, payloads, truth)
             rest = order[split:]
             is_wrench, publish_ns, log_ns, payloads = is_wrench[rest], publish_ns[rest], log_ns[rest], [payloads[i] for i in rest.tolist()]
             released_to, truth = cutoff, []
-    yield _decoded(np.argsort(2 * publish_ns + is_wrench, kind="stable"), is_wrench, log_ns, payloads, truth)
+    yield _decoded(_processing_order(publish_ns, is_wrench), is_wrench, log_ns, payloads, truth)
+
+
+def _processing_order(publish_ns: np.ndarray, is_wrench: np.ndarray) -> np.ndarray:
+    """Indices in the daemon's order: by stamp, a robot state before an F/T batch of the same stamp,
+    file order among the rest (a stable sort; publish ns < 2**62, so the key cannot overflow)."""
+    return np.argsort(2 * publish_ns + is_wrench, kind="stable")
 
 
 def _decoded(order: np.ndarray, is_wrench: np.ndarray, log_ns: np.ndarray, payloads: list[bytes],

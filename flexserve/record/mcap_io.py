@@ -427,8 +427,10 @@ class Recording:
     def _records(self) -> Iterator[Chunk | Metadata | Schema | Channel | _MessageIndex]:
         """The top-level records replay needs (chunks unopened, message indexes as offsets), up to
         the footer or the first incomplete record; the summary's other records are skipped unparsed."""
-        parsers = {Opcode.CHUNK: Chunk, Opcode.METADATA: Metadata, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
-                   Opcode.MESSAGE_INDEX: _MessageIndex}
+        parsers = {opcode: (lambda body, cls=cls: cls.read(ReadDataStream(BytesIO(body))))
+                   for opcode, cls in ((Opcode.CHUNK, Chunk), (Opcode.METADATA, Metadata), (Opcode.SCHEMA, Schema),
+                                       (Opcode.CHANNEL, Channel))}
+        parsers[Opcode.MESSAGE_INDEX] = _message_index
         with open(self.path, "rb", buffering=1 << 20) as f:
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise RecordingError(f"{self.path}: not an MCAP file (no MCAP magic at its start)")
@@ -449,7 +451,7 @@ class Recording:
                     self.truncated = True
                     return
                 try:
-                    yield _message_index(body) if opcode == Opcode.MESSAGE_INDEX else parser.read(ReadDataStream(BytesIO(body)))
+                    yield parser(body)
                 except (EndOfFile, McapError, struct.error, UnicodeDecodeError, ValueError) as error:
                     raise RecordingError(f"{self.path}: corrupt {Opcode(opcode).name} record ({error})") from None
 
@@ -489,7 +491,9 @@ class Recording:
         for record in itertools.chain(self._records(), [None]):  # None: the end, after the last chunk's indexes
             if isinstance(record, _MessageIndex):
                 if chunk is not None:
-                    offsets = (offsets or []) + ([record.offsets] if record.channel_id in wanted else [])
+                    offsets = [] if offsets is None else offsets  # the chunk has indexes, maybe none of a wanted channel
+                    if record.channel_id in wanted:
+                        offsets.append(record.offsets)
                 continue
             if chunk is not None:
                 data = _chunk_data(chunk)

@@ -137,18 +137,17 @@ class EstimateReplay:
                 first_ns = int(self._batches[0].sample_ns[0]) if self._batches else int(wrench["sample_stamp_ns"][offsets[w]])
                 due = np.flatnonzero(nonempty[w:] & (last_ns[w:] - first_ns >= self.block_s * 1e9))
                 end = w + int(due[0]) if len(due) else len(counts) - 1
-            if nonempty[w : end + 1].any():
-                last = w + int(np.flatnonzero(nonempty[w : end + 1])[-1])  # robot states before it go with it
-                if robot_before[last] > robot_queued:
-                    self._queue_robot(robot, slice(robot_rows[robot_queued], robot_rows[robot_before[last]]))
-                    robot_queued = int(robot_before[last])
-                rows = slice(offsets[w], offsets[end + 1])
-                keep = np.flatnonzero(nonempty[w : end + 1]) + w
-                self._batches.append(_Batches(wrench["stamp_ns"][keep], last_ns[keep], wrench["sample_stamp_ns"][rows],
-                                              wrench["wrench_sensor"][rows], wrench["status"][rows], wrench["ft_sequence"][rows],
-                                              wrench["rdt_sequence"][rows]))
-                if self._full():
-                    self._flush(writer)
+            keep = np.flatnonzero(nonempty[w : end + 1]) + w  # the group's batches (w is one)
+            last = int(keep[-1])  # the robot states before it go with the group
+            if robot_before[last] > robot_queued:
+                self._queue_robot(robot, slice(robot_rows[robot_queued], robot_rows[robot_before[last]]))
+                robot_queued = int(robot_before[last])
+            rows = slice(offsets[w], offsets[end + 1])
+            self._batches.append(_Batches(wrench["stamp_ns"][keep], last_ns[keep], wrench["sample_stamp_ns"][rows],
+                                          wrench["wrench_sensor"][rows], wrench["status"][rows], wrench["ft_sequence"][rows],
+                                          wrench["rdt_sequence"][rows]))
+            if self._full():
+                self._flush(writer)
             w = end + 1
         if len(window.robot_counts) > robot_queued:
             self._queue_robot(robot, slice(robot_rows[robot_queued], robot_rows[-1]))
