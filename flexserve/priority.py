@@ -10,6 +10,10 @@ only then between the processes of a session by theirs. A process's own nice val
 nothing against a browser in another session. So a process that leads its own session (the
 children of ``flexserve demo``, a systemd service) gives its autogroup its own nice value
 (:func:`follow_in_autogroup`); a process started from a shell leaves the shell's session alone.
+
+A process in a CPU cgroup of its own (a container, a systemd slice with the cpu controller) is
+scheduled by that cgroup, not by an autogroup: the kernel then shows an empty
+``/proc/self/autogroup`` and :func:`autogroup_nice` returns None.
 """
 
 from __future__ import annotations
@@ -36,12 +40,28 @@ def lower_nice(increment: int = NICE_INCREMENT) -> bool:
     return True
 
 
+def autogroup_nice() -> int | None:
+    """The nice value of this process's autogroup, or None where no autogroup schedules it (kernel
+    option off, a CPU cgroup of its own, not Linux). Never raises."""
+    try:
+        with open(_AUTOGROUP) as f:
+            fields = f.read().split()  # "/autogroup-1275 nice 0", or empty
+    except OSError:
+        return None
+    if len(fields) != 3 or fields[1] != "nice":
+        return None
+    try:
+        return int(fields[2])
+    except ValueError:
+        return None
+
+
 def follow_in_autogroup() -> bool:
-    """If this process leads its own session and runs at a nice value below 0, give the session's
-    autogroup that value (module docstring); True if it did. Never raises."""
+    """If this process leads its own session, runs at a nice value below 0 and is scheduled by an
+    autogroup, give the autogroup that value (module docstring); True if it did. Never raises."""
     try:
         nice = os.getpriority(os.PRIO_PROCESS, 0)
-        if nice >= 0 or os.getsid(0) != os.getpid():
+        if nice >= 0 or os.getsid(0) != os.getpid() or autogroup_nice() is None:
             return False
         with open(_AUTOGROUP, "w") as f:
             f.write(str(nice))
