@@ -168,11 +168,15 @@ def test_reconnects_after_silence():
     assert health.connected and len(after["rdt_sequence"]) > 100
     assert health.duplicate == health.out_of_order == health.malformed == 0
     last_before = int(np.concatenate([before["rdt_sequence"], before_tail.rdt_sequence])[-1])
-    first_after = int(after["rdt_sequence"][0])
-    if health.streams == 1:  # the sensor streamed into the void during the silence: one counted gap
-        assert health.lost == first_after - last_before - 1 > 0.4 * 2000
-    else:  # a start re-sent just before the silence ended restarted the stream
-        assert health.streams == 2 and first_after == 1 and health.lost == 0
+    seq = after["rdt_sequence"].astype(np.int64)
+    restarts = np.flatnonzero(np.diff(seq) != 1) + 1  # where a start command restarted the stream
+    assert len(restarts) <= 1 and all(seq[i] == 1 for i in restarts)
+    # The sensor streamed into the void during the silence (one counted gap), unless a start sent
+    # just before the silence ended restarted it at once; a start sent just after can also restart it
+    # a few records later, which is a new stream that loses nothing.
+    void = 0 if seq[0] == 1 else int(seq[0]) - last_before - 1
+    assert seq[0] == 1 or void > 0.4 * 2000
+    assert health.streams == 1 + (seq[0] == 1) + len(restarts) and health.lost == void
 
 
 def test_reconnects_after_a_device_restart():
@@ -353,6 +357,23 @@ def test_intake_new_stream_window_opens_at_the_first_record_after_a_start():
     t = intake.tracker
     assert (t.streams, t.duplicate, t.lost, intake.delivered) == (2, 1, 0, 103)
 
+
+def test_a_stream_that_resumed_from_the_void_then_restarts_counts_the_void_once():
+    """A silent sensor kept counting; the first records after the silence continue that stream (a
+    gap), then the start sent just before restarts it at 1: a second stream that loses nothing."""
+    intake = RecordIntake(Calibration.axia80(), capacity=1000)
+    for seq in range(1, 201):
+        intake.accept(record(seq, ft=seq), receive_time_ns=seq)
+    intake.take()
+    intake.expect_new_stream(grace_ns=50_000_000)
+    for i, seq in enumerate(range(1210, 1215)):
+        intake.accept(record(seq, ft=seq), receive_time_ns=10_000_000 + i)
+    for i, seq in enumerate(range(1, 6)):
+        intake.accept(record(seq, ft=2000 + seq), receive_time_ns=11_000_000 + i)
+    block = intake.take()
+    t = intake.tracker
+    assert block.rdt_sequence.tolist() == [1210, 1211, 1212, 1213, 1214, 1, 2, 3, 4, 5]
+    assert (t.streams, t.lost, t.duplicate, t.out_of_order) == (2, 1209 - 200, 0, 0)
 
 
 def test_a_start_sent_after_the_last_staged_record_applies_to_the_next_block():
