@@ -10,8 +10,9 @@ where (A_b, B_b, C_b, D) is eq. (16)/(17) and d the unknown tip force. The beam 
 *is* the force estimate; the filter only moves the unknown input one integrator away from the
 output, which gives CE = D w_f ≠ 0 (D = M_m M⁻¹ e, the consistent-mass feed-through of eq. 17).
 
-Design (eqs. 18–20):  H = E (CE)⁺,  T = I - HC,  A1 = TA,  K1 placed on (A1, C) (python-control
-``place`` on the transposes),  F = A1 - K1 C (Schur/Hurwitz),  K2 = F H,  K = K1 + K2;  then
+Design (eqs. 18–20):  H = E (CE)⁺,  T = I - HC,  A1 = TA,  K1 placed on (A1, C) (SciPy's Tits–Yang
+``place_poles`` on the transposes, which python-control's ``place`` calls),  F = A1 - K1 C
+(Schur/Hurwitz),  K2 = F H,  K = K1 + K2;  then
 z⁺ = F z + K y,  x̂ = z + H y  (no known input: the robot's motion is not modelled). With (I - HC)E = 0
 the error e = x - x̂ obeys e⁺ = F e whatever d is.
 
@@ -56,8 +57,8 @@ Pole choice (``UIOConfig.poles``):
   discrete one 1.0 % / 52 %; the multi-output placement is erratic under model mismatch.
 
 Scheduling on the axial force p: A and C depend on p through K(p) and K_m(p). Designs are made on a
-grid p = k·``p_grid_step_N`` in [-p_max, p_max] (lazily, each cached; a design costs ~100 ms discrete, ~5 ms
-continuous, nearly all in ``place``). The design is chosen once per lifted chunk (``lifted_block_samples``, ~4 ms at 7.8 kHz)
+grid p = k·``p_grid_step_N`` in [-p_max, p_max] (lazily, each cached; nearly all of a design's cost
+is the placement). The design is chosen once per lifted chunk (``lifted_block_samples``, ~4 ms at 7.8 kHz)
 from the chunk mean of the measured p: a per-sample choice on a noisy p (0.02 N/sample) would flip
 between grid points, and the chunk mean is √n quieter. On a design change the estimate x̂ carries
 over (z is recomputed from the last x̂ and y with the new design). Be aware that the UIO is
@@ -67,7 +68,14 @@ p half-way between grid points (0.025 N off at the default step) costs ~0.7 % / 
 grid makes the UIO accurate under a varying, noisy p; the step is a dead band that keeps a constant
 p on one design. With the design matched, the N = 1 model still degrades under load: at p = 5 N
 0.03 % / 2.9 %, at 10 N 0.5 % / 41 %. Call :meth:`UnknownInputObserver.design` for the expected p
-values at start-up to warm the cache (``place`` does ~30 eigenvector iterations).
+values at start-up to warm the cache.
+
+Placement sweeps. Tits–Yang iterates over the closed-loop eigenvectors to make them as orthogonal as
+it can (a well-conditioned eigenbasis is what keeps F's transient and noise gain moderate). On
+these 5-state designs the eigenvector condition number settles to four digits within a few sweeps,
+and SciPy's stopping test (the change of det X) is never met, so its default of 30 sweeps spends
+two thirds of the design time on nothing: :data:`PLACEMENT_SWEEPS` caps it (a test checks the gains
+against python-control's ``place``).
 
 The block recursion is lifted: for a chunk of m samples the estimates and the final observer state
 are one matrix product of precomputed (F^k, F^(k-1-j) K, H) blocks with (z0, y_0 … y_{m-1}); both
@@ -81,9 +89,9 @@ import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
-import control
 import numpy as np
 import scipy.linalg
+from scipy.signal import place_poles
 
 from flexserve.estimation.estimator import RootReactionBlock
 from flexserve.estimation.result import DeflectionEstimate
@@ -94,6 +102,7 @@ _OUTPUT_ROWS = {"force": 0, "torque": 1}  # rows of Q_m = (R_w [N], R_theta [N m
 # coordinates). Exactly unobservable modes give ~1e-17, the N = 1 two-output design ~1e-6.
 _UNOBSERVABLE_TOL = 1e-10
 _RANK_TOL = 1e-10  # relative singular-value threshold for rank(CE) and rank(E)
+PLACEMENT_SWEEPS = 10  # Tits–Yang eigenvector sweeps per design (module docstring)
 
 
 RANK_CONDITION = "rank(CE) = rank(E)"  # Thm. 1, condition 1
@@ -336,9 +345,10 @@ def design_uio(model: BeamModel, config: UIOConfig, p_N: float = 0.0) -> UIODesi
         a, e = zero_order_hold(a, e, config.sample_period_s)
     h, a1 = check_existence(a, e, c, discrete=discrete, scale=state_scale(model))
     t = np.eye(a.shape[0]) - h @ c  # eq. 20b
-    with warnings.catch_warnings():  # place() warns when its eigenvector iteration stops early
+    with warnings.catch_warnings():  # place_poles warns when it stops at maxiter, as it does by design here
         warnings.simplefilter("ignore")
-        k1 = np.asarray(control.place(a1.T, c.T, _target_poles(a1, config, discrete))).T
+        placed = place_poles(a1.T, c.T, _target_poles(a1, config, discrete), method="YT", maxiter=PLACEMENT_SWEEPS)
+    k1 = placed.gain_matrix.T
     f = a1 - k1 @ c  # eq. 20c
     unstable = np.array([lam for lam in np.linalg.eigvals(f) if not _is_stable(lam, discrete)])
     if unstable.size:  # place() missed its targets: the gains needed are beyond double precision

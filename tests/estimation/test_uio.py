@@ -165,6 +165,26 @@ def test_uio_exists_with_both_channels_and_satisfies_prop1(beam1, discretisation
     assert design.spectral_radius < 1.0
 
 
+@pytest.mark.parametrize("discretisation", VARIANTS)
+@pytest.mark.parametrize("p_N", [0.0, 0.35, -0.5])
+def test_capped_placement_gives_python_controls_gains(beam1, discretisation, p_N):
+    """PLACEMENT_SWEEPS Tits–Yang sweeps give the gains of python-control's ``place`` (its 30 sweeps)
+    to well within the spread of the design grid, and the same closed-loop poles."""
+    import warnings
+
+    import control
+
+    config = UIOConfig(sample_rate_hz=RATE_HZ, discretisation=discretisation)
+    design = design_uio(beam1, config, p_N)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = np.asarray(control.place(design.a1.T, design.c.T, np.linalg.eigvals(design.f))).T
+    np.testing.assert_allclose(design.k1, reference, rtol=0, atol=1e-3 * np.abs(reference).max())
+    f_reference = design.a1 - reference @ design.c
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(design.f)), np.sort_complex(np.linalg.eigvals(f_reference)),
+                               rtol=0, atol=1e-6 * max(1.0, np.abs(np.linalg.eigvals(f_reference)).max()))
+
+
 def test_error_obeys_e_next_equals_F_e_for_any_unknown_input(beam1):
     """On its own sampled model the observer error evolves as e⁺ = F e whatever the tip force does."""
     config = UIOConfig(sample_rate_hz=RATE_HZ)
