@@ -244,6 +244,7 @@ class EstimationPipeline:
         self.measured_noise_std = np.full(6, np.nan)
         self._tare_note = ""
         self._estimators: dict[str, Estimator] = {name: self._build(name, config.noise) for name in config.estimators}
+        self._force_noise_memo: tuple[Estimator, float, float] | None = None  # see predicted_force_noise_N
         self._full_rate = {name: FieldDecimator(config.sensor_rate_hz, config.estimation_rate_hz)
                            for name in config.estimators if name == "uio"}
         self.models = {name: e.model for name, e in self._estimators.items()}
@@ -313,11 +314,17 @@ class EstimationPipeline:
             uio.design(p_N)
 
     def predicted_force_noise_N(self, p_N: float = 0.0) -> float:
-        """1-sigma noise of the primary tip-force estimate per plane (NaN for the UIO, which has no model of it)."""
+        """1-sigma noise of the primary tip-force estimate per plane (NaN for the UIO, which has no model of it).
+
+        A constant of the estimator (its weights are fixed until :meth:`set_noise` builds a new one),
+        so the last answer is kept: the status asks for it every period."""
         primary = self._estimators[self.config.estimators[0]]
         if not hasattr(primary, "predicted_noise"):
             return float("nan")
-        return float(primary.predicted_noise(np.array([p_N])).tip_force_std_N.max())
+        memo = self._force_noise_memo
+        if memo is None or memo[0] is not primary or memo[1] != p_N:
+            memo = self._force_noise_memo = (primary, p_N, float(primary.predicted_noise(np.array([p_N])).tip_force_std_N.max()))
+        return memo[2]
 
     def health(self) -> EstimatorHealth:
         """The noise measured and in use, and the tool-consistency evidence (see :class:`EstimatorHealth`)."""

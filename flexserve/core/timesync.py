@@ -181,12 +181,13 @@ class SequenceClock:
             return None
         return self._ref_ns + round(self._intercept - self._slope * self._x_ref)
 
-    def jitter_ns(self, percentile: float) -> float:
-        """Percentile of arrival minus reconstructed time over the recent samples [ns] (NaN before data)."""
+    def jitter_ns(self, *percentiles: float) -> tuple[float, ...]:
+        """Percentiles of arrival minus reconstructed time over the recent samples [ns] (NaN before
+        data), one per argument: ``p50, p99 = clock.jitter_ns(50, 99)`` sorts the residuals once."""
         filled = min(self._n_residuals, len(self._residuals))
         if filled == 0:
-            return float("nan")
-        return float(np.percentile(self._residuals[:filled], percentile))
+            return (float("nan"),) * len(percentiles)
+        return tuple(np.percentile(self._residuals[:filled], percentiles).tolist())
 
     # ---- update ------------------------------------------------------------------------------
 

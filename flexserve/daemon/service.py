@@ -428,7 +428,9 @@ class Daemon:
         ft_health = self.ft.health() if self.ft is not None else None
         rtde = self.rtde.status()
         self._ft_stale = ft_health is None or not ft_health.connected
-        latency = np.array(self.latency_s) if self.latency_s else np.array([np.nan])
+        latency = np.fromiter(self.latency_s, float, len(self.latency_s)) if self.latency_s else np.array([np.nan])
+        latency_p50_s, latency_p99_s = np.percentile(latency, (50, 99)).tolist()
+        ft_jitter_ns, rtde_jitter_ns = self.rdt_clock.jitter_ns(50, 99), self.controller_clock.jitter_ns(50, 99)
         notes = [text for at, text in self.notes if now - at < NOTE_LIFETIME_S]
         if self._ft_start_error and self.ft is None:
             notes.append(self._ft_start_error)
@@ -464,11 +466,11 @@ class Daemon:
             rtde_clock_resets=self.controller_clock.resets,
             sensor_status_last=ft_health.last_status if ft_health else 0, sensor_status_or=p.status_or,
             saturated=p.saturated, ft_stale=self._ft_stale, robot_stale=self._robot_stale or rtde.state != "streaming",
-            ft_time_offset_s=_seconds(self.rdt_clock.offset_ns), ft_jitter_p50_s=self.rdt_clock.jitter_ns(50) * 1e-9,
-            ft_jitter_p99_s=self.rdt_clock.jitter_ns(99) * 1e-9, rtde_time_offset_s=_seconds(self.controller_clock.offset_ns),
-            rtde_jitter_p50_s=self.controller_clock.jitter_ns(50) * 1e-9, rtde_jitter_p99_s=self.controller_clock.jitter_ns(99) * 1e-9,
-            latency_p50_s=float(np.median(latency)), latency_p99_s=float(np.percentile(latency, 99)),
-            estimator_name=e.estimators[0], estimator_force_noise_std_N=self.pipeline.predicted_force_noise_N(),
+            ft_time_offset_s=_seconds(self.rdt_clock.offset_ns), ft_jitter_p50_s=ft_jitter_ns[0] * 1e-9,
+            ft_jitter_p99_s=ft_jitter_ns[1] * 1e-9, rtde_time_offset_s=_seconds(self.controller_clock.offset_ns),
+            rtde_jitter_p50_s=rtde_jitter_ns[0] * 1e-9, rtde_jitter_p99_s=rtde_jitter_ns[1] * 1e-9,
+            latency_p50_s=latency_p50_s, latency_p99_s=latency_p99_s,
+            estimator_name=e.estimators[0], estimator_force_noise_std_N=estimator.predicted_force_std_N,
             estimator_valid_fraction=p.valid_estimates / p.estimates if p.estimates else float("nan"),
             control_active=self.control is not None and self.control.active, notes=tuple(notes),
             tare_force_noise_std_N=_nanmax(estimator.measured_noise_std[:3]),

@@ -62,9 +62,9 @@ def test_rdt_clock_delays_bursts_outage_and_wrap():
     assert clock.fitted and clock.resets == 0
     assert abs(clock.rate_hz / true_rate - 1) < 1e-5  # brief: 0.1 %; measured ~1e-9
     true_delay = (arrival_ns - T0_NS) * 1e-9 - t_true
-    for percentile in (50, 99):
+    for percentile, jitter_ns in zip((50, 99), clock.jitter_ns(50, 99)):
         expected = np.percentile(true_delay[-8192:], percentile)
-        assert clock.jitter_ns(percentile) * 1e-9 == pytest.approx(expected, abs=5e-6)
+        assert jitter_ns * 1e-9 == pytest.approx(expected, abs=5e-6)
 
 
 def test_rdt_clock_bridges_silence_and_restarts_on_sensor_reset():
