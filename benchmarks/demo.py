@@ -40,6 +40,7 @@ from proc import descendants, tree_cpu_s  # noqa: E402
 
 from flexserve.bus.client import Bus  # noqa: E402
 from flexserve.bus.schema import Estimate, SimStatus, Status, WrenchBatch  # noqa: E402
+from flexserve.daemon.service import RATE_WINDOW_S  # noqa: E402
 from flexserve.echo import DEFAULT_CONNECT  # noqa: E402
 
 ROBOT = "ur5e"
@@ -130,12 +131,12 @@ def main() -> None:
     print(f"whole demo for {elapsed:.0f} s (membrane, one headless Chromium on the page); load average at the end {load:.2f}")
     last = status_list[-1] if status_list else None
     if last is not None:
-        # the mean of its 5 s windows. Under load both the mean and the median of the windows read
+        # the mean of its rate windows (RATE_WINDOW_S). Under load both the mean and the median of the windows read
         # 0.5-1 % below the sensor rate while nothing is lost and the sensor-clock fit says 7812 Hz:
         # not explained yet, so the subscriber's count below is printed beside it
         ft = np.mean([s.ft_rate_hz for s in status_list])
         est = np.mean([s.estimate_rate_hz for s in status_list])
-        print(f"  daemon (its status, mean over {len(status_list)} 5 s windows): {ft:7.0f} F/T records/s, {est:5.0f} estimates/s; "
+        print(f"  daemon (its status, mean over {len(status_list)} {RATE_WINDOW_S:g} s windows): {ft:7.0f} F/T records/s, {est:5.0f} estimates/s; "
               f"rdt_lost {last.rdt_lost}; health {last.health}" + (f" ({last.health_reason})" if last.health_reason else ""))
     print(f"  a subscriber beside the viewer: {n_samples / elapsed:7.0f} F/T samples/s, {n_estimates / elapsed:5.0f} estimates/s; "
           f"newest estimate's age on arrival p50 {np.median(ages_ms):.1f} ms, p99 {np.percentile(ages_ms, 99):.1f} ms"
