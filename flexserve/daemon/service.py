@@ -89,10 +89,18 @@ class PeriodStats:
 
 
 class RateWindow:
-    """Events per second over the last ``window_s`` (a sliding count, robust to bursty arrival)."""
+    """Events per second over the last ``window_s`` (a sliding count, robust to bursty arrival).
+
+    The count runs up to the newest :meth:`add`, so the span does too: the loop adds a block's
+    events a little before it publishes the status that asks for the rate, and events that arrived
+    meanwhile are not counted yet. Measuring the span up to *now* read ~0.1 % low at rest and
+    0.5 % low on a busy machine. Only after ``hold_s`` without an add (a stalled stream, not a
+    loop that has not come round yet) does the span run on to now, so the rate falls towards 0.
+    """
 
     def __init__(self, window_s: float = RATE_WINDOW_S) -> None:
         self.window_s = window_s
+        self.hold_s = 0.1 * window_s
         self._marks: deque[tuple[float, int]] = deque()
         self._total = 0
 
@@ -106,7 +114,8 @@ class RateWindow:
         if not self._marks:
             return 0.0
         t0, total0 = self._marks[0]
-        span = max(now_s - t0, 1e-9)
+        newest = self._marks[-1][0]
+        span = max((newest if now_s - newest <= self.hold_s else now_s) - t0, 1e-9)
         return (self._total - total0) / span if span >= 0.5 * self.window_s else (self._total - total0) / self.window_s
 
 
