@@ -131,9 +131,7 @@ def main() -> None:
     print(f"whole demo for {elapsed:.0f} s (membrane, one headless Chromium on the page); load average at the end {load:.2f}")
     last = status_list[-1] if status_list else None
     if last is not None:
-        # the mean of its rate windows (RATE_WINDOW_S). Under load both the mean and the median of the windows read
-        # 0.5-1 % below the sensor rate while nothing is lost and the sensor-clock fit says 7812 Hz:
-        # not explained yet, so the subscriber's count below is printed beside it
+        # the mean of its rate windows (RATE_WINDOW_S); the subscriber's own count is printed beside it
         ft = np.mean([s.ft_rate_hz for s in status_list])
         est = np.mean([s.estimate_rate_hz for s in status_list])
         print(f"  daemon (its status, mean over {len(status_list)} {RATE_WINDOW_S:g} s windows): {ft:7.0f} F/T records/s, {est:5.0f} estimates/s; "
