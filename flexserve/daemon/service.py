@@ -421,13 +421,14 @@ class Daemon:
         """Track runs of bit-identical readings (a live sensor's noise never repeats for long)."""
         previous = self._last_wrench
         self._last_wrench = wrench[-1].copy()
-        # the usual block of a live sensor: every reading differs from the one before it
-        if (previous is None or bool(np.any(previous != wrench[0]))) and bool(np.all(np.any(wrench[1:] != wrench[:-1], axis=1))):
+        steps = np.any(wrench[1:] != wrench[:-1], axis=1)  # reading k+1 differs from reading k
+        first = previous is None or bool(np.any(previous != wrench[0]))  # the block's first from the last one before
+        if first and steps.all():  # the usual block of a live sensor
             self._identical_run = 0
             return
-        rows = wrench if previous is None else np.vstack([previous, wrench])
-        changes = np.flatnonzero(np.any(rows[1:] != rows[:-1], axis=1))
-        runs = np.diff(np.concatenate([[-1], changes, [len(rows) - 1]])) - 1  # identical steps per segment
+        changed = steps if previous is None else np.concatenate([[first], steps])
+        changes = np.flatnonzero(changed)
+        runs = np.diff(np.concatenate([[-1], changes, [len(changed)]])) - 1  # identical steps per segment
         runs[0] += self._identical_run  # the run carried over from earlier blocks
         self._identical_run = int(runs[-1])
         self.period.frozen |= int(runs.max()) >= FROZEN_MIN_SAMPLES

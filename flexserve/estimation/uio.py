@@ -351,7 +351,7 @@ def design_uio(model: BeamModel, config: UIOConfig, p_N: float = 0.0) -> UIODesi
     k1 = placed.gain_matrix.T
     f = a1 - k1 @ c  # eq. 20c
     unstable = np.array([lam for lam in np.linalg.eigvals(f) if not _is_stable(lam, discrete)])
-    if unstable.size:  # place() missed its targets: the gains needed are beyond double precision
+    if unstable.size:  # place_poles missed its targets: the gains needed are beyond double precision
         listed = ", ".join(f"{lam:.6g}" for lam in unstable)
         raise UIOExistenceError(
             STABILITY_CONDITION, f"pole placement left unstable eigenvalues of F: {listed}", unstable
