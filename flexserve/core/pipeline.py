@@ -48,7 +48,7 @@ from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.tare import tare
 from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
 from flexserve.model import BeamModel, BeamParameters, ToolMount
-from flexserve.model.rotations import continuous_quaternions, quat_from_rotvec
+from flexserve.model.rotations import continuous_quaternions, quat_from_rotvec, quat_to_matrix
 
 EstimatorName = Literal["quasistatic", "kalman", "uio"]
 ESTIMATOR_NAMES = ("quasistatic", "kalman", "uio")
@@ -257,6 +257,11 @@ class EstimationPipeline:
         self.normal_estimator = NormalEstimator(config.normal)
         self._contact_rate = FilteredRate(config.contact_velocity_time_s, 1.0 / config.estimation_rate_hz)
         self.bias = np.zeros(6)
+        # (3, 6): a force in the TCP frame (row) -> the wrench it applies at the sensor through the
+        # holder's centre of mass: f_s = R_tcp_sensor^T f, tau_s = c x f_s (rows: f_s^T [c]x^T, and
+        # [c]x^T = the rows c x e_j)
+        r_tcp_sensor = config.mount.R_tcp_sensor
+        self._holder_wrench_map = np.hstack([r_tcp_sensor, r_tcp_sensor @ cross(np.asarray(config.holder_com_sensor_m, float), np.eye(3))])
         self._samples_out_of_contact = np.inf
         self._last_quat: np.ndarray | None = None
 
@@ -357,9 +362,9 @@ class EstimationPipeline:
         """Wrench (n, 6) the holder's weight applies to the sensor, in the sensor frame (0.0 without a holder mass)."""
         if self.config.holder_mass_kg == 0.0:
             return 0.0
-        r_world_sensor = Rotation.from_quat(quaternion_world_tcp).as_matrix() @ self.config.mount.R_tcp_sensor
-        force = self.config.holder_mass_kg * np.einsum("nji,j->ni", r_world_sensor, GRAVITY_WORLD_MPS2)
-        return np.concatenate([force, cross(np.asarray(self.config.holder_com_sensor_m), force)], axis=1)
+        # the weight m g in the TCP frame, as rows: (R_world_tcp^T m g)^T = m g^T R_world_tcp
+        weight_tcp = (self.config.holder_mass_kg * GRAVITY_WORLD_MPS2) @ quat_to_matrix(quaternion_world_tcp)
+        return weight_tcp @ self._holder_wrench_map
 
     def process(self, sensor: SensorBlock, robot: RobotBlock) -> PipelineOutput:
         config = self.config
@@ -410,7 +415,7 @@ class EstimationPipeline:
         primary_name = config.estimators[0]
         primary, primary_model = estimates[primary_name], self.models[primary_name]
         contact = contact_kinematics(primary_model, config.mount, tcp_pose, aligned["tcp_speed"], primary, rotation_k)
-        force_magnitude = np.linalg.norm(np.column_stack([primary.axial_force_N, primary.tip_force_N]), axis=1)
+        force_magnitude = np.sqrt(primary.axial_force_N ** 2 + np.vecdot(primary.tip_force_N, primary.tip_force_N))
         in_contact = force_magnitude > config.contact_force_threshold_N
         conditions = [aligned["saturated"], aligned["non_finite"], aligned["stale"], aligned["axial_force_N"] > self._compression_limit_N]
         valid = ~np.logical_or.reduce(conditions)

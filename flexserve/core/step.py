@@ -130,7 +130,7 @@ class EstimationStep:
             return StepOutput(None, none, none.astype(np.uint32), robot_stale, self._collect_tare(sensor, robot))
         out = self.pipeline.process(sensor, robot)
         window_ns = np.rint(out.time_s * 1e9).astype(np.int64)
-        nearest = np.clip(np.searchsorted(sample_ns, window_ns), 0, len(sample_ns) - 1)
+        nearest = np.minimum(np.searchsorted(sample_ns, window_ns), len(sample_ns) - 1)  # np.clip's wrapper costs more
         reference = None
         if self.surface is not None and out.n_samples and out.in_contact[-1]:
             x, y = out.contact.point_m[-1, :2]

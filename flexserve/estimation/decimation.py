@@ -134,7 +134,7 @@ class Decimator:
             window += 1
         k = len(ends)
         starts = [0, *ends[:-1]]
-        counts = np.diff(np.array([0, *ends], dtype=np.int64))  # int64 also when no window closed
+        counts = np.array([end - start for start, end in zip(starts, ends)], dtype=np.int64)  # int64 also when none closed
         closed = ends[-1] if k else 0
 
         if k:

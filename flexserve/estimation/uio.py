@@ -471,7 +471,7 @@ class UnknownInputObserver:
             )
         if p.shape != q_m.shape[:1]:
             raise ValueError(f"UnknownInputObserver.update: axial_force_N shape {p.shape}, expected ({q_m.shape[0]},)")
-        if not (np.all(np.isfinite(q_m)) and np.all(np.isfinite(p))):
+        if not (np.isfinite(q_m).all() and np.isfinite(p).all()):
             raise ValueError("UnknownInputObserver.update: root_reaction and axial_force_N must be finite")
         planes = 1 if q_m.ndim == 2 else 2
         if self._planes is None:
@@ -490,7 +490,7 @@ class UnknownInputObserver:
         for start in range(0, n, m):
             stop = min(start + m, n)
             chunk = stop - start
-            key = self._grid_key(float(p[start:stop].mean()))
+            key = self._grid_key(float(p[start:stop].sum()) / chunk)
             design = self._design_at(key)
             z0 = self._initial_state(design, key, planes)
             stacked = np.concatenate([z0, y[start:stop].reshape(chunk * ny, planes)])
@@ -524,7 +524,7 @@ class UnknownInputObserver:
 
     def _estimate(self, x_hat: np.ndarray, p: np.ndarray, planes: int) -> DeflectionEstimate | PlaneEstimate:
         n_dof = self.model.n_dof
-        states = np.moveaxis(x_hat, 2, 1)  # (n, planes, nx)
+        states = x_hat.transpose(0, 2, 1)  # (n, planes, nx)
         q, qdot, force = states[..., :n_dof], states[..., n_dof : 2 * n_dof], states[..., -1]
         if planes == 2:
             return DeflectionEstimate(q=q, qdot=qdot, tip_deflection_m=q[..., -2], tip_force_N=force, axial_force_N=p)

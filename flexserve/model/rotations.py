@@ -41,9 +41,55 @@ def rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
     return xyz * scale[:, None]
 
 
+def _quadratic_form_of_matrix() -> np.ndarray:
+    """T (16, 9) with vec(R(q)) = vec(q q^T) T for R of the quaternion q = (x, y, z, w) scaled by |q|^2."""
+    t = np.zeros((4, 4, 3, 3))
+    x, y, z, w = range(4)
+
+    def add(i: int, j: int, terms: tuple[tuple[float, int, int], ...]) -> None:
+        for sign, a, b in terms:
+            t[a, b, i, j] += sign
+
+    add(0, 0, ((1, w, w), (1, x, x), (-1, y, y), (-1, z, z)))
+    add(1, 1, ((1, w, w), (-1, x, x), (1, y, y), (-1, z, z)))
+    add(2, 2, ((1, w, w), (-1, x, x), (-1, y, y), (1, z, z)))
+    add(0, 1, ((1, x, y), (1, y, x), (-1, z, w), (-1, w, z)))
+    add(1, 0, ((1, x, y), (1, y, x), (1, z, w), (1, w, z)))
+    add(0, 2, ((1, x, z), (1, z, x), (1, y, w), (1, w, y)))
+    add(2, 0, ((1, x, z), (1, z, x), (-1, y, w), (-1, w, y)))
+    add(1, 2, ((1, y, z), (1, z, y), (-1, x, w), (-1, w, x)))
+    add(2, 1, ((1, y, z), (1, z, y), (1, x, w), (1, w, x)))
+    t = t.reshape(16, 9)
+    t.flags.writeable = False
+    return t
+
+
+_MATRIX_OF_QUADRATIC = _quadratic_form_of_matrix()
+
+
+def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) of quaternions (n, 4), normalised as scipy's ``from_quat`` does.
+
+    Every entry of R(q) is a quadratic form in q divided by |q|^2 (the usual formula with the unit
+    norm written as x^2 + y^2 + z^2 + w^2), so the chordal mean of a few quaternions, left
+    unnormalised, gives the rotation scipy would give it, in one matrix product.
+    """
+    q = np.asarray(quat, dtype=np.float64)
+    n = q.shape[0]
+    squares = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+    return ((squares @ _MATRIX_OF_QUADRATIC) / np.vecdot(q, q)[:, None]).reshape(n, 3, 3)
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ⊗ b (rotation b first, then a), row by row (or broadcast)."""
+    """Hamilton product a ⊗ b (rotation b first, then a), row by row (or broadcast).
+
+    With one ``b`` (4,) for all rows of ``a`` (n, 4) the product is linear in a: one matrix product.
+    """
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if b.ndim == 1 and a.ndim == 2:
+        bx, by, bz, bw = b.tolist()
+        # columns: a ⊗ b for a = e_x, e_y, e_z, e_w (the right-multiplication matrix of b)
+        return a @ np.array([[bw, -bz, by, -bx], [bz, bw, -bx, -by], [-by, bx, bw, -bz], [bx, by, bz, bw]])
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))  # filled column by column: no stack, no moveaxis

@@ -9,6 +9,7 @@ from flexserve.model.rotations import (
     quat_from_rotvec,
     quat_multiply,
     quat_slerp,
+    quat_to_matrix,
     rotvec_from_quat,
 )
 
@@ -32,6 +33,18 @@ def test_exp_log_match_scipy():
 def test_product_matches_scipy():
     a, b = Rotation.random(100, random_state=1), Rotation.random(100, random_state=2)
     np.testing.assert_allclose(Rotation.from_quat(quat_multiply(a.as_quat(), b.as_quat())).as_matrix(), (a * b).as_matrix(), atol=1e-12)
+
+
+def test_product_with_one_quaternion_for_all_rows_matches_scipy():
+    a, b = Rotation.random(100, random_state=7), Rotation.random(random_state=8)
+    np.testing.assert_allclose(Rotation.from_quat(quat_multiply(a.as_quat(), b.as_quat())).as_matrix(), (a * b).as_matrix(), atol=1e-12)
+
+
+def test_matrix_matches_scipy_also_for_unnormalised_quaternions():
+    """The chordal mean of a window's quaternions goes in unnormalised: normalised as scipy does."""
+    quats = Rotation.random(100, random_state=9).as_quat() * RNG.uniform(0.2, 3.0, (100, 1))
+    np.testing.assert_allclose(quat_to_matrix(quats), Rotation.from_quat(quats).as_matrix(), atol=1e-14)
+    assert quat_to_matrix(np.zeros((0, 4))).shape == (0, 3, 3)
 
 
 def test_continuous_quaternions_keep_one_hemisphere_and_the_rotations():
