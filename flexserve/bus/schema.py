@@ -76,6 +76,7 @@ coercion: its arrays already have the declared types); decoding foreign bytes ch
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import struct
@@ -659,22 +660,69 @@ def _json_document(msg: Message) -> dict[str, Any]:
 
 
 def _dumps(document: dict[str, Any]) -> bytes:
-    return json.dumps(document, separators=(",", ":"), allow_nan=False).encode()
+    return _json_text(document).encode()
+
+
+def _json_text(value: Any) -> str:
+    """The compact JSON text of a JSON-ready value (NaN and inf already None)."""
+    return json.dumps(value, separators=(",", ":"), allow_nan=False)
 
 
 def encode_json_rows(msg: Message, parts: Sequence[tuple[int, int, int]]) -> list[bytes]:
     """:func:`encode_json` of ``msg`` cut into row ranges, one document per (start, stop, stamp_ns):
-    the message holding rows start:stop of every per-sample field, stamped ``stamp_ns``. The
-    fields are made JSON-ready once for all parts (replay writes a live recording's hundreds of
-    batches per pipeline call), each part is then one ``json.dumps``; the bytes equal those of
-    :func:`encode_json` on the cut messages."""
+    the message holding rows start:stop of every per-sample field, stamped ``stamp_ns``.
+
+    Replay writes a live recording's hundreds of batches per pipeline call, most of a row or two,
+    so the cost per document is what counts. Each per-sample field is encoded once for the whole
+    message and cut into rows, the other members are encoded once, and a part only joins the
+    texts of its rows between those fixed texts. The bytes equal those of :func:`encode_json` on
+    the cut messages: every value still goes through :func:`_json_text`, and a compact JSON array
+    or object is the texts of its items joined by commas."""
+    if not parts:
+        return []
     document = _json_document(msg)
-    rows = {s.name: document[s.name] for s in msg.SPECS if s.array is not None and s.array.shape[:1] == ("n",)}
-    out = []
-    for start, stop, stamp_ns in parts:
-        document.update({name: values[start:stop] for name, values in rows.items()}, stamp_ns=stamp_ns)
-        out.append(_dumps(document))
-    return out
+    per_row = {s.name for s in msg.SPECS if s.array is not None and s.array.shape[:1] == ("n",)}
+    fixed, varying = ["{"], []  # a document is fixed[0] varying[0][part] fixed[1] ... varying[-1][part] fixed[-1]
+    for i, (name, value) in enumerate(document.items()):
+        fixed[-1] += ("," if i else "") + _json_text(name) + ":"
+        if name == "stamp_ns":  # all stamps encoded at once, cut at their commas
+            varying.append(_json_text([stamp_ns for _start, _stop, stamp_ns in parts])[1:-1].split(","))
+            fixed.append("")
+        elif name in per_row:
+            array = getattr(msg, name)
+            rows = _string_rows(array) if array.dtype.kind == "U" else _number_rows(value)
+            varying.append([rows[start] if stop - start == 1 else ",".join(rows[start:stop]) for start, stop, _stamp_ns in parts])
+            fixed[-1] += "["
+            fixed.append("]")
+        else:
+            fixed[-1] += _json_text(value)
+    fixed[-1] += "}"
+    columns = [itertools.repeat(fixed[0])]
+    for texts, after in zip(varying, fixed[1:]):
+        columns += [texts, itertools.repeat(after)]
+    return list(map(str.encode, map("".join, zip(*columns))))
+
+
+def _number_rows(values: list[Any]) -> list[str]:
+    """The JSON text of each row of a JSON-ready array of numbers, booleans and nulls: the whole
+    array encoded at once and cut at the commas between rows. With d the depth of the text's first
+    brackets, those are the only commas with d - 1 brackets on each side (the commas inside a row
+    have fewer, and no string can hide one); each becomes a newline, which such a text never
+    holds, and the text is split there."""
+    if not values:
+        return []
+    text = _json_text(values)
+    depth = len(text) - len(text.lstrip("["))
+    close, open_ = "]" * (depth - 1), "[" * (depth - 1)
+    return text[1:-1].replace(f"{close},{open_}", f"{close}\n{open_}").split("\n")
+
+
+def _string_rows(array: np.ndarray) -> list[str]:
+    """The JSON text of each row of a string array: each distinct row encoded on its own (a string
+    may hold any bracket or comma, so a text of many rows cannot be cut; a batch's rows repeat)."""
+    distinct, inverse = np.unique(array, axis=0, return_inverse=True)
+    texts = [_json_text(row) for row in distinct.tolist()]
+    return [texts[i] for i in inverse.tolist()]
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[Message] | None = None) -> Message:

@@ -48,7 +48,7 @@ import itertools
 import json
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
@@ -146,6 +146,7 @@ class RecordingWriter:
         self._writer = Writer(self._file, chunk_size=4 * chunk_size_bytes, compression=compression)
         self._pending_bytes = 0
         self._writer.start(library=f"flexserve {flexserve.__version__}")
+        self._topics = {cls: topic(robot_id, cls) for cls in RECORDED_KEYS}
         self._channels: dict[tuple[str, bool | str], int] = {}  # (topic, per-sample view or ROS2_VIEW) -> channel id
         self._last_flush = time.monotonic()
         self.messages = 0
@@ -191,20 +192,27 @@ class RecordingWriter:
 
         ``msg``: the decoded message if at hand (the per-sample view needs it; decoded otherwise).
         """
-        name = topic(self.robot_id, cls)
+        self.write_payloads(cls, [data], [log_time_ns], [stamp_ns], [msg])
+
+    def write_payloads(self, cls: type[Message], datas: Sequence[bytes], log_times_ns: Sequence[int], stamps_ns: Sequence[int],
+                       msgs: Sequence[Message | None] | None = None) -> None:
+        """:meth:`write_payload` of many ``cls`` messages, in order (replay writes hundreds of
+        Estimates per pipeline call): the topic and the channel are looked up once, and the chunk
+        is still closed after the message that fills it or makes it due.
+
+        ``msgs``: the decoded messages if at hand, one per payload (None: decoded when needed).
+        """
+        name = self._topics[cls]
         channel = self._channel(name, cls)
-        if not self._pending_bytes:
-            self._last_flush = time.monotonic()  # the chunk's age counts from its first message
-        self._writer.add_message(channel, log_time_ns, data, stamp_ns, self.messages & 0xFFFFFFFF)
-        self.messages += 1
-        if cls.FIXED_LAYOUT and self.samples:
-            msg = msg if msg is not None else decode(data, cls)
-            view = self._channel(name + SAMPLE_SUFFIX, cls, view=True)
-            for stamp, document in zip(msg.sample_stamp_ns.tolist(), sample_documents(msg)):
-                self._writer.add_message(view, stamp, document, stamp_ns)
-                self._pending_bytes += len(document)
-        self._pending_bytes += len(data)
-        self.flush_if_due()
+        for data, log_time_ns, stamp_ns, msg in zip(datas, log_times_ns, stamps_ns, msgs or itertools.repeat(None)):
+            self._add(channel, data, log_time_ns, stamp_ns)
+            if cls.FIXED_LAYOUT and self.samples:
+                msg = msg if msg is not None else decode(data, cls)
+                view = self._channel(name + SAMPLE_SUFFIX, cls, view=True)
+                for stamp, document in zip(msg.sample_stamp_ns.tolist(), sample_documents(msg)):
+                    self._writer.add_message(view, stamp, document, stamp_ns)
+                    self._pending_bytes += len(document)
+            self.flush_if_due()
 
     def write_ros2(self, topic_name: str, type_name: str, qos: QoS, payload: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Store one ROS 2 message (CDR bytes as received) on the ``ros2msg`` channel ``topic_name``."""
@@ -217,6 +225,7 @@ class RecordingWriter:
                                                     metadata={"offered_qos_profiles": rosbag2_qos_yaml(qos)})
             self._channels[key] = channel
         self._add(channel, payload, log_time_ns, publish_time_ns)
+        self.flush_if_due()
 
     def write_foxglove(self, topic_name: str, schema_name: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Store one JSON message of a Foxglove well-known schema (:mod:`flexserve.record.foxglove`)."""
@@ -227,14 +236,15 @@ class RecordingWriter:
             channel = self._writer.register_channel(topic_name, "json", schema_id, metadata={"robot_id": self.robot_id})
             self._channels[key] = channel
         self._add(channel, data, log_time_ns, publish_time_ns)
+        self.flush_if_due()
 
     def _add(self, channel: int, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """Add one numbered message to the chunk in progress (the caller then calls :meth:`flush_if_due`)."""
         if not self._pending_bytes:
             self._last_flush = time.monotonic()  # the chunk's age counts from its first message
         self._writer.add_message(channel, log_time_ns, data, publish_time_ns, self.messages & 0xFFFFFFFF)
         self.messages += 1
         self._pending_bytes += len(data)
-        self.flush_if_due()
 
     def flush_if_due(self) -> None:
         """:meth:`flush` if the chunk in progress is full or its first message is older than ``flush_interval_s``."""

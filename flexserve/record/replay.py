@@ -191,8 +191,8 @@ class EstimateReplay:
             bounds = list(zip(np.concatenate([b.last_sample_ns for b in batches]).tolist(), stamps.tolist()))
             for msg in estimates:  # one message per recorded batch, as the daemon published them
                 rows = _batch_rows(msg.sample_stamp_ns, bounds)
-                for data, (_start, _stop, stamp_ns) in zip(encode_json_rows(msg, rows), rows):
-                    writer.write_payload(Estimate, data, stamp_ns, stamp_ns)
+                stamps_ns = [stamp_ns for _start, _stop, stamp_ns in rows]
+                writer.write_payloads(Estimate, encode_json_rows(msg, rows), stamps_ns, stamps_ns)
             if reference is not None:
                 writer.write(reference, reference.stamp_ns)
 

@@ -28,6 +28,7 @@ from flexserve.bus.schema import (
     decode,
     encode,
     encode_json,
+    encode_json_rows,
     message_types,
 )
 
@@ -369,3 +370,47 @@ def test_estimate_binary_layout_byte_by_byte():
     np.testing.assert_array_equal(np.frombuffer(data, "<f8", 3 * 2 * 4, q_at).reshape(3, 2, 4), msg.q)
     assert decode(data) == msg and decode(encode(Estimate.trusted(**{f: getattr(msg, f) for f in msg.__dataclass_fields__}))) == msg
 
+
+def _cut(msg, start: int, stop: int, stamp_ns: int):
+    """``msg`` holding rows start:stop of every per-sample field, stamped ``stamp_ns``."""
+    rows = {f: getattr(msg, f)[start:stop] for f in msg.__dataclass_fields__ if isinstance(getattr(msg, f), np.ndarray)}
+    return dataclasses.replace(msg, stamp_ns=stamp_ns, **rows)
+
+
+REASONS = st.sampled_from(["", "saturated", "robot stream stale", 'a "quoted", comma', "x\\\",", "],[", "%s %d 100%",
+                           "ünïcødé ≈ \u2028", "\n\t\x00", "\ud83d\ude00"]) | st.text(max_size=6)
+
+
+@given(
+    n=st.integers(0, 40),
+    n_elements=st.integers(1, 3),
+    seed=st.integers(0, 2**32 - 1),
+    reasons=st.lists(REASONS, min_size=40, max_size=40),
+    estimator=st.sampled_from(["quasistatic", "uio", "50% \"x\""]),
+    cuts=st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), max_size=12),
+    stamps=st.lists(st.integers(-(2**63), 2**63 - 1), min_size=12, max_size=12),
+)
+@settings(max_examples=200, deadline=None)
+def test_json_rows_are_the_bytes_of_the_cut_messages(n, n_elements, seed, reasons, estimator, cuts, stamps):
+    """encode_json_rows gives, part by part, exactly encode_json of the cut messages: NaN/inf as
+    null, tiny and huge floats, strings holding quotes, commas, brackets, % and unicode, empty,
+    one-row, many-row and overlapping parts."""
+    rng = np.random.default_rng(seed)
+    special = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, 5e-324, 1e300, 0.1])
+
+    def floats(*shape):
+        values = rng.normal(size=(n, *shape)) * 10.0 ** rng.integers(-30, 30, size=(n, *shape))
+        return np.where(rng.random(values.shape) < 0.2, rng.choice(special, values.shape), values)
+
+    msg = Estimate.trusted(
+        robot_id="ur5e", stamp_ns=STAMP, estimator=estimator, n_elements=n_elements,
+        sample_stamp_ns=rng.integers(-(2**63), 2**63 - 1, size=n, dtype=np.int64),
+        ft_sequence=rng.integers(0, 2**32, size=n, dtype=np.uint32), q=floats(2, 2 * n_elements),
+        tip_position_nozzle=floats(3), tip_position_world=floats(3), tip_force_nozzle=floats(3), tip_force_world=floats(3),
+        axial_force_N=floats(), contact_point_world=floats(3), contact_velocity_world=floats(3), normal_world=floats(3),
+        in_contact=rng.random(n) < 0.5, valid=rng.random(n) < 0.5, invalid_reason=np.array(reasons[:n], dtype=str),
+    )
+    parts = [(min(a, b, n), min(max(a, b), n), stamp) for (a, b), stamp in zip(cuts, stamps)]
+    if n:
+        parts.append((0, n, STAMP))
+    assert encode_json_rows(msg, parts) == [encode_json(_cut(msg, *part)) for part in parts]

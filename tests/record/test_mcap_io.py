@@ -17,6 +17,7 @@ from factories import (
     killed_recording,
     EPOCH,
     ROBOT,
+    estimate,
     every_message,
     robot_state,
     wrench_batch,
@@ -196,3 +197,29 @@ def test_message_indexes_give_the_messages_walking_the_chunks_gives(tmp_path: Pa
     for types, found in indexed.items():
         assert found == stored(types)
     assert len(indexed[frozenset({WrenchBatch})]) == 300
+
+
+def test_payloads_written_at_once_are_stored_as_written_one_by_one(tmp_path: Path) -> None:
+    """write_payloads (replay's Estimates, one call per pipeline block) stores what write_payload
+    does message by message, chunk for chunk: the chunk in progress still closes after the message
+    that fills it, and the per-sample view of binary batches follows each batch."""
+    from mcap.reader import make_reader
+
+    runs = [(WrenchBatch, [encode(wrench_batch(k)) for k in range(40)]), (Estimate, [encode_json(estimate(k)) for k in range(300)]),
+            (WrenchBatch, [encode(wrench_batch(k)) for k in range(40, 60)])]
+
+    def stored(path: Path, at_once: bool) -> tuple[list[int], list[tuple]]:
+        with RecordingWriter(path, robot_id=ROBOT, source="test", chunk_size_bytes=20_000) as writer:
+            for cls, payloads in runs:
+                stamps = [EPOCH + i for i in range(len(payloads))]
+                if at_once:
+                    writer.write_payloads(cls, payloads, stamps, stamps)
+                else:
+                    for payload, stamp in zip(payloads, stamps):
+                        writer.write_payload(cls, payload, stamp, stamp)
+        with open(path, "rb") as f:
+            messages = [(c.topic, m.sequence, m.log_time, m.publish_time, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+        return [len(chunk) for chunk in Recording(path).chunk_messages()], messages
+
+    one_by_one, at_once = stored(tmp_path / "one.mcap", False), stored(tmp_path / "batch.mcap", True)
+    assert len(one_by_one[0]) > 5 and one_by_one == at_once
