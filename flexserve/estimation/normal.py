@@ -8,8 +8,8 @@ L2 are forgetting averages of the regressor outer products (eq. 31, 32). The gra
 
 is the normalised flow of the linear system xdot = -A x: for A held over a step, n(t) =
 e^{-A t} n(0) / |e^{-A t} n(0)| solves it exactly (differentiate x/|x|). Each sample is integrated
-that way (A is symmetric 3 x 3: e^{-A dt} from its eigen-decomposition), so |n| = 1 holds to
-round-off forever, unlike explicit Euler (docs/model.md E8).
+that way (A is symmetric positive semi-definite 3 x 3: e^{-A dt} n from its Taylor series, summed to
+round-off), so |n| = 1 holds to round-off forever, unlike explicit Euler (docs/model.md E8).
 
 Discretisation per sample (step dt, regressors held over the step):
     L <- exp(-beta dt) L + (1 - exp(-beta dt)) / beta0 * w(x) x x^T          (eq. 31/32, exact)
@@ -89,6 +89,9 @@ from typing import Literal
 import numpy as np
 
 __all__ = ["NormalEstimator", "NormalEstimatorConfig", "NormalEstimatorState"]
+
+_SERIES_STEP = 0.5  # h tr A per part of a step in :func:`_flow`
+_SERIES_TERMS = 40  # a bound the series never reaches at h tr A <= 1/2 (it needs ~16 terms)
 
 
 @dataclass(frozen=True)
@@ -291,11 +294,7 @@ class NormalEstimator:
                 decay = math.exp(-beta * dt_s)
                 l1 = _forget(l1, decay, gain / (offset1 + speed_sq), v_x, v_y, v_z)  # eq. 31
                 l2 = _forget(l2, decay, gain / (offset2 + eta_sq), e_x, e_y, e_z)  # eq. 32
-                eigenvalues, eigenvectors = np.linalg.eigh(_matrix([gamma1 * u + cfg.gamma2 * w for u, w in zip(l1, l2)]))
-                flowed = eigenvectors @ (np.exp(-eigenvalues * dt_s) * (eigenvectors.T @ (n_x, n_y, n_z)))  # e^{-A dt} n
-                n_x, n_y, n_z = flowed.tolist()
-                norm = math.sqrt(n_x * n_x + n_y * n_y + n_z * n_z)  # eq. 30, exact for A held over the step
-                n_x, n_y, n_z = n_x / norm, n_y / norm, n_z / norm
+                n_x, n_y, n_z = _flow([gamma1 * u + cfg.gamma2 * w for u, w in zip(l1, l2)], n_x, n_y, n_z, dt_s)
             normals[k] = (n_x, n_y, n_z)
         state.L1, state.L2, state.normal = _matrix(l1), _matrix(l2), np.array([n_x, n_y, n_z])
         state.prediction_error, state.velocity_error = float(error), float(error1)
@@ -303,6 +302,33 @@ class NormalEstimator:
         state.adapted_samples += adapted
         state.rejected_samples += rejected
         return normals
+
+
+def _flow(a: list[float], x: float, y: float, z: float, dt_s: float) -> tuple[float, float, float]:
+    """e^{-A dt} n / |e^{-A dt} n| for A symmetric positive semi-definite, given by its upper
+    triangle ``a`` (:func:`_upper`): eq. 30 over one step with A held, exact to round-off.
+
+    The Taylor series of e^{-A h} n: A >= 0, so |A h| <= h tr A, and the step is cut into 2^s
+    parts with h tr A <= ``_SERIES_STEP`` each; the terms then fall below round-off of the sum
+    within ~16 terms and never cancel it (their sum of norms is at most e^{1/2} |n|, the result at
+    least e^{-1/2} |n|). In Python floats this costs less than numpy's 3 x 3 eigen-decomposition.
+    """
+    a0, a1, a2, a3, a4, a5 = a
+    trace_step = dt_s * (a0 + a3 + a5)
+    parts = 1 if trace_step <= _SERIES_STEP else 2 ** math.ceil(math.log2(trace_step / _SERIES_STEP))
+    h = -dt_s / parts
+    b0, b1, b2, b3, b4, b5 = h * a0, h * a1, h * a2, h * a3, h * a4, h * a5
+    for _ in range(parts):
+        t_x, t_y, t_z = x, y, z
+        for k in range(1, _SERIES_TERMS):
+            t_x, t_y, t_z = ((b0 * t_x + b1 * t_y + b2 * t_z) / k, (b1 * t_x + b3 * t_y + b4 * t_z) / k,
+                             (b2 * t_x + b4 * t_y + b5 * t_z) / k)
+            x, y, z = x + t_x, y + t_y, z + t_z
+            if abs(t_x) + abs(t_y) + abs(t_z) <= 1e-17 * (abs(x) + abs(y) + abs(z)):
+                break
+        norm = math.sqrt(x * x + y * y + z * z)  # the direction is what eq. 30 keeps
+        x, y, z = x / norm, y / norm, z / norm
+    return x, y, z
 
 
 def _upper(matrix: np.ndarray) -> list[float]:

@@ -274,3 +274,20 @@ def test_pressing_holds_the_gamma1_schedule_back() -> None:
     ungated = mean_error(NormalEstimatorConfig(force_rate_ref_N_s=1e6))
     assert ungated > 2.0 * constant
     assert mean_error(default) - constant < 0.4 * (ungated - constant)
+
+
+def test_one_step_of_the_flow_is_the_matrix_exponential_to_round_off():
+    """e^{-A dt} n / |.| (eq. 30 with A held) against the eigen-decomposition, from A = 0 to steps
+    with dt tr A up to ~20, where the series is summed over several parts of the step."""
+    from flexserve.estimation.normal import _flow
+
+    rng = np.random.default_rng(11)
+    for scale in [0.0, *np.logspace(-6, 4, 60)]:
+        factor = rng.normal(size=(3, int(rng.integers(1, 4))))
+        matrix = factor @ factor.T * scale  # positive semi-definite, rank 1 to 3
+        start = rng.normal(size=3)
+        start /= np.linalg.norm(start)
+        eigenvalues, vectors = np.linalg.eigh(matrix)
+        expected = vectors @ (np.exp(-(eigenvalues - eigenvalues.min()) * DT) * (vectors.T @ start))  # scaled: direction only
+        upper = [matrix[0, 0], matrix[0, 1], matrix[0, 2], matrix[1, 1], matrix[1, 2], matrix[2, 2]]
+        np.testing.assert_allclose(_flow(upper, *start, DT), expected / np.linalg.norm(expected), atol=1e-13)
