@@ -125,7 +125,10 @@ def test_plant_beam_is_the_beam_plant(static_press) -> None:  # type: ignore[no-
     held = np.repeat(np.concatenate([[0.0], p[chunk - 1 :: chunk]])[: -(-len(p) // chunk)], chunk)[: len(p)]
     reference = beam.step_block(block.tip_force_nozzle_N[:, 1:], held)
     np.testing.assert_allclose(block.q, reference.q, rtol=1e-9, atol=1e-15)
-    np.testing.assert_allclose(block.root_reaction, reference.root_reaction, rtol=1e-9, atol=1e-12)
+    # the two sum their blocks in different orders, and BLAS kernels differ between CPUs (an AMD EPYC's
+    # differed by 1.2e-9 relative on one small entry): agreement to 1e-9 of the largest reaction
+    scale = float(np.abs(reference.root_reaction).max())
+    np.testing.assert_allclose(block.root_reaction, reference.root_reaction, rtol=1e-9, atol=1e-9 * scale)
 
 
 def test_sliding_friction_is_mu_fn_against_the_motion() -> None:
