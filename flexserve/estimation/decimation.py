@@ -85,9 +85,26 @@ class Decimator:
     def samples_to_close(self) -> int:
         """Input samples still needed to close the open window (>= 1): a reader that waits for this
         many runs once per output, right when the output is ready."""
-        length = ((self._phase + 1) * self._num) // self._den - (self._phase * self._num) // self._den
         pending = 0 if self._pending_values is None else self._pending_values.shape[0]
-        return max(1, length - pending)
+        return max(1, self._open_window_length() - pending)
+
+    def _open_window_length(self) -> int:
+        """Input samples of the open window: floor((phase + 1) r) - floor(phase r)."""
+        return ((self._phase + 1) * self._num) // self._den - (self._phase * self._num) // self._den
+
+    def _one_window(self, values: np.ndarray, flags: np.ndarray | None, times: np.ndarray | None) -> DecimatedBlock:
+        """:meth:`process` of exactly the open window's samples with nothing carried over: what a
+        reader that waits for :meth:`samples_to_close` feeds on every call, without the general
+        path's joins, window search and carried copies (same sums, in the same order)."""
+        n = values.shape[0]
+        counts = np.array([n], dtype=np.int64)
+        out_flags = None if flags is None else np.bitwise_or.reduce(np.asarray(flags), keepdims=True)
+        out_times = None if times is None else _window_means_of_times(np.asarray(times), [0], counts)
+        self._phase = (self._phase + 1) % self._den
+        self._pending_values = values[:0]
+        self._pending_flags = None if flags is None else np.asarray(flags)[:0]
+        self._pending_times = None if times is None else np.asarray(times)[:0]
+        return DecimatedBlock(values=np.add.reduce(values, axis=0, keepdims=True) / n, counts=counts, flags=out_flags, times=out_times)
 
     def reset(self) -> None:
         """Drop the partial window (e.g. after a gap in the sensor stream); the next sample opens a window."""
@@ -120,6 +137,8 @@ class Decimator:
         pending = self._pending_values
         if pending is not None and pending.shape[1] != values.shape[1]:
             raise ValueError(f"Decimator.process: values has {values.shape[1]} columns, earlier calls {pending.shape[1]}")
+        if (pending is None or not pending.shape[0]) and n == self._open_window_length():
+            return self._one_window(values, flags, times)
         flag_buffer = self._join("flags", self._pending_flags, None if flags is None else np.asarray(flags))
         time_buffer = self._join("times", self._pending_times, None if times is None else np.asarray(times))
         buffer = self._join("values", pending, values)

@@ -69,6 +69,26 @@ def test_result_does_not_depend_on_block_boundaries():
     np.testing.assert_allclose(pieces, whole, rtol=0, atol=1e-14)
 
 
+def test_a_reader_that_waits_for_each_window_gets_what_any_blocking_gives():
+    """Blocks of exactly samples_to_close() (the daemon's reads: the one-window path), now and then
+    broken up, against random blocks: the same means, OR-ed flags and int64 mean times."""
+    rng = np.random.default_rng(5)
+    n = 7812 * 3
+    values, flags = rng.normal(size=(n, 4)), rng.integers(0, 16, n)
+    times = 1_800_000_000_000_000_000 + np.cumsum(rng.integers(100_000, 150_000, n))
+    reader, out, start = Decimator(7812.0), [], 0
+    while start < n:
+        size = reader.samples_to_close()
+        if rng.random() < 0.1:  # a read that came back early
+            size = int(rng.integers(1, size + 1))
+        out.append(reader.process(values[start:start + size], flags[start:start + size], times[start:start + size]))
+        start += size
+    expected = feed_in_random_blocks(Decimator(7812.0), values, flags, times, seed=6)
+    for field in ("values", "flags", "times", "counts"):
+        got, want = (np.concatenate([getattr(b, field) for b in blocks]) for blocks in (out, expected))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14 if field == "values" else 0)
+
+
 def test_flags_are_or_ed_and_int64_ns_times_averaged_without_overflow():
     n = 7812 * 2
     t0_ns = 1_800_000_000_000_000_000  # 2027 in ns since the epoch: sums of 16 such overflow int64
