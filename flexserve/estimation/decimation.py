@@ -98,12 +98,14 @@ class Decimator:
         path's joins, window search and carried copies (same sums, in the same order)."""
         n = values.shape[0]
         counts = np.array([n], dtype=np.int64)
-        out_flags = None if flags is None else np.bitwise_or.reduce(np.asarray(flags), keepdims=True)
-        out_times = None if times is None else _window_means_of_times(np.asarray(times), [0], counts)
+        flags = None if flags is None else np.asarray(flags)
+        times = None if times is None else np.asarray(times)
+        out_flags = None if flags is None else np.bitwise_or.reduce(flags, keepdims=True)
+        out_times = None if times is None else _window_means_of_times(times, [0], counts)
         self._phase = (self._phase + 1) % self._den
         self._pending_values = values[:0]
-        self._pending_flags = None if flags is None else np.asarray(flags)[:0]
-        self._pending_times = None if times is None else np.asarray(times)[:0]
+        self._pending_flags = None if flags is None else flags[:0]
+        self._pending_times = None if times is None else times[:0]
         return DecimatedBlock(values=np.add.reduce(values, axis=0, keepdims=True) / n, counts=counts, flags=out_flags, times=out_times)
 
     def reset(self) -> None:

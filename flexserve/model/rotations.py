@@ -88,7 +88,7 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if b.ndim == 1 and a.ndim == 2:
         bx, by, bz, bw = b.tolist()
-        # columns: a ⊗ b for a = e_x, e_y, e_z, e_w (the right-multiplication matrix of b)
+        # row i is e_i ⊗ b (e_x, e_y, e_z, e_w): a ⊗ b is bilinear, so it is sum_i a_i (e_i ⊗ b)
         return a @ np.array([[bw, -bz, by, -bx], [bz, bw, -bx, -by], [-by, bx, bw, -bz], [bx, by, bz, bw]])
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
