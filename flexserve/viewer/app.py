@@ -421,8 +421,7 @@ class ViewerApp:
         server = self.server
         if feed is None or server is None:
             return
-        now_ns = time.time_ns()
-        now_s = now_ns / 1e9
+        now_s = time.time_ns() / 1e9
         self.stats.wrench_samples_lost += feed.drain(now_s)
         if self._trail_clear.is_set():
             self._trail_clear.clear()
@@ -430,7 +429,8 @@ class ViewerApp:
         with self._lock:
             robots = self._robots
         estimate = feed.latest_estimate
-        age_s = None if estimate is None else (now_ns - estimate.stamp_ns) / 1e9
+        # after the drain: an estimate published while it ran is newer than the tick's start
+        age_s = None if estimate is None else (time.time_ns() - estimate.stamp_ns) / 1e9
         with server.atomic():
             self._draw(feed, server, robots, estimate, age_s, now_s, plot)
         server.flush()  # send the tick now rather than at the end of Viser's 1/60 s window
