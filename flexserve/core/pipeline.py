@@ -46,7 +46,7 @@ from flexserve.estimation.quasistatic import FORCE_RATE_TIME_S, QuasiStaticEstim
 from flexserve.estimation.rate import FilteredRate
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.tare import tare
-from flexserve.estimation.uio import UIOConfig, UnknownInputObserver
+from flexserve.estimation.uio import DesignMaker, UIOConfig, UnknownInputObserver, design_uio
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 from flexserve.model.rotations import continuous_quaternions, quat_from_rotvec, quat_to_matrix
 
@@ -236,8 +236,10 @@ class _Align:
 class EstimationPipeline:
     """Stateful wiring of the pure estimators; feed consecutive blocks with :meth:`process`."""
 
-    def __init__(self, config: PipelineConfig = PipelineConfig()) -> None:
+    def __init__(self, config: PipelineConfig = PipelineConfig(), uio_design: DesignMaker = design_uio) -> None:
+        """``uio_design`` makes the UIO's design at one axial force (:func:`design_uio`, or a store of its results)."""
         self.config = config
+        self._uio_design = uio_design
         self.model = BeamModel(replace(config.beam, n_elements=config.quasistatic_elements))
         self._window = FieldDecimator(config.sensor_rate_hz, config.estimation_rate_hz)
         self.noise = config.noise
@@ -274,7 +276,7 @@ class EstimationPipeline:
         if name == "kalman":
             model = BeamModel(replace(c.beam, n_elements=c.kalman_elements))
             return KalmanEstimator(model, c.mount, noise, c.estimation_rate_hz, per_estimate, c.kalman)
-        return UnknownInputObserver(replace(c.uio, sample_rate_hz=c.sensor_rate_hz), c.beam)  # noise-independent design
+        return UnknownInputObserver(replace(c.uio, sample_rate_hz=c.sensor_rate_hz), c.beam, self._uio_design)  # noise-independent
 
     # --- commands -------------------------------------------------------------------------------
     def tare(self, sensor: SensorBlock, robot: RobotBlock) -> None:

@@ -25,6 +25,7 @@ from flexserve.core.pipeline import (
 )
 from flexserve.core.timesync import PoseInterpolator
 from flexserve.estimation.surfaces import MembraneSurface, PlaneSurface
+from flexserve.estimation.uio import DesignMaker, design_uio
 
 TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare (as the daemon)
 
@@ -79,9 +80,10 @@ class StepOutput:
 class EstimationStep:
     """Robot states and F/T blocks (host-time stamped) in, pipeline outputs and messages out."""
 
-    def __init__(self, config: StepConfig) -> None:
+    def __init__(self, config: StepConfig, uio_design: DesignMaker = design_uio) -> None:
+        """``uio_design``: see :class:`EstimationPipeline` (the daemon and replay pass their design store)."""
         self.config = config
-        self.pipeline = EstimationPipeline(config.pipeline)
+        self.pipeline = EstimationPipeline(config.pipeline, uio_design)
         self.surface = config.surface
         stale_s = config.robot_stale_after_s  # one bound for a missing and a late robot state
         self.poses = PoseInterpolator(max_gap_s=stale_s, max_extrapolation_s=stale_s)

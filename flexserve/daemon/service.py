@@ -43,6 +43,7 @@ from flexserve.bus import messages
 from flexserve.daemon import device_messages
 from flexserve.daemon.config import DaemonConfig, config_snapshot
 from flexserve.daemon.control_link import ControlLink
+from flexserve.daemon.design_cache import DesignCache
 from flexserve.core.step import EstimationStep, StepOutput
 from flexserve.core.timesync import ControllerClock, RdtClock, hold_increasing
 from flexserve.devices.netft import NetFTClient, WrenchBlock
@@ -125,7 +126,7 @@ class Daemon:
     def __init__(self, config: DaemonConfig) -> None:
         self.config = config
         self.robot_id = config.robot.id
-        self.step = EstimationStep(config.step_config())  # everything after the device clocks; replay runs the same
+        self.step = EstimationStep(config.step_config(), DesignCache())  # after the device clocks; replay runs the same
         self.pipeline = self.step.pipeline
         self.rdt_clock = RdtClock(config.ft_sensor.internal_rate_hz)  # ft_sequence ticks, not records
         self.controller_clock = ControllerClock()

@@ -87,6 +87,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -394,6 +395,10 @@ class PlaneEstimate:
     axial_force_N: np.ndarray
 
 
+#: makes the design at one axial force: :func:`design_uio`, or something that keeps its results
+DesignMaker = Callable[[BeamModel, UIOConfig, float], UIODesign]
+
+
 class UnknownInputObserver:
     """The paper's UIO for one bending plane (Q_m (n, 2)) or both (Q_m (n, 2, 2), planes [y, z]).
 
@@ -405,8 +410,10 @@ class UnknownInputObserver:
     lag_steps = 0
     state = None  # the design ignores the sensor noise, so the pipeline never rebuilds it: its state stays inside
 
-    def __init__(self, config: UIOConfig | None = None, params: BeamParameters | None = None) -> None:
+    def __init__(self, config: UIOConfig | None = None, params: BeamParameters | None = None,
+                 design_maker: DesignMaker = design_uio) -> None:
         self.config = config if config is not None else UIOConfig()
+        self._design_maker = design_maker  # design_uio, or a store of its results (the daemon keeps one on disk)
         base = params if params is not None else BeamParameters()
         self.model = BeamModel(replace(base, n_elements=self.config.n_elements))
         buckling = self.model.buckling_load_N()
@@ -449,7 +456,7 @@ class UnknownInputObserver:
         if key in self._designs:
             self._designs.move_to_end(key)
             return self._designs[key]
-        design = design_uio(self.model, self.config, key * self.config.p_grid_step_N)
+        design = self._design_maker(self.model, self.config, key * self.config.p_grid_step_N)
         self._designs[key] = design
         if len(self._designs) > self.config.max_cached_designs:
             self._designs.popitem(last=False)

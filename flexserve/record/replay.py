@@ -39,6 +39,7 @@ from flexserve.bus.client import STREAM_KEYS, Bus
 from flexserve.bus.schema import ConfigSnapshot, Estimate, ReferenceNormal, SchemaError, encode_json_rows
 from flexserve.config_loader import ConfigError, shipped_file
 from flexserve.daemon.config import DaemonConfig, load_config
+from flexserve.daemon.design_cache import DesignCache
 from flexserve.record.configs import config_from_snapshot, config_snapshot
 from flexserve.bus import messages
 from flexserve.core.step import EstimationStep, StepOutput
@@ -87,7 +88,7 @@ class EstimateReplay:
     def __post_init__(self) -> None:
         if not self.block_s >= 0:
             raise ValueError(f"block_s = {self.block_s!r}: must be >= 0 (0 = as recorded)")
-        self.step = EstimationStep(self.config.step_config())
+        self.step = EstimationStep(self.config.step_config(), DesignCache())
         self.figures = ReplayFigures(self.config.estimation.estimators[0], self.step.surface)
         self._batches: list[_Batches] = []
         self._robot: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (sample ns, pose, speed) runs
