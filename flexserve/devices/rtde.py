@@ -199,8 +199,10 @@ def _plausible(values: Mapping[str, np.ndarray]) -> np.ndarray:
     n = len(next(iter(values.values())))
     ok = np.ones(n, bool)
     for name, bound in (("actual_TCP_pose", MAX_ABS_TCP_COORDINATE), ("actual_TCP_speed", MAX_ABS_TCP_SPEED)):
-        if name in values:  # NaN compares False, and neither abs nor the comparison warns on it
-            ok &= (np.abs(np.asarray(values[name], float).reshape(n, -1)) <= bound).all(axis=1)
+        if name in values:
+            column = np.asarray(values[name], float).reshape(n, -1)
+            with np.errstate(invalid="ignore"):
+                ok &= np.all(np.abs(column) <= bound, axis=1)
     return ok
 
 
@@ -247,8 +249,7 @@ class RTDEConnection:
             return items
         if self._framing_error is not None:
             raise self._framing_error
-        if timeout_s != self._sock.gettimeout():  # the streaming reads all use one: no fcntl per read
-            self._sock.settimeout(timeout_s)
+        self._sock.settimeout(timeout_s)
         try:
             data = self._sock.recv(65536)
         except TimeoutError:
