@@ -46,7 +46,7 @@ from flexserve.estimation.quasistatic import FORCE_RATE_TIME_S, QuasiStaticEstim
 from flexserve.estimation.rate import FilteredRate
 from flexserve.estimation.result import DeflectionEstimate
 from flexserve.estimation.tare import tare
-from flexserve.estimation.uio import DesignMaker, UIOConfig, UnknownInputObserver, design_uio
+from flexserve.estimation.uio import DesignMaker, UIOConfig, UnknownInputObserver
 from flexserve.model import BeamModel, BeamParameters, ToolMount
 from flexserve.model.rotations import continuous_quaternions, quat_from_rotvec, quat_to_matrix
 
@@ -236,8 +236,8 @@ class _Align:
 class EstimationPipeline:
     """Stateful wiring of the pure estimators; feed consecutive blocks with :meth:`process`."""
 
-    def __init__(self, config: PipelineConfig = PipelineConfig(), uio_design: DesignMaker = design_uio) -> None:
-        """``uio_design`` makes the UIO's design at one axial force (:func:`design_uio`, or a store of its results)."""
+    def __init__(self, config: PipelineConfig = PipelineConfig(), uio_design: DesignMaker | None = None) -> None:
+        """``uio_design`` makes the UIO's design at one axial force (None: :func:`design_uio` itself; or a store of its results)."""
         self.config = config
         self._uio_design = uio_design
         self.model = BeamModel(replace(config.beam, n_elements=config.quasistatic_elements))

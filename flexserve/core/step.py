@@ -25,7 +25,7 @@ from flexserve.core.pipeline import (
 )
 from flexserve.core.timesync import PoseInterpolator
 from flexserve.estimation.surfaces import MembraneSurface, PlaneSurface
-from flexserve.estimation.uio import DesignMaker, design_uio
+from flexserve.estimation.uio import DesignMaker
 
 TARE_WINDOW_S = 0.2  # force-free data averaged by cmd/tare (as the daemon)
 
@@ -80,7 +80,7 @@ class StepOutput:
 class EstimationStep:
     """Robot states and F/T blocks (host-time stamped) in, pipeline outputs and messages out."""
 
-    def __init__(self, config: StepConfig, uio_design: DesignMaker = design_uio) -> None:
+    def __init__(self, config: StepConfig, uio_design: DesignMaker | None = None) -> None:
         """``uio_design``: see :class:`EstimationPipeline` (the daemon and replay pass their design store)."""
         self.config = config
         self.pipeline = EstimationPipeline(config.pipeline, uio_design)

@@ -32,7 +32,18 @@ from flexserve.model import BeamModel
 
 #: bump to drop every stored design (the code's bytes are in the key already)
 FORMAT = b"flexserve-uio-design-1"
-_SOURCES = tuple(Path(module.__file__).read_bytes() for module in (uio_module, beam_module, params_module))
+
+
+def _length_prefixed(digest, *parts: bytes) -> None:  # noqa: ANN001 - a hashlib object (no public type)
+    """Feed each part to ``digest`` after its length, so that no two lists of parts hash alike."""
+    for part in parts:
+        digest.update(len(part).to_bytes(8, "little") + part)
+
+
+#: the part of every key that is the same for all designs: the format, the code and the libraries
+_CODE_DIGEST = hashlib.sha256(FORMAT)
+_length_prefixed(_CODE_DIGEST, *(Path(module.__file__).read_bytes() for module in (uio_module, beam_module, params_module)),
+                 np.__version__.encode(), scipy.__version__.encode())
 
 
 def default_directory() -> Path:
@@ -71,10 +82,8 @@ class DesignCache:
     @staticmethod
     def key(model: BeamModel, config: UIOConfig, p_N: float) -> str:
         """The SHA-256 (hex) of everything that determines the design (module docstring)."""
-        digest = hashlib.sha256(FORMAT)
-        for part in (*_SOURCES, np.__version__.encode(), scipy.__version__.encode(),
-                     repr(model.params).encode(), repr(config).encode(), repr(float(p_N)).encode()):
-            digest.update(len(part).to_bytes(8, "little") + part)
+        digest = _CODE_DIGEST.copy()
+        _length_prefixed(digest, repr(model.params).encode(), repr(config).encode(), repr(float(p_N)).encode())
         return digest.hexdigest()
 
     def _store(self, path: Path, design: UIODesign) -> None:

@@ -411,9 +411,10 @@ class UnknownInputObserver:
     state = None  # the design ignores the sensor noise, so the pipeline never rebuilds it: its state stays inside
 
     def __init__(self, config: UIOConfig | None = None, params: BeamParameters | None = None,
-                 design_maker: DesignMaker = design_uio) -> None:
+                 design_maker: DesignMaker | None = None) -> None:
         self.config = config if config is not None else UIOConfig()
-        self._design_maker = design_maker  # design_uio, or a store of its results (the daemon keeps one on disk)
+        # design_uio, or a store of its results (the daemon keeps one on disk)
+        self._design_maker = design_maker if design_maker is not None else design_uio
         base = params if params is not None else BeamParameters()
         self.model = BeamModel(replace(base, n_elements=self.config.n_elements))
         buckling = self.model.buckling_load_N()

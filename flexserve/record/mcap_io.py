@@ -204,11 +204,11 @@ class RecordingWriter:
         """
         name = self._topics[cls]
         channel = self._channel(name, cls)
+        view = self._channel(name + SAMPLE_SUFFIX, cls, view=True) if cls.FIXED_LAYOUT and self.samples else None
         for data, log_time_ns, stamp_ns, msg in zip(datas, log_times_ns, stamps_ns, msgs or itertools.repeat(None)):
             self._add(channel, data, log_time_ns, stamp_ns)
-            if cls.FIXED_LAYOUT and self.samples:
+            if view is not None:
                 msg = msg if msg is not None else decode(data, cls)
-                view = self._channel(name + SAMPLE_SUFFIX, cls, view=True)
                 for stamp, document in zip(msg.sample_stamp_ns.tolist(), sample_documents(msg)):
                     self._writer.add_message(view, stamp, document, stamp_ns)
                     self._pending_bytes += len(document)
