@@ -4,7 +4,7 @@ A synthetic daemon (tests/viewer/synthetic_daemon.py) runs in its own process at
 rates (estimates 100 blocks/s x 5 samples, robot state 500 Hz, raw wrench 7812 Hz in 16-sample
 blocks, status 5 Hz); the viewer runs in this process; one (``--browsers``) Debian Chromium process (playwright)
 open the page (the operator URL, as a user does). The first browser's page is timed from ``goto`` to
-its first drawn 3D frame (a screenshot with scene pixels in the canvas) and to its first live
+its first drawn 3D frame (the first draw whose pixels show the scene, stamped by the page) and to its first live
 readout; it is opened once the viewer has live data, as ``flexserve demo`` hands out its URL. Inside each page a MutationObserver on the "Sample time" readout records the browser
 clock (epoch ms) at every change together with the shown sample time, which the synthetic daemon
 stamps at publish; so per browser:
@@ -21,8 +21,12 @@ rate, and the cost of one frame is what to cut. Without a GPU the software compo
 frame of the canvas back, so the main thread's task time beyond its script is mostly waiting for
 the GPU process to finish drawing that frame.
 
-The first 3D frame is the first screenshot with scene pixels (not background) where the canvas
-is the topmost element: the GUI panels floating over the canvas never count as scene.
+The first 3D frame is the first draw of the page whose pixels show the scene (not background)
+where the canvas is the topmost element: the GUI panels floating over the canvas never count as
+scene. The page stamps it with its own clock as the draw finishes; polling it from here, or taking
+screenshots until one shows the scene (which this benchmark did before), would add the poll's own
+delay, and a screenshot under a saturated CPU takes up to a second of the browser's time itself.
+One screenshot afterwards checks that the scene is what the page shows.
 
 ``--render-costs`` bisects the scene instead (no figures above): it draws the page's frame again
 and again, each display item shown and hidden in turn, and prints what each item
@@ -160,34 +164,77 @@ def _wait_viewer_live(viewer: ViewerApp, started_s: float) -> float:
     return time.monotonic() - started_s
 
 
-def _first_frame_s(page, opened_s: float) -> float | None:
-    """Seconds from ``goto`` until a screenshot shows scene pixels (not background) on more than 1 %
-    of the canvas left uncovered by the GUI (panels and notices floating over it do not count)."""
-    page.wait_for_selector("canvas[data-engine]")
-    deadline = opened_s + 30.0
+def _first_frame_s(page, opened_epoch_s: float) -> float | None:
+    """Seconds from ``goto`` to the page's first draw with scene pixels, as the page stamped it.
+
+    The page's own clock stamps the draw (:data:`_RENDERER_HOOK_JS`), so this process polling late
+    does not delay the figure. One screenshot afterwards checks that the scene is what is shown."""
+    deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
-        points = np.array(page.evaluate(_CANVAS_PIXELS_JS), dtype=int).reshape(-1, 2)
-        image = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
-        shown = image[np.clip(points[:, 1], 0, image.shape[0] - 1), np.clip(points[:, 0], 0, image.shape[1] - 1)]
-        if len(shown) and np.any(np.abs(shown - 255) > 30, axis=-1).mean() > 0.01:
-            return time.monotonic() - opened_s
+        drawn_ms = page.evaluate("() => window.__flexserveFirstFrameMs")
+        if drawn_ms is not None:
+            if not _screenshot_shows_scene(page):
+                print("warning: the first frame was drawn, but a screenshot taken after it shows no scene pixels")
+            return drawn_ms / 1e3 - opened_epoch_s
         time.sleep(0.1)
     return None
 
 
-#: installed before the page's scripts: three.js announces each renderer to this hook; the wrapper
-#: remembers the scene and camera of the page's own draws
+def _screenshot_shows_scene(page) -> bool:
+    points = np.array(page.evaluate(_CANVAS_PIXELS_JS), dtype=int).reshape(-1, 2)
+    image = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+    shown = image[np.clip(points[:, 1], 0, image.shape[0] - 1), np.clip(points[:, 0], 0, image.shape[1] - 1)]
+    return bool(len(shown)) and np.any(np.abs(shown - 255) > 30, axis=-1).mean() > SCENE_SHARE
+
+
+#: share of the uncovered canvas grid points that must show the scene (not the white background)
+SCENE_SHARE = 0.01
+#: installed before the page's scripts: three.js announces each renderer to this hook. The wrapper
+#: remembers the scene and camera of the page's own draws (for --render-costs) and, until it has
+#: found one, reads back each draw to the canvas: the first whose pixels show the scene (on more
+#: than SCENE_SHARE of a grid over the canvas where no GUI panel covers it, the same grid as
+#: _CANVAS_PIXELS_JS) is stamped in epoch ms. Reading back blocks until the draw is finished, so
+#: the stamp is when the frame exists, and the search itself only ever makes the page slower.
 _RENDERER_HOOK_JS = """
 window.__THREE_DEVTOOLS__ = new EventTarget();
 window.__flexserveRenderer = null;
+window.__flexserveFirstFrameMs = null;
+const __flexserveGrid = {points: [], at: -Infinity};
+function __flexserveShowsScene(renderer) {
+  const gl = renderer.getContext(), canvas = gl.canvas, box = canvas.getBoundingClientRect();
+  if (renderer.getRenderTarget() !== null || box.width === 0 || box.height === 0) return false;
+  const now = performance.now();
+  if (now - __flexserveGrid.at > 250) {  // panels may move: the uncovered grid, four times a second
+    __flexserveGrid.points = [];
+    for (let y = box.top + 16; y < box.bottom; y += 32)
+      for (let x = box.left + 16; x < box.right; x += 32)
+        if (document.elementFromPoint(x, y) === canvas) __flexserveGrid.points.push([x, y]);
+    __flexserveGrid.at = now;
+  }
+  const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight, pixels = new Uint8Array(w * h * 4);
+  gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, pixels);
+  let shown = 0;
+  for (const [x, y] of __flexserveGrid.points) {
+    const bx = Math.min(w - 1, Math.floor((x - box.left) * w / box.width));
+    const by = Math.max(0, h - 1 - Math.floor((y - box.top) * h / box.height));  // WebGL rows run bottom-up
+    const i = 4 * (by * w + bx), over = 255 - pixels[i + 3];  // premultiplied alpha over the white page
+    if (Math.abs(pixels[i] + over - 255) > 30 || Math.abs(pixels[i + 1] + over - 255) > 30
+        || Math.abs(pixels[i + 2] + over - 255) > 30) shown++;
+  }
+  return __flexserveGrid.points.length > 0 && shown > SCENE_SHARE * __flexserveGrid.points.length;
+}
 window.__THREE_DEVTOOLS__.addEventListener('observe', (event) => {
   const renderer = event.detail;
   if (!renderer || !renderer.isWebGLRenderer || window.__flexserveRenderer) return;
   window.__flexserveRenderer = renderer;
   const render = renderer.render.bind(renderer);
-  renderer.render = (scene, camera) => { renderer.__scene = scene; renderer.__camera = camera; render(scene, camera); };
+  renderer.render = (scene, camera) => {
+    renderer.__scene = scene; renderer.__camera = camera; render(scene, camera);
+    if (window.__flexserveFirstFrameMs === null && __flexserveShowsScene(renderer))
+      window.__flexserveFirstFrameMs = performance.timeOrigin + performance.now();
+  };
 });
-"""
+""".replace("SCENE_SHARE", repr(SCENE_SHARE))
 #: draws the page's scene n times, each waiting for its pixels (a 1-pixel read); the fastest draw
 #: [ms], the draw calls and the drawing buffer's size
 _TIMED_DRAWS_JS = """(n) => {
@@ -288,13 +335,12 @@ def main() -> int:
                     contexts.append(context)
                     page = context.pages[0] if context.pages else context.new_page()
                     page.set_default_timeout(30_000)
-                    if args.render_costs:
-                        page.add_init_script(_RENDERER_HOOK_JS)
-                    opened = time.monotonic()
+                    page.add_init_script(_RENDERER_HOOK_JS)
+                    opened, opened_epoch_s = time.monotonic(), time.time()
                     suffix = "" if args.fixed_dpr is None else f"&fixedDpr={args.fixed_dpr:g}"
                     page.goto(viewer.operator_url + suffix)
                     if index == 0 and not args.hide_canvas:
-                        first_frame_s = _first_frame_s(page, opened)
+                        first_frame_s = _first_frame_s(page, opened_epoch_s)
                     if args.hide_canvas:  # hide react-three-fiber's canvas root: out of view, Viser stops rendering
                         page.wait_for_selector("canvas[data-engine]")  # three.js's WebGL canvas
                         page.evaluate("() => { document.querySelector('canvas[data-engine]').parentElement"

@@ -81,7 +81,7 @@ import json
 import math
 import struct
 import typing
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import MISSING, dataclass, fields
 from typing import Annotated, Any, ClassVar, Self
 
@@ -229,13 +229,19 @@ class Message:
     schema_version: str = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
+        self._validate({}, ())
+
+    def _validate(self, dims: dict[str, int], exact: Collection[str]) -> None:
+        """Coerce and check every field but those named in ``exact``, which are arrays already of
+        their declared dtype and shape, with the sizes of named dimensions given in ``dims``."""
         name = type(self).__name__
         try:
             validate_robot_id(self.robot_id)
         except ValueError as error:
             raise SchemaError(f"{name}.{error}") from None
-        dims: dict[str, int] = {}
         for spec in self.SPECS:
+            if spec.name in exact:
+                continue
             where = f"{name}.{spec.name}"
             value = getattr(self, spec.name)
             if spec.kind == "array":
@@ -820,8 +826,8 @@ def _decode_binary(data: bytes) -> Message:
     arrays = {}
     offset = data_offset
     for field_name, dtype, row in cls.BINARY_LAYOUT:
-        shape = tuple(dims.get(d, -1) if isinstance(d, str) else d for d in row)
-        if any(not isinstance(d, int) or d < 0 for d in shape):
+        shape = row if cls.FIXED_LAYOUT else tuple(dims.get(d, -1) if isinstance(d, str) else d for d in row)
+        if not cls.FIXED_LAYOUT and any(not isinstance(d, int) or d < 0 for d in shape):
             raise SchemaError(f"{name}: the JSON section gives no valid size for the dimensions of {field_name} {row}")
         count = n * math.prod(shape)
         end = offset + count * dtype.itemsize
@@ -838,7 +844,11 @@ def _decode_binary(data: bytes) -> Message:
         raise SchemaError(f"{name}: the JSON section lacks the required field(s) {', '.join(map(repr, missing))}")
     known = {f: extras[f] for f in cls.BINARY_EXTRAS if f in extras}
     try:
-        return cls(robot_id=robot_id, stamp_ns=stamp_ns, schema_version=f"{major}.{minor}", **arrays, **known)
+        # the arrays were cut from the bytes by the layout, so they have their declared dtypes and
+        # shapes already; every other field is coerced and checked as for any constructed message
+        msg = cls.trusted(robot_id=robot_id, stamp_ns=stamp_ns, schema_version=f"{major}.{minor}", **arrays, **known)
+        msg._validate({"n": n, **dims}, arrays.keys())
+        return msg
     except SchemaError:
         raise
     except (TypeError, ValueError) as error:

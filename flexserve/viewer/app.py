@@ -146,6 +146,7 @@ class _RobotFeed:
         if self.new_statuses:
             self.latest_status = self.new_statuses[-1]
         lost = 0
+        stamps_ns, means = [], []  # one plot row per batch, appended together
         for batch in self.wrench.drain():
             if batch.n_samples == 0:
                 continue
@@ -153,7 +154,10 @@ class _RobotFeed:
             if self._last_rdt is not None and first > self._last_rdt + 1:
                 lost += first - self._last_rdt - 1
             self._last_rdt = int(batch.rdt_sequence[-1])
-            self.wrench_history.extend(batch.sample_stamp_ns[-1:] / 1e9, batch.wrench_sensor.mean(axis=0, keepdims=True))
+            stamps_ns.append(batch.sample_stamp_ns[-1])
+            means.append(batch.wrench_sensor.mean(axis=0))
+        if stamps_ns:
+            self.wrench_history.extend(np.array(stamps_ns) / 1e9, np.array(means))
         reference = self.reference_normal(now_s)
         for estimate in self.estimate.drain():
             if estimate.n_samples == 0 or not self._is_primary(estimate):

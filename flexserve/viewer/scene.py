@@ -96,36 +96,62 @@ def beam_model_for(length_m: float, n_dof: int) -> BeamModel:
     return BeamModel(BeamParameters(length_m=length_m, n_elements=n_dof // 2))
 
 
+def _shortening_quadrature(model: BeamModel, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss nodes (n_stations, n_elements, 3) [m] and weights of the same shape for u(x) below."""
+    x_m = np.asarray(x_m, dtype=float)
+    edges = np.arange(model.params.n_elements + 1) * model.element_length_m
+    lower = np.minimum(x_m[:, None], edges[None, :-1])  # (n_stations, n_elements)
+    upper = np.minimum(x_m[:, None], edges[None, 1:])
+    half = 0.5 * (upper - lower)
+    nodes = 0.5 * (upper + lower)[..., None] + half[..., None] * _GAUSS_NODES
+    return nodes, 0.5 * half[..., None] * _GAUSS_WEIGHTS
+
+
 def axial_shortening(model: BeamModel, q_y: np.ndarray, q_z: np.ndarray, x_m: np.ndarray) -> np.ndarray:
     """u(x) = 1/2 int_0^x (w_y'^2 + w_z'^2) ds at stations ``x_m`` (1-D) [m] (eq. 26 up to x).
 
     At x = L it equals :meth:`BeamModel.foreshortening` (q^T U_L q / 2), so the drawn tip is the
     model's tip e_r (eq. 22/25). Integrated per element with 3-point Gauss, exact for Hermite cubics.
     """
-    x_m = np.asarray(x_m, dtype=float)
-    edges = np.arange(model.params.n_elements + 1) * model.element_length_m
-    lower = np.minimum(x_m[:, None], edges[None, :-1])  # (n_stations, n_elements)
-    upper = np.minimum(x_m[:, None], edges[None, 1:])
-    half = 0.5 * (upper - lower)
-    nodes = 0.5 * (upper + lower)[..., None] + half[..., None] * _GAUSS_NODES  # (n, e, 3)
+    nodes, weights = _shortening_quadrature(model, x_m)
     slope_sq = model.slope(q_y, nodes) ** 2 + model.slope(q_z, nodes) ** 2
-    return 0.5 * np.sum(half[..., None] * _GAUSS_WEIGHTS * slope_sq, axis=(-2, -1))
+    return np.sum(weights * slope_sq, axis=(-2, -1))
+
+
+class CenterlineMap:
+    """The drawn centre line at fixed stations as linear maps of the beam coordinates q.
+
+    w(x) and w'(x) are linear in q, so their values at the ``n_stations`` stations and at the Gauss
+    nodes of u(x) (:func:`axial_shortening`) are matrices built once per beam model and station
+    count; each tick is then a few small products instead of evaluating the shape functions again.
+    """
+
+    def __init__(self, model: BeamModel, n_stations: int) -> None:
+        self.x_m = np.linspace(0.0, model.length_m, n_stations)
+        basis = np.eye(model.n_dof)  # w(x) for each unit coordinate: the columns of the map
+        self._deflection = np.stack([model.deflection(e, self.x_m) for e in basis], axis=-1)  # (n_stations, 2N)
+        nodes, weights = _shortening_quadrature(model, self.x_m)
+        self._slope = np.stack([model.slope(e, nodes).reshape(-1) for e in basis], axis=-1)  # (nodes, 2N)
+        self._weights = weights.reshape(n_stations, -1)  # per station, over its own nodes
+
+    def __call__(self, q_y: np.ndarray, q_z: np.ndarray, exaggeration: float = 1.0) -> np.ndarray:
+        """Deflected centre line in the nozzle frame, (n_stations, 3) [m], root first, tip last.
+
+        Point at station x: (x - u(x), k w_y(x), k w_z(x)) with the exaggeration k on the transverse
+        deflection only; the axial shortening u(x) stays true. k = 1 puts the last point on e_r.
+        """
+        q = np.column_stack([q_y, q_z])  # (2N, 2)
+        slope_sq = np.square(self._slope @ q).sum(axis=1).reshape(self._weights.shape)
+        shortening = np.sum(self._weights * slope_sq, axis=1)
+        w = self._deflection @ q
+        return np.column_stack([self.x_m - shortening, exaggeration * w[:, 0], exaggeration * w[:, 1]])
 
 
 def nozzle_centerline(
     model: BeamModel, q_y: np.ndarray, q_z: np.ndarray, n_stations: int, exaggeration: float = 1.0
 ) -> np.ndarray:
-    """Deflected centre line in the nozzle frame, (n_stations, 3) [m], root first, tip last.
-
-    Point at station x: (x - u(x), k w_y(x), k w_z(x)) with the exaggeration k on the transverse
-    deflection only; the axial shortening u(x) stays true. k = 1 puts the last point on e_r.
-    """
-    x = np.linspace(0.0, model.length_m, n_stations)
-    return np.stack(
-        [x - axial_shortening(model, q_y, q_z, x), exaggeration * model.deflection(q_y, x),
-         exaggeration * model.deflection(q_z, x)],
-        axis=-1,
-    )
+    """Deflected centre line in the nozzle frame, (n_stations, 3) [m]: :class:`CenterlineMap` once."""
+    return CenterlineMap(model, n_stations)(q_y, q_z, exaggeration)
 
 
 def tube_vertices(centerline: np.ndarray, radius_m: float, n_sides: int = TUBE_SIDES) -> np.ndarray:
@@ -278,7 +304,7 @@ class ToolScene:
         self._trail_sent_s = -np.inf  # when the trail geometry was last sent (monotonic clock) [s]
         self._trail_changed = False  # points added since then
         self._sent_nozzle = np.zeros((0, 3))  # the centre line of the drawn nozzle [m]
-        self._models: dict[int, BeamModel] = {}
+        self._centerlines: dict[int, CenterlineMap] = {}
         self._shown = {name: name not in config.hidden_items for name in DISPLAY_ITEM_NAMES}
         self._R_tcp_nozzle = np.eye(3)
         scene = server.scene
@@ -381,11 +407,12 @@ class ToolScene:
                            "contact_force": (self.contact_force,)}.get(name, ()):
                 handle.visible = False
 
-    def model(self, n_dof: int) -> BeamModel:
-        """The beam for the estimate's 2N DOFs (cached: built once per discretisation)."""
-        if n_dof not in self._models:
-            self._models[n_dof] = beam_model_for(self._config.nozzle_length_m, n_dof)
-        return self._models[n_dof]
+    def centerline(self, n_dof: int) -> CenterlineMap:
+        """The centre-line map for the estimate's 2N DOFs (built once per discretisation)."""
+        if n_dof not in self._centerlines:
+            model = beam_model_for(self._config.nozzle_length_m, n_dof)
+            self._centerlines[n_dof] = CenterlineMap(model, self._config.n_stations)
+        return self._centerlines[n_dof]
 
     def clear_trail(self) -> None:
         self._trail = np.zeros((0, 3))
@@ -406,7 +433,7 @@ class ToolScene:
             self.tcp.wxyz = wxyz_from_matrix(frame.R_world_tcp)
         if frame.q is not None and np.all(np.isfinite(frame.q)):
             q = np.asarray(frame.q, dtype=float)
-            centerline = nozzle_centerline(self.model(q.shape[-1]), q[0], q[1], config.n_stations, exaggeration)
+            centerline = self.centerline(q.shape[-1])(q[0], q[1], exaggeration)
             if moved_beyond(self._sent_nozzle, centerline, GEOMETRY_TOLERANCE_M):
                 self.deflected.vertices = tube_vertices(centerline, config.nozzle_radius_m).astype(np.float32)
                 self._sent_nozzle = centerline

@@ -11,6 +11,7 @@ from flexserve.estimation.surfaces import MembraneConfig, MembraneSurface, Plane
 from flexserve.model import ToolMount
 from flexserve.viewer.scene import (
     BACKGROUND_RGB,
+    CenterlineMap,
     TUBE_SIDES,
     SURFACE_DRAW_OFFSET_M,
     TRAIL_RGB,
@@ -47,6 +48,19 @@ def test_drawn_tip_is_the_estimated_tip(n_elements: int) -> None:
         line = nozzle_centerline(model, q_y, q_z, n_stations=17)
         np.testing.assert_allclose(line[-1], model.tip_position(q_y, q_z), rtol=0, atol=1e-15)
         np.testing.assert_allclose(line[0], 0.0, atol=1e-18)
+
+
+@pytest.mark.parametrize("n_elements", [1, 2, 5])
+def test_centerline_map_equals_the_shape_functions_at_each_station(n_elements: int) -> None:
+    model = beam_model_for(LENGTH_M, 2 * n_elements)
+    line_of = CenterlineMap(model, 13)
+    x = np.linspace(0.0, LENGTH_M, 13)
+    rng = np.random.default_rng(n_elements)
+    for _ in range(5):
+        q_y, q_z = rng.normal(0.0, 1e-3, (2, model.n_dof))
+        expected = np.column_stack([x - axial_shortening(model, q_y, q_z, x), 2.5 * model.deflection(q_y, x),
+                                    2.5 * model.deflection(q_z, x)])
+        np.testing.assert_allclose(line_of(q_y, q_z, 2.5), expected, rtol=1e-12, atol=1e-12 * LENGTH_M)
 
 
 def test_axial_shortening_matches_a_fine_numerical_integral() -> None:
