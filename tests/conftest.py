@@ -10,7 +10,7 @@ from flexserve.cli import GIL_SWITCH_INTERVAL_S  # noqa: E402 - after the BLAS s
 
 sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
-KINDS = ("unit", "live", "browser", "fuzz")  # declared in pyproject.toml; `pytest -m unit` is the fast core
+KINDS = ("unit", "experiment", "live", "browser", "fuzz")  # declared in pyproject.toml; `pytest -m unit` is the fast core
 
 
 def pytest_collection_modifyitems(config, items):

@@ -10,7 +10,7 @@ from flexserve.cli import main
 from flexserve.experiments.normal_paths import NormalRun
 from flexserve.reproduce import membrane_normal_experiment
 
-pytestmark = pytest.mark.unit
+pytestmark = pytest.mark.experiment
 
 
 class _Figures:

@@ -24,7 +24,7 @@ from flexserve.estimation.surfaces import angle_between_deg
 from flexserve.sim.plant import PlantConfig
 from flexserve.sim.sensor import SensorNoise
 
-pytestmark = pytest.mark.unit
+pytestmark = pytest.mark.experiment
 
 X0 = 0.45
 STEP_UP_M = 0.0005

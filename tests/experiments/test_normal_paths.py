@@ -9,7 +9,7 @@ import pytest
 from flexserve.experiments.normal_paths import PLANE_PATHS, membrane_figures, membrane_path, normal_run, plane_figures, plane_path
 from flexserve.sim.scenarios import SurfaceSlide, tilted_plane
 
-pytestmark = pytest.mark.unit
+pytestmark = pytest.mark.experiment
 
 
 def test_a_circle_on_a_30_deg_plane_converges_within_0_3_s() -> None:
