@@ -121,8 +121,9 @@ class ClockConfig:
             raise ValueError(f"ClockConfig.counter_bits = {self.counter_bits!r}: must be 32 or None")
 
 
-def _lower_hull(x: np.ndarray, y: np.ndarray) -> list[int]:
-    """Indices of the lower convex hull of points sorted by x (Andrew's monotone chain)."""
+def _lower_hull(x: list[float], y: list[float]) -> list[int]:
+    """Indices of the lower convex hull of points sorted by x (Andrew's monotone chain); Python
+    floats, since a loop over numpy scalars costs several times more."""
     hull: list[int] = []
     for k in range(len(x)):
         while len(hull) >= 2:
@@ -140,11 +141,12 @@ def _envelope_slope(x: np.ndarray, y: np.ndarray) -> float:
 
     The line itself is the lower-hull edge above mean(x); its intercept is min(y - slope x).
     """
-    hull = _lower_hull(x, y)
     x_mean = float(np.mean(x))
+    x, y = x.tolist(), y.tolist()
+    hull = _lower_hull(x, y)
     for i, j in itertools.pairwise(hull):
         if x[i] <= x_mean <= x[j] and x[j] > x[i]:
-            return float((y[j] - y[i]) / (x[j] - x[i]))
+            return (y[j] - y[i]) / (x[j] - x[i])
     raise ValueError("envelope fit needs points at two distinct counter values")
 
 
