@@ -142,14 +142,8 @@ def _figures(updates: list[list], seconds: float) -> tuple[float, np.ndarray]:
 
 
 #: CSS pixels (x, y) of a grid over the 3D canvas where the canvas itself is the topmost element
-_CANVAS_PIXELS_JS = """() => {
-  const canvas = document.querySelector('canvas[data-engine]');
-  const box = canvas.getBoundingClientRect(), points = [];
-  for (let y = box.top + 16; y < box.bottom; y += 32)
-    for (let x = box.left + 16; x < box.right; x += 32)
-      if (document.elementFromPoint(x, y) === canvas) points.push([Math.floor(x), Math.floor(y)]);
-  return points;
-}"""
+#: (the hook of _RENDERER_HOOK_JS, installed in every page, defines it)
+_CANVAS_PIXELS_JS = "() => window.__flexserveCanvasGrid()"
 
 
 def _wait_viewer_live(viewer: ViewerApp, started_s: float) -> float:
@@ -184,31 +178,37 @@ def _screenshot_shows_scene(page) -> bool:
     points = np.array(page.evaluate(_CANVAS_PIXELS_JS), dtype=int).reshape(-1, 2)
     image = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
     shown = image[np.clip(points[:, 1], 0, image.shape[0] - 1), np.clip(points[:, 0], 0, image.shape[1] - 1)]
-    return bool(len(shown)) and np.any(np.abs(shown - 255) > 30, axis=-1).mean() > SCENE_SHARE
+    return bool(len(shown)) and np.any(np.abs(shown - 255) > BACKGROUND_TOLERANCE, axis=-1).mean() > SCENE_SHARE
 
 
 #: share of the uncovered canvas grid points that must show the scene (not the white background)
 SCENE_SHARE = 0.01
+#: a colour channel further than this from the background's 255 is scene
+BACKGROUND_TOLERANCE = 30
 #: installed before the page's scripts: three.js announces each renderer to this hook. The wrapper
 #: remembers the scene and camera of the page's own draws (for --render-costs) and, until it has
 #: found one, reads back each draw to the canvas: the first whose pixels show the scene (on more
-#: than SCENE_SHARE of a grid over the canvas where no GUI panel covers it, the same grid as
-#: _CANVAS_PIXELS_JS) is stamped in epoch ms. Reading back blocks until the draw is finished, so
+#: than SCENE_SHARE of the grid over the canvas where no GUI panel covers it, the one
+#: _CANVAS_PIXELS_JS reads) is stamped in epoch ms. Reading back blocks until the draw is finished, so
 #: the stamp is when the frame exists, and the search itself only ever makes the page slower.
 _RENDERER_HOOK_JS = """
 window.__THREE_DEVTOOLS__ = new EventTarget();
 window.__flexserveRenderer = null;
 window.__flexserveFirstFrameMs = null;
+window.__flexserveCanvasGrid = (canvas = document.querySelector('canvas[data-engine]')) => {
+  const box = canvas.getBoundingClientRect(), points = [];
+  for (let y = box.top + 16; y < box.bottom; y += 32)
+    for (let x = box.left + 16; x < box.right; x += 32)
+      if (document.elementFromPoint(x, y) === canvas) points.push([Math.floor(x), Math.floor(y)]);
+  return points;
+};
 const __flexserveGrid = {points: [], at: -Infinity};
 function __flexserveShowsScene(renderer) {
   const gl = renderer.getContext(), canvas = gl.canvas, box = canvas.getBoundingClientRect();
   if (renderer.getRenderTarget() !== null || box.width === 0 || box.height === 0) return false;
   const now = performance.now();
   if (now - __flexserveGrid.at > 250) {  // panels may move: the uncovered grid, four times a second
-    __flexserveGrid.points = [];
-    for (let y = box.top + 16; y < box.bottom; y += 32)
-      for (let x = box.left + 16; x < box.right; x += 32)
-        if (document.elementFromPoint(x, y) === canvas) __flexserveGrid.points.push([x, y]);
+    __flexserveGrid.points = window.__flexserveCanvasGrid(canvas);
     __flexserveGrid.at = now;
   }
   const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight, pixels = new Uint8Array(w * h * 4);
@@ -218,8 +218,8 @@ function __flexserveShowsScene(renderer) {
     const bx = Math.min(w - 1, Math.floor((x - box.left) * w / box.width));
     const by = Math.max(0, h - 1 - Math.floor((y - box.top) * h / box.height));  // WebGL rows run bottom-up
     const i = 4 * (by * w + bx), over = 255 - pixels[i + 3];  // premultiplied alpha over the white page
-    if (Math.abs(pixels[i] + over - 255) > 30 || Math.abs(pixels[i + 1] + over - 255) > 30
-        || Math.abs(pixels[i + 2] + over - 255) > 30) shown++;
+    const scene = (channel) => Math.abs(channel + over - 255) > BACKGROUND_TOLERANCE;
+    if (scene(pixels[i]) || scene(pixels[i + 1]) || scene(pixels[i + 2])) shown++;
   }
   return __flexserveGrid.points.length > 0 && shown > SCENE_SHARE * __flexserveGrid.points.length;
 }
@@ -234,7 +234,7 @@ window.__THREE_DEVTOOLS__.addEventListener('observe', (event) => {
       window.__flexserveFirstFrameMs = performance.timeOrigin + performance.now();
   };
 });
-""".replace("SCENE_SHARE", repr(SCENE_SHARE))
+""".replace("SCENE_SHARE", repr(SCENE_SHARE)).replace("BACKGROUND_TOLERANCE", repr(BACKGROUND_TOLERANCE))
 #: draws the page's scene n times, each waiting for its pixels (a 1-pixel read); the fastest draw
 #: [ms], the draw calls and the drawing buffer's size
 _TIMED_DRAWS_JS = """(n) => {

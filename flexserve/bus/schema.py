@@ -826,9 +826,12 @@ def _decode_binary(data: bytes) -> Message:
     arrays = {}
     offset = data_offset
     for field_name, dtype, row in cls.BINARY_LAYOUT:
-        shape = row if cls.FIXED_LAYOUT else tuple(dims.get(d, -1) if isinstance(d, str) else d for d in row)
-        if not cls.FIXED_LAYOUT and any(not isinstance(d, int) or d < 0 for d in shape):
-            raise SchemaError(f"{name}: the JSON section gives no valid size for the dimensions of {field_name} {row}")
+        if cls.FIXED_LAYOUT:  # every row size is a number of the layout itself
+            shape = row
+        else:
+            shape = tuple(dims.get(d, -1) if isinstance(d, str) else d for d in row)
+            if any(not isinstance(d, int) or d < 0 for d in shape):
+                raise SchemaError(f"{name}: the JSON section gives no valid size for the dimensions of {field_name} {row}")
         count = n * math.prod(shape)
         end = offset + count * dtype.itemsize
         if end > len(data):
